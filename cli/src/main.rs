@@ -1,0 +1,66 @@
+//! `fidvr`: the command-line front end. It parses arguments, installs logging and calls the
+//! library crates; the work happens there.
+//!
+//! Exit codes: 0 success; 1 the computation ran but failed (e.g. a power flow did not converge);
+//! 2 bad input or usage (unreadable or malformed case, unknown scenario).
+
+mod powerflow;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// Learning real-time load shedding against fault-induced delayed voltage recovery.
+#[derive(Debug, Parser)]
+#[command(name = "fidvr", version, about, long_about = None)]
+struct Cli {
+    /// Log filter (e.g. `info`, `sim_core=debug`); also read from `RUST_LOG`.
+    #[arg(long, global = true, value_name = "FILTER", default_value = "warn")]
+    log: String,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Solve the power flow of a PSS/E RAW case.
+    Powerflow(powerflow::Args),
+}
+
+/// An error that maps to an exit code.
+#[derive(Debug)]
+pub enum Failure {
+    /// Bad input or usage: exit 2.
+    Input(anyhow::Error),
+    /// The computation failed: exit 1 (the details were already printed).
+    Computation(anyhow::Error),
+}
+
+impl From<anyhow::Error> for Failure {
+    fn from(e: anyhow::Error) -> Self {
+        Failure::Input(e)
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let filter = std::env::var("RUST_LOG").unwrap_or_else(|_| cli.log.clone());
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::new(filter))
+        .with_writer(std::io::stderr)
+        .init();
+    let result = match cli.command {
+        Command::Powerflow(args) => powerflow::run(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(Failure::Input(e)) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+        Err(Failure::Computation(e)) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
