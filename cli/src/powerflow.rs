@@ -107,7 +107,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
                 PAPER_NAMES.join(", ")
             )
         })?;
-        op.apply(&mut case);
+        case = op.build(&case).map_err(|e| anyhow!(e))?;
     }
     let options = NetworkOptions {
         magnetizing: args.magnetizing,

@@ -6,11 +6,58 @@
 //! built: loads in scope have every component (P and Q; constant power, current and admittance)
 //! multiplied by the factor; in-service generators in scope that are not at a swing bus have
 //! their scheduled active power multiplied; the swing bus picks up the rest in the power flow.
-//! Reactive limits, machine bases and voltage setpoints are left as they are.
+//! Fixed shunts can be scaled too: the shipped scaled files scale every fixed shunt (G and B) in
+//! the load's scope by the load factor, as PSS/E's SCAL activity does when asked to, and the
+//! paper's operating points here do the same so that they describe the same grid.
+//! Voltage setpoints and machine bases are left as they are.
+//!
+//! Reactive limits: the base case's limits cannot carry the heavier operating points (with them
+//! enforced, 38 of the 69 units of the 300-bus case reach Qmax at 120 % and the power flow has no
+//! solution). The shipped scaled files (`hadrec/baseCases`) were evidently made by solving the
+//! scaled case and then raising each unit's QT to 1.1 times its output where the output exceeded
+//! QT. [`ReactiveLimits::Widen`] does the same, and the paper's operating points use it.
 
 use serde::{Deserialize, Serialize};
 
 use crate::case::{BusKind, Case};
+use crate::network::{Network, NetworkError, NetworkOptions};
+use crate::powerflow::{PowerFlow, PowerFlowOptions};
+
+/// What happens to generator reactive limits when an operating point is built.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReactiveLimits {
+    /// Keep the base case's QT and QB.
+    Keep,
+    /// Solve the scaled case without reactive limits, then move QT (QB) to `margin` times the
+    /// unit's output wherever the output is above QT (below QB).
+    Widen {
+        /// Headroom factor; the shipped files use 1.1.
+        margin: f64,
+    },
+}
+
+/// Why an operating point could not be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ScenarioError {
+    /// The scaled case does not form a network.
+    #[error("operating point {name}: {source}")]
+    Network {
+        /// Operating point.
+        name: String,
+        /// Cause.
+        source: NetworkError,
+    },
+    /// The power flow used to widen the reactive limits did not converge.
+    #[error("operating point {name}: the power flow without reactive limits did not converge ({reason})")]
+    NotSolvable {
+        /// Operating point.
+        name: String,
+        /// Cause.
+        reason: String,
+    },
+}
 
 /// Which loads or generators a rule applies to.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -46,6 +93,25 @@ pub struct OperatingPoint {
     pub load: Vec<ScaleRule>,
     /// Generation rules.
     pub generation: Vec<ScaleRule>,
+    /// Fixed-shunt rules (G and B together; scope by the shunt's bus).
+    pub shunts: Vec<ScaleRule>,
+    /// Reactive-limit treatment.
+    pub reactive_limits: ReactiveLimits,
+    /// How units with negative scheduled output (motor loads, pumps, HVDC equivalents) scale.
+    pub negative_generation: NegativeGeneration,
+}
+
+/// How generators with negative `PG` are scaled.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NegativeGeneration {
+    /// Like any other unit: by the generation rules.
+    AsGeneration,
+    /// As load: by the load rules of their bus's zone/area (PSS/E SCAL's convention, and what the
+    /// shipped 120 % and 135 % files show).
+    AsLoad,
+    /// Not scaled (what the shipped zone-1 file shows).
+    Unchanged,
 }
 
 /// Names accepted by [`OperatingPoint::by_name`].
@@ -64,24 +130,34 @@ impl OperatingPoint {
                 factor: f,
             }]
         };
+        let widen = ReactiveLimits::Widen { margin: 1.1 };
         match k {
             1 => OperatingPoint {
                 name: "pf1".into(),
                 description: "100 % of all generation and load (the base case)".into(),
                 load: all(1.0),
                 generation: all(1.0),
+                shunts: all(1.0),
+                reactive_limits: ReactiveLimits::Keep,
+                negative_generation: NegativeGeneration::AsLoad,
             },
             2 => OperatingPoint {
                 name: "pf2".into(),
                 description: "120 % of all generation and load".into(),
                 load: all(1.2),
                 generation: all(1.2),
+                shunts: all(1.2),
+                reactive_limits: widen,
+                negative_generation: NegativeGeneration::AsLoad,
             },
             3 => OperatingPoint {
                 name: "pf3".into(),
                 description: "135 % of all generation and load".into(),
                 load: all(1.35),
                 generation: all(1.35),
+                shunts: all(1.35),
+                reactive_limits: widen,
+                negative_generation: NegativeGeneration::AsLoad,
             },
             4 => OperatingPoint {
                 name: "pf4".into(),
@@ -91,6 +167,10 @@ impl OperatingPoint {
                     factor: 1.5,
                 }],
                 generation: all(1.15),
+                // The shipped zone-1 file scales neither shunts nor negative-output units.
+                shunts: Vec::new(),
+                reactive_limits: widen,
+                negative_generation: NegativeGeneration::Unchanged,
             },
             _ => panic!("the paper has operating points 1 to 4, not {k}"),
         }
@@ -104,8 +184,48 @@ impl OperatingPoint {
             .map(|k| OperatingPoint::paper(k + 1))
     }
 
-    /// Applies the scaling to `case` in place.
-    pub fn apply(&self, case: &mut Case) {
+    /// Builds the operating point from `base`: scaling, then the reactive-limit treatment.
+    ///
+    /// # Errors
+    /// When widening needs a power flow and the scaled case cannot be solved.
+    pub fn build(&self, base: &Case) -> Result<Case, ScenarioError> {
+        let mut case = base.clone();
+        self.scale(&mut case);
+        if let ReactiveLimits::Widen { margin } = self.reactive_limits {
+            let net = Network::from_case(&case, &NetworkOptions::default()).map_err(|source| {
+                ScenarioError::Network {
+                    name: self.name.clone(),
+                    source,
+                }
+            })?;
+            let sol = PowerFlow::new(&net, PowerFlowOptions::default())
+                .map_err(|e| ScenarioError::NotSolvable {
+                    name: self.name.clone(),
+                    reason: e.to_string(),
+                })?
+                .solve();
+            if !sol.converged {
+                let reason = sol.failure.map_or_else(String::new, |f| f.to_string());
+                return Err(ScenarioError::NotSolvable {
+                    name: self.name.clone(),
+                    reason,
+                });
+            }
+            for (k, g) in net.gens.iter().enumerate() {
+                let q_mvar = sol.gen_q_pu[k] * net.sbase_mva;
+                let unit = &mut case.generators[g.case_index];
+                if q_mvar > unit.qmax_mvar {
+                    unit.qmax_mvar = margin * q_mvar;
+                } else if q_mvar < unit.qmin_mvar {
+                    unit.qmin_mvar = margin * q_mvar;
+                }
+            }
+        }
+        Ok(case)
+    }
+
+    /// Applies only the load and generation scaling to `case`, in place.
+    pub fn scale(&self, case: &mut Case) {
         let bus_info: std::collections::HashMap<u32, (u32, u32, BusKind)> = case
             .buses
             .iter()
@@ -130,6 +250,17 @@ impl OperatingPoint {
                 }
             }
         }
+        for sh in &mut case.fixed_shunts {
+            let Some(&(zone, area, _)) = bus_info.get(&sh.bus) else {
+                continue;
+            };
+            for rule in &self.shunts {
+                if in_scope(&rule.scope, sh.bus, zone, area) {
+                    sh.g_mw *= rule.factor;
+                    sh.b_mvar *= rule.factor;
+                }
+            }
+        }
         for g in &mut case.generators {
             let Some(&(zone, area, kind)) = bus_info.get(&g.bus) else {
                 continue;
@@ -137,7 +268,12 @@ impl OperatingPoint {
             if !g.in_service || kind == BusKind::Swing {
                 continue;
             }
-            for rule in &self.generation {
+            let rules = match self.negative_generation {
+                NegativeGeneration::AsLoad if g.pg_mw < 0.0 => &self.load,
+                NegativeGeneration::Unchanged if g.pg_mw < 0.0 => continue,
+                _ => &self.generation,
+            };
+            for rule in rules {
                 if in_scope(&rule.scope, g.bus, zone, area) {
                     g.pg_mw *= rule.factor;
                 }

@@ -958,7 +958,7 @@ Q
         let err = read_raw(&bad, "mini.raw").unwrap_err();
         assert_eq!(
             err.to_string(),
-            "mini.raw:12: branch record: field X expected a number, got \"1.0.0\""
+            "mini.raw:13: branch record: field X expected a number, got \"1.0.0\""
         );
     }
 

@@ -184,6 +184,9 @@ pub struct PowerFlow<'n> {
     v: Vec<C64>,
     current: Vec<C64>,
     f: Vec<f64>,
+    step: Vec<f64>,
+    vm_prev: Vec<f64>,
+    va_prev: Vec<f64>,
 }
 
 impl<'n> PowerFlow<'n> {
@@ -268,6 +271,9 @@ impl<'n> PowerFlow<'n> {
             v: vec![C64::new(1.0, 0.0); n],
             current: vec![C64::new(0.0, 0.0); n],
             f: vec![0.0; 2 * n],
+            step: vec![0.0; 2 * n],
+            vm_prev: vec![1.0; n],
+            va_prev: vec![0.0; n],
         })
     }
 
@@ -391,6 +397,11 @@ impl<'n> PowerFlow<'n> {
     }
 
     /// Newton iterations until convergence, divergence or the limit.
+    ///
+    /// Each step is damped by backtracking: when the full step does not reduce the 2-norm of the
+    /// mismatch, it is halved (up to 8 times). Near a solution the full step is always taken, so
+    /// convergence stays quadratic; far from one (heavily loaded cases, reactive-limit switches)
+    /// this keeps Newton from running away.
     fn newton(
         &mut self,
         round: usize,
@@ -398,8 +409,8 @@ impl<'n> PowerFlow<'n> {
         total: &mut usize,
     ) -> Result<f64, Failure> {
         let tol = self.options.tolerance_pu;
+        let (mut worst, mut bus) = self.mismatch();
         for it in 0..=self.options.max_iterations {
-            let (worst, bus) = self.mismatch();
             history.push(IterationRecord {
                 round,
                 iteration: it,
@@ -415,6 +426,7 @@ impl<'n> PowerFlow<'n> {
             if it == self.options.max_iterations {
                 break;
             }
+            let norm0 = self.f.iter().map(|x| x * x).sum::<f64>();
             self.jacobian();
             self.lu
                 .factor(&self.jac_values)
@@ -423,16 +435,28 @@ impl<'n> PowerFlow<'n> {
                 *x = -*x;
             }
             self.lu.solve_in_place(&mut self.f);
-            for i in 0..self.vm.len() {
-                let c = self.control[i];
-                if !c.holds_angle() {
-                    self.va[i] += self.f[2 * i];
+            self.step.copy_from_slice(&self.f);
+            self.vm_prev.copy_from_slice(&self.vm);
+            self.va_prev.copy_from_slice(&self.va);
+            let mut alpha = 1.0;
+            for _ in 0..=8 {
+                for i in 0..self.vm.len() {
+                    let c = self.control[i];
+                    if !c.holds_angle() {
+                        self.va[i] = self.va_prev[i] + alpha * self.step[2 * i];
+                    }
+                    if !c.holds_magnitude() {
+                        self.vm[i] = self.vm_prev[i] + alpha * self.step[2 * i + 1];
+                    }
                 }
-                if !c.holds_magnitude() {
-                    self.vm[i] += self.f[2 * i + 1];
+                self.refresh_voltages();
+                (worst, bus) = self.mismatch();
+                let norm = self.f.iter().map(|x| x * x).sum::<f64>();
+                if norm.is_finite() && norm < norm0 * (1.0 - 1e-4 * alpha) {
+                    break;
                 }
+                alpha *= 0.5;
             }
-            self.refresh_voltages();
             *total += 1;
         }
         Err(Failure::IterationLimit)
