@@ -167,6 +167,8 @@ pub struct PowerFlow<'n> {
     ybus: YBus,
     /// For each Y-bus entry: Jacobian positions of (P,theta), (Q,theta), (P,V), (Q,V).
     jac_pos: Vec<[usize; 4]>,
+    jac_col_ptr: Vec<usize>,
+    jac_row_idx: Vec<usize>,
     jac_values: Vec<f64>,
     lu: SparseLu<f64>,
     base_control: Vec<BusControl>,
@@ -255,6 +257,8 @@ impl<'n> PowerFlow<'n> {
             net,
             options,
             jac_values: vec![0.0; row_idx.len()],
+            jac_col_ptr: col_ptr,
+            jac_row_idx: row_idx,
             ybus,
             jac_pos,
             lu,
@@ -280,6 +284,15 @@ impl<'n> PowerFlow<'n> {
     /// The Y-bus used.
     pub fn ybus(&self) -> &YBus {
         &self.ybus
+    }
+
+    /// The Jacobian (CSC: column pointers, row indices, values) at the starting point, for
+    /// benchmarks and diagnostics.
+    pub fn jacobian_at_start(&mut self) -> (&[usize], &[usize], &[f64]) {
+        self.initialize();
+        self.mismatch();
+        self.jacobian();
+        (&self.jac_col_ptr, &self.jac_row_idx, &self.jac_values)
     }
 
     /// Numeric factorizations done so far.
@@ -375,23 +388,30 @@ impl<'n> PowerFlow<'n> {
                 } else {
                     (a.im, -a.re, a.re / self.vm[k], a.im / self.vm[k])
                 };
-                let c = self.control[i];
+                // A held variable gets an identity row *and* column: its update is zero, so the
+                // column entries never matter, and leaving them in lets partial pivoting pick
+                // them (they reach 1e5 next to the 1e-5 pu step-up transformers) over the unit
+                // diagonal, which ruins the fill-reducing order.
+                let (ci, ck) = (self.control[i], self.control[k]);
                 let pos = self.jac_pos[p];
-                let diag = i == k;
-                let (p_th, p_v) = if c.holds_angle() {
-                    (if diag { 1.0 } else { 0.0 }, 0.0)
-                } else {
-                    (dp_dth, dp_dv)
+                let one = if i == k { 1.0 } else { 0.0 };
+                let (row_p, row_q) = (ci.holds_angle(), ci.holds_magnitude());
+                let (col_th, col_v) = (ck.holds_angle(), ck.holds_magnitude());
+                let pick = |row_held: bool, col_held: bool, value: f64, same_var: bool| {
+                    if row_held || col_held {
+                        if row_held && col_held && same_var {
+                            one
+                        } else {
+                            0.0
+                        }
+                    } else {
+                        value
+                    }
                 };
-                let (q_th, q_v) = if c.holds_magnitude() {
-                    (0.0, if diag { 1.0 } else { 0.0 })
-                } else {
-                    (dq_dth, dq_dv)
-                };
-                self.jac_values[pos[0]] = p_th;
-                self.jac_values[pos[1]] = q_th;
-                self.jac_values[pos[2]] = p_v;
-                self.jac_values[pos[3]] = q_v;
+                self.jac_values[pos[0]] = pick(row_p, col_th, dp_dth, true);
+                self.jac_values[pos[1]] = pick(row_q, col_th, dq_dth, false);
+                self.jac_values[pos[2]] = pick(row_p, col_v, dp_dv, false);
+                self.jac_values[pos[3]] = pick(row_q, col_v, dq_dv, true);
             }
         }
     }
