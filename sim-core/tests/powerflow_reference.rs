@@ -192,3 +192,24 @@ fn ieee39_multiload_stored_solution_predates_its_small_transformer_reactance() {
     println!("39-bus multi-load with X = 0.012: max |dV| = {dv:.2e} pu at bus {bv}, max |dVA| = {da:.2e} deg at bus {ba}");
     assert!(dv < 1e-4 && da < 0.01, "{dv} at {bv}, {da} at {ba}");
 }
+
+#[test]
+fn flat_start_reaches_the_same_solution() {
+    use sim_core::network::{Network, NetworkOptions};
+    use sim_core::powerflow::{PowerFlow, PowerFlowOptions};
+    let case = case(IEEE300);
+    let net = Network::from_case(&case, &NetworkOptions::default()).unwrap();
+    let flat = PowerFlow::new(
+        &net,
+        PowerFlowOptions {
+            enforce_q_limits: true,
+            flat_start: true,
+            ..Default::default()
+        },
+    )
+    .unwrap()
+    .solve();
+    assert!(flat.converged);
+    let ((dv, _), (da, _)) = max_differences(&net, &flat, &andes_pf());
+    assert!(dv < 1e-4 && da < 0.01, "flat start: dV {dv}, dVA {da}");
+}

@@ -435,7 +435,7 @@ impl<'n> PowerFlow<'n> {
                 round,
                 iteration: it,
                 max_mismatch_pu: worst,
-                worst_bus: self.net.buses[bus].number,
+                worst_bus: self.net.buses.get(bus).map_or(0, |b| b.number),
             });
             if worst < tol {
                 return Ok(worst);
