@@ -1,13 +1,16 @@
 //! Helpers for the end-to-end tests: they run the real `fidvr` binary as a child process.
 //!
-//! `cargo test --workspace` builds every binary of the workspace before any test runs, so the
-//! binary sits next to the test executable's `deps/` folder. Running this package alone
-//! (`cargo test -p fidvr-tests`) needs `cargo build -p cli` first (with the same profile).
+//! Cargo builds a package's binaries before running the workspace's tests whenever that package
+//! has integration tests, which `cli` does, so under `cargo test --workspace` the binary sits next
+//! to this test executable's `deps/` folder.
 
 use std::path::PathBuf;
 use std::process::{Command, Output};
 
 /// Path of the `fidvr` binary built with the same profile as this test.
+///
+/// # Panics
+/// When the binary has not been built (run the tests with `cargo test --workspace`).
 pub fn fidvr_bin() -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");
     let profile_dir = exe
@@ -17,7 +20,7 @@ pub fn fidvr_bin() -> PathBuf {
     let bin = profile_dir.join(format!("fidvr{}", std::env::consts::EXE_SUFFIX));
     assert!(
         bin.exists(),
-        "{} does not exist: run the tests with `cargo test --workspace` (or build the cli package first)",
+        "{} does not exist: run the tests with `cargo test --workspace`",
         bin.display()
     );
     bin
@@ -35,4 +38,19 @@ pub fn fidvr(args: &[&str]) -> Output {
         .current_dir(repo_root())
         .output()
         .expect("spawn fidvr")
+}
+
+/// The commands of the README's first code block, one per line.
+pub fn readme_commands() -> Vec<String> {
+    let readme = std::fs::read_to_string(repo_root().join("README.md")).expect("README.md");
+    let start = readme
+        .find("```sh\n")
+        .expect("README starts with a sh code block")
+        + 6;
+    let end = start + readme[start..].find("```").expect("closed code block");
+    readme[start..end]
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(String::from)
+        .collect()
 }

@@ -1,6 +1,19 @@
 //! `fidvr powerflow` end to end: summary, JSON, CSV, exit codes and error messages.
 
-use fidvr_tests::fidvr;
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn repo_root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn fidvr(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_fidvr"))
+        .args(args)
+        .current_dir(repo_root())
+        .output()
+        .expect("spawn fidvr")
+}
 
 const CASE: &str = "data/ieee300/IEEE300Bus_modified_noHVDC_v2.raw";
 
@@ -86,7 +99,7 @@ fn non_convergence_exits_1_with_the_mismatch_history() {
 
 #[test]
 fn malformed_case_exits_2_naming_file_line_record_and_field() {
-    let text = std::fs::read_to_string(fidvr_tests::repo_root().join(CASE)).unwrap();
+    let text = std::fs::read_to_string(repo_root().join(CASE)).unwrap();
     let bad = text.replacen(" 0.00100, 0.00600,0.00000", " 0.00100, 1.0.0,0.00000", 1);
     assert_ne!(bad, text);
     let dir = std::env::temp_dir().join(format!("fidvr-bad-{}", std::process::id()));
