@@ -826,3 +826,83 @@ t
         assert!(close(y[3], ys + C64::new(0.0, -0.02)));
     }
 }
+
+#[cfg(test)]
+mod topology_tests {
+    use super::*;
+    use crate::case::raw::read_raw;
+
+    const HEAD: &str = "0, 100.0, 33, 0, 1, 60.0\nt\nt\n";
+
+    fn build(body: &str) -> Result<Network, NetworkError> {
+        let case = read_raw(&format!("{HEAD}{body}"), "topo.raw").unwrap();
+        Network::from_case(&case, &NetworkOptions::default())
+    }
+
+    #[test]
+    fn islands_are_found_and_a_dead_island_is_reported() {
+        // Buses 1-2 form a live island; 3-4 are connected to each other only and carry nothing.
+        let net = build(
+            " 1,'A', 230, 3, 1, 1, 1, 1.0, 0.0\n 2,'B', 230, 1, 1, 1, 1, 1.0, 0.0\n \
+             3,'C', 230, 1, 1, 1, 1, 1.0, 0.0\n 4,'D', 230, 1, 1, 1, 1, 1.0, 0.0\n \
+             5,'E', 230, 4, 1, 1, 1, 1.0, 0.0\n0 /\n 2,'1',1,1,1, 10.0, 1.0\n0 /\n0 /\n \
+             1,'1', 0, 0, 99, -99, 1.0\n0 /\n 1, 2,'1', 0, 0.1, 0\n 3, 4,'1', 0, 0.1, 0\n \
+             4, 5,'1', 0, 0.1, 0\n0 /\n",
+        )
+        .unwrap();
+        // The IDE=4 bus and its branch are left out.
+        assert_eq!(net.n_buses(), 4);
+        assert_eq!(net.branches.len(), 2);
+        assert_eq!(net.islands.len(), 2);
+        assert!(net.islands[0].energized && !net.islands[1].energized);
+        assert!(
+            net.warnings.iter().any(|w| w.contains("left de-energized")),
+            "{:?}",
+            net.warnings
+        );
+        let sol = crate::powerflow::solve(&net, Default::default()).unwrap();
+        assert!(sol.converged);
+    }
+
+    #[test]
+    fn island_with_load_but_no_swing_is_an_error() {
+        let err = build(
+            " 1,'A', 230, 3, 1, 1, 1, 1.0, 0.0\n 2,'B', 230, 1, 1, 1, 1, 1.0, 0.0\n \
+             3,'C', 230, 1, 1, 1, 1, 1.0, 0.0\n0 /\n 3,'1',1,1,1, 10.0, 1.0\n0 /\n0 /\n0 /\n \
+             1, 2,'1', 0, 0.1, 0\n0 /\n",
+        )
+        .unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "island of 1 buses (including bus 3) has load or generation but no swing bus"
+        );
+    }
+
+    #[test]
+    fn three_winding_transformer_gets_a_star_bus() {
+        // Z12 = j0.1, Z23 = j0.2, Z31 = j0.15 on the system base: star X1 = 0.025, X2 = 0.075,
+        // X3 = 0.125.
+        let net = build(
+            " 1,'A', 230, 3, 1, 1, 1, 1.0, 0.0\n 2,'B', 115, 1, 1, 1, 1, 1.0, 0.0\n \
+             3,'C', 13.8, 1, 1, 1, 1, 1.0, 0.0\n0 /\n 3,'1',1,1,1, 20.0, 5.0\n0 /\n0 /\n \
+             1,'1', 0, 0, 99, -99, 1.0\n0 /\n0 /\n \
+             1, 2, 3, '1', 1, 1, 1, 0, 0, 2, 'T3', 1\n 0, 0.1, 100, 0, 0.2, 100, 0, 0.15, 100, 1.0, 0\n \
+             1.0, 0, 0\n 1.0, 0, 0\n 1.0, 0, 0\n0 /\n",
+        )
+        .unwrap();
+        assert_eq!(net.n_buses(), 4);
+        let star = &net.buses[3];
+        assert!(matches!(star.origin, BusOrigin::Star { transformer: 0 }));
+        assert_eq!(star.number, 4);
+        let x: Vec<f64> = net
+            .branches
+            .iter()
+            .map(|b| (-C64::new(1.0, 0.0) / b.y[1]).im)
+            .collect();
+        for (got, want) in x.iter().zip([0.025, 0.075, 0.125]) {
+            assert!((got - want).abs() < 1e-12, "{x:?}");
+        }
+        let sol = crate::powerflow::solve(&net, Default::default()).unwrap();
+        assert!(sol.converged);
+    }
+}
