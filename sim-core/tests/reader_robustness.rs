@@ -1,11 +1,13 @@
 //! Thousands of deterministically mutated RAW files through the reader, the network builder and
-//! a short power flow: every input must end in a value or an error, never a panic. This is the
+//! a short power flow, and mutated DYR files through the DYR reader (strict, then skipping
+//! unknown models): every input must end in a value or an error, never a panic. This is the
 //! stable-toolchain companion of the cargo-fuzz target in `fuzz/`.
 
 mod common;
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
+use sim_core::case::dyr::{read_dyr, DyrOptions};
 use sim_core::case::raw::read_raw;
 use sim_core::network::{Network, NetworkOptions};
 use sim_core::powerflow::{PowerFlow, PowerFlowOptions};
@@ -114,6 +116,10 @@ fn exercise(text: &str) -> (bool, bool) {
 }
 
 fn run(file: &str, n: usize, seed: u64) {
+    run_with(file, n, seed, exercise);
+}
+
+fn run_with(file: &str, n: usize, seed: u64, exercise: fn(&str) -> (bool, bool)) {
     let text = std::fs::read_to_string(common::data(file)).unwrap();
     let lines: Vec<&str> = text.lines().collect();
     let mut rng = Rng(seed);
@@ -135,7 +141,7 @@ fn run(file: &str, n: usize, seed: u64) {
             }
         }
     }
-    println!("{file}: {n} mutants, {read_ok} read, {built} built a network");
+    println!("{file}: {n} mutants, {read_ok} passed the first stage, {built} the second");
     // The mutations must exercise both the error paths and the success paths.
     assert!(read_ok > n / 20 && read_ok < n, "{read_ok} of {n} read");
 }
@@ -153,4 +159,16 @@ fn mutated_39_bus_files_never_panic() {
 #[test]
 fn mutated_300_bus_file_never_panics() {
     run(common::IEEE300, 400, 3);
+}
+
+fn exercise_dyr(text: &str) -> (bool, bool) {
+    let strict = read_dyr(text, "mutant.dyr", DyrOptions::default()).is_ok();
+    let lenient = read_dyr(text, "mutant.dyr", DyrOptions { skip_unknown: true }).is_ok();
+    (strict, lenient)
+}
+
+#[test]
+fn mutated_dyr_files_never_panic() {
+    run_with("ieee39/IEEE39bus_3AC.dyr", 2000, 4, exercise_dyr);
+    run_with("ieee300/IEEE300_dyn_cmld_zone1.dyr", 300, 5, exercise_dyr);
 }

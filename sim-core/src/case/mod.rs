@@ -4,6 +4,7 @@
 //! [`crate::network`] converts them to a per-unit network model on the system base. Every record
 //! remembers its source line so later stages can point back into the file.
 
+pub mod dyr;
 pub mod raw;
 pub mod tokens;
 
