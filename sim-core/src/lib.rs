@@ -35,7 +35,9 @@
 #![warn(missing_docs)]
 
 pub mod case;
+pub mod dynamics;
 pub mod error;
+pub mod models;
 pub mod network;
 pub mod powerflow;
 pub mod scenario;

@@ -146,6 +146,10 @@ pub struct NetGen {
     pub bus: usize,
     /// Index into `Case::generators`.
     pub case_index: usize,
+    /// Machine identifier.
+    pub id: String,
+    /// Source impedance `ZR + j ZX`, pu on the machine base (used by the dynamic models).
+    pub zsource_pu: (f64, f64),
     /// Scheduled active power, pu.
     pub p_pu: f64,
     /// Scheduled reactive power, pu (used when the bus is not voltage controlled).
@@ -470,6 +474,8 @@ impl Builder<'_> {
             gens.push(NetGen {
                 bus: i,
                 case_index: k,
+                id: g.id.clone(),
+                zsource_pu: g.zsource_pu,
                 p_pu: g.pg_mw / sbase,
                 q_pu: g.qg_mvar / sbase,
                 qmax_pu: g.qmax_mvar / sbase,

@@ -95,6 +95,11 @@ impl YBus {
         self.values[self.diag_pos[bus]] += y;
     }
 
+    /// Value positions of branch `k`'s `(from,from), (from,to), (to,from), (to,to)` entries.
+    pub fn branch_positions(&self, k: usize) -> [usize; 4] {
+        self.branch_pos[k]
+    }
+
     /// Dimension.
     pub fn n(&self) -> usize {
         self.n

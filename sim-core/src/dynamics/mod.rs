@@ -1,0 +1,924 @@
+//! Time-domain simulation: machines with exciters and governors on the network, faults and
+//! switching events, a fixed-step partitioned integrator.
+//!
+//! # Scheme
+//! Partitioned and explicit, like PSS/E and GridPACK: device states are integrated by Heun's
+//! method (modified Euler, second order), and at every stage the network `Y V = I` is solved
+//! with one sparse LU that changes only at events. Every generator model here is a voltage
+//! behind a constant impedance (GENROU with `X''q = X''d`, GENCLS), so its admittance sits in
+//! the matrix and its internal voltage enters the right-hand side as a Norton current: with
+//! constant-impedance loads the network is linear in the states and each stage needs exactly
+//! one forward/back substitution. Load scaling enters the right-hand side as a compensating
+//! current and is iterated, so it never refactorizes. Events fall on step boundaries; after an
+//! event the network is re-solved with the states frozen. ARCHITECTURE.md records why this
+//! scheme was chosen over an implicit simultaneous one.
+
+use num_complex::Complex64 as C64;
+use serde::Serialize;
+
+use crate::case::dyr::{DynModel, DynamicData};
+use crate::models::gencls::{self, Gencls};
+use crate::models::genrou::{self, Genrou, GenrouForm};
+use crate::models::ieeet1::{self, Ieeet1};
+use crate::models::tgov1::{self, Tgov1};
+use crate::network::{BranchKind, Network, YBus};
+use crate::powerflow::PowerFlowSolution;
+use crate::sparse_lu::SparseLu;
+
+/// Simulation settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DynamicOptions {
+    /// Integration step, s. Must divide every event time (1/240 s divides 0.1 s).
+    pub dt: f64,
+    /// Move exciter limits that the initial condition violates to the initial value (default:
+    /// keep the data as given, as the reference simulator does, and report the violation).
+    pub relax_violated_limits: bool,
+    /// GENROU model forms.
+    pub genrou_form: GenrouForm,
+    /// Convergence of the right-hand-side iteration (load scaling), pu voltage.
+    pub network_tolerance: f64,
+}
+
+impl Default for DynamicOptions {
+    fn default() -> Self {
+        DynamicOptions {
+            dt: 1.0 / 240.0,
+            relax_violated_limits: false,
+            genrou_form: GenrouForm::PSSE,
+            network_tolerance: 1e-10,
+        }
+    }
+}
+
+/// What an event does.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EventKind {
+    /// Apply a three-phase fault with impedance `r + jx` (pu, system base) at a bus.
+    FaultOn {
+        /// Bus number.
+        bus: u32,
+        /// Fault resistance, pu.
+        r: f64,
+        /// Fault reactance, pu.
+        x: f64,
+    },
+    /// Clear the fault at a bus.
+    FaultOff {
+        /// Bus number.
+        bus: u32,
+    },
+    /// Open a branch (line or two-winding transformer) between two buses.
+    TripBranch {
+        /// From bus.
+        from: u32,
+        /// To bus.
+        to: u32,
+        /// Circuit identifier.
+        ckt: String,
+    },
+    /// Disconnect a generator.
+    TripGenerator {
+        /// Bus number.
+        bus: u32,
+        /// Machine identifier.
+        id: String,
+    },
+    /// Multiply the load at a bus by a factor of its initial value (0.8 sheds 20 %).
+    ScaleLoad {
+        /// Bus number.
+        bus: u32,
+        /// New fraction of the initial load.
+        factor: f64,
+    },
+}
+
+/// An event at a time.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Event {
+    /// Time, s.
+    pub t: f64,
+    /// What happens.
+    pub kind: EventKind,
+}
+
+impl Event {
+    /// A fault at `bus` from `start` for `duration` seconds: the on and off events.
+    pub fn fault(bus: u32, start: f64, duration: f64, r: f64, x: f64) -> [Event; 2] {
+        [
+            Event {
+                t: start,
+                kind: EventKind::FaultOn { bus, r, x },
+            },
+            Event {
+                t: start + duration,
+                kind: EventKind::FaultOff { bus },
+            },
+        ]
+    }
+}
+
+/// Why a simulation could not be set up or continued.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum DynamicError {
+    /// The power flow handed over did not converge.
+    #[error("the power flow did not converge; dynamics need a solved operating point")]
+    PowerFlowNotConverged,
+    /// A model's data are unusable.
+    #[error("{file}:{line}: {model} at bus {bus} '{id}': {message}")]
+    Model {
+        /// DYR file.
+        file: String,
+        /// Line.
+        line: usize,
+        /// Model name.
+        model: String,
+        /// Bus.
+        bus: u32,
+        /// Identifier.
+        id: String,
+        /// Problem.
+        message: String,
+    },
+    /// An event refers to something absent or does not fall on a step.
+    #[error("event at t = {t} s: {message}")]
+    Event {
+        /// Time.
+        t: f64,
+        /// Problem.
+        message: String,
+    },
+    /// The network matrix could not be factorized.
+    #[error("network matrix at t = {t} s: {message}")]
+    Network {
+        /// Time.
+        t: f64,
+        /// Problem.
+        message: String,
+    },
+    /// The simulation diverged (a state or voltage became non-finite or unbounded).
+    #[error("simulation diverged at t = {t:.4} s ({what})")]
+    Diverged {
+        /// Time.
+        t: f64,
+        /// Where.
+        what: String,
+    },
+}
+
+/// A warning raised at initialization: a limit violated by the initial condition, a unit
+/// without a model.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct InitWarning {
+    /// The unit, `<bus>_<id>`.
+    pub unit: String,
+    /// Model.
+    pub model: String,
+    /// Parameter.
+    pub parameter: String,
+    /// Text.
+    pub message: String,
+}
+
+#[derive(Debug, Clone)]
+enum MachineModel {
+    Genrou(Genrou),
+    Gencls(Gencls),
+}
+
+#[derive(Debug, Clone)]
+enum Exciter {
+    Ieeet1(Ieeet1),
+}
+
+#[derive(Debug, Clone)]
+enum Governor {
+    Tgov1(Tgov1),
+}
+
+#[derive(Debug, Clone)]
+struct Machine {
+    name: String,
+    bus: usize,
+    number: u32,
+    id: String,
+    model: MachineModel,
+    exciter: Option<Exciter>,
+    governor: Option<Governor>,
+    /// Offsets of the machine, exciter and governor states in the state vector.
+    x_gen: usize,
+    x_exc: usize,
+    x_gov: usize,
+    /// Norton admittance, system base.
+    y_norton: C64,
+    efd0: f64,
+    pm0: f64,
+    in_service: bool,
+}
+
+/// Counters reported after a run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct RunStats {
+    /// Integration steps.
+    pub steps: usize,
+    /// Network solves (forward/back substitutions).
+    pub network_solves: usize,
+    /// Numeric factorizations of the network matrix (the first one included).
+    pub factorizations: usize,
+    /// Right-hand-side iterations beyond the first solve (load scaling).
+    pub extra_network_iterations: usize,
+}
+
+/// A prepared dynamic simulation.
+#[derive(Debug)]
+pub struct Simulator {
+    net: Network,
+    options: DynamicOptions,
+    ybus: YBus,
+    /// Matrix values without events (Y-bus, loads as impedances, machine admittances).
+    base_values: Vec<C64>,
+    values: Vec<C64>,
+    lu: SparseLu<C64>,
+    machines: Vec<Machine>,
+    /// Per bus: the load admittance placed in the matrix, and the load factor now in force.
+    load_y: Vec<C64>,
+    load_factor: Vec<f64>,
+    faults: Vec<(usize, C64)>,
+    tripped_branches: Vec<usize>,
+    x: Vec<f64>,
+    x_start: Vec<f64>,
+    f0: Vec<f64>,
+    f1: Vec<f64>,
+    x1: Vec<f64>,
+    v: Vec<C64>,
+    v_prev: Vec<C64>,
+    rhs: Vec<C64>,
+    events: Vec<Event>,
+    next_event: usize,
+    step: usize,
+    stats: RunStats,
+    warnings: Vec<InitWarning>,
+    init_mismatch: f64,
+}
+
+fn ids_match(a: &str, b: &str) -> bool {
+    a.trim().eq_ignore_ascii_case(b.trim())
+}
+
+impl Simulator {
+    /// Sets up a simulation of `net` from the solved power flow `pf` with the dynamic data
+    /// `dyr`. Every model is initialized so that all derivatives vanish; the network solution
+    /// with the initial states reproduces the power-flow voltages (see
+    /// [`Simulator::init_mismatch`]).
+    ///
+    /// # Errors
+    /// An unconverged power flow, or model data that cannot be used.
+    pub fn new(
+        net: &Network,
+        pf: &PowerFlowSolution,
+        dyr: &DynamicData,
+        options: DynamicOptions,
+    ) -> Result<Simulator, DynamicError> {
+        if !pf.converged {
+            return Err(DynamicError::PowerFlowNotConverged);
+        }
+        let n = net.n_buses();
+        let sbase = net.sbase_mva;
+        let f_hz = net.base_frequency_hz;
+        let v0 = pf.voltages();
+        let ybus = YBus::new(net);
+        let mut extra = vec![C64::new(0.0, 0.0); n];
+        let mut warnings = Vec::new();
+
+        // Loads: constant-power and constant-current parts become impedances at the solved
+        // voltage (the constant-admittance part is already in the Y-bus).
+        let mut load_y = vec![C64::new(0.0, 0.0); n];
+        for l in &net.loads {
+            let vm = v0[l.bus].norm();
+            let s = l.s_pu + l.i_pu * vm;
+            let y = s.conj() / (vm * vm);
+            extra[l.bus] += y;
+            load_y[l.bus] += y + l.y_pu.conj();
+        }
+
+        let model_err = |rec: &crate::case::dyr::DynRecord, message: String| DynamicError::Model {
+            file: dyr.source.clone(),
+            line: rec.line,
+            model: rec.model.name().to_string(),
+            bus: rec.bus,
+            id: rec.id.clone(),
+            message,
+        };
+        let mut machines = Vec::new();
+        let mut x = Vec::new();
+        for (k, g) in net.gens.iter().enumerate() {
+            let number = net.buses[g.bus].number;
+            let case_id = &g.id;
+            let recs: Vec<&crate::case::dyr::DynRecord> = dyr
+                .records
+                .iter()
+                .filter(|r| r.bus == number && ids_match(&r.id, case_id))
+                .collect();
+            let name = format!("{number}_{}", case_id.trim());
+            let s_sys = C64::new(pf.gen_p_pu[k], pf.gen_q_pu[k]);
+            let v = v0[g.bus];
+            let ratio = g.mbase_mva / sbase;
+            let i_mach = (s_sys / v).conj() / ratio;
+            let gen_rec = recs
+                .iter()
+                .find(|r| matches!(r.model, DynModel::Genrou(_) | DynModel::Gencls(_)));
+            let Some(gen_rec) = gen_rec else {
+                // No machine model: keep the unit as a constant negative admittance.
+                let y = -s_sys.conj() / v.norm_sqr();
+                extra[g.bus] += y;
+                warnings.push(InitWarning {
+                    unit: name,
+                    model: "none".into(),
+                    parameter: String::new(),
+                    message:
+                        "no machine model in the DYR data: held as a constant (negative) admittance"
+                            .into(),
+                });
+                continue;
+            };
+            let (zr, zx) = g.zsource_pu;
+            let x_gen = x.len();
+            let (model, efd0, pm0, z_mach) = match &gen_rec.model {
+                DynModel::Genrou(d) => {
+                    let m = Genrou::new(d, zr, f_hz, options.genrou_form)
+                        .map_err(|e| model_err(gen_rec, e))?;
+                    let (xs, efd, pm) = m.initialize(v, i_mach);
+                    x.extend_from_slice(&xs);
+                    let z = m.z_pp;
+                    (MachineModel::Genrou(m), efd, pm, z)
+                }
+                DynModel::Gencls(d) => {
+                    let mut m = Gencls::new(d, C64::new(zr, zx), f_hz)
+                        .map_err(|e| model_err(gen_rec, e))?;
+                    let (xs, pm) = m.initialize(v, i_mach);
+                    x.extend_from_slice(&xs);
+                    let z = m.z;
+                    (MachineModel::Gencls(m), 0.0, pm, z)
+                }
+                _ => unreachable!(),
+            };
+            let y_norton = ratio / z_mach;
+            extra[g.bus] += y_norton;
+
+            let x_exc = x.len();
+            let mut exciter = None;
+            if let MachineModel::Genrou(_) = model {
+                for r in &recs {
+                    match &r.model {
+                        DynModel::Ieeet1(d) => {
+                            let mut e = Ieeet1::new(d).map_err(|m| model_err(r, m))?;
+                            let (xs, issue) =
+                                e.initialize(v.norm(), efd0, options.relax_violated_limits);
+                            if let Some(issue) = issue {
+                                warnings.push(InitWarning {
+                                    unit: name.clone(),
+                                    model: issue.model.into(),
+                                    parameter: issue.parameter.into(),
+                                    message: issue.message,
+                                });
+                            }
+                            x.extend_from_slice(&xs);
+                            exciter = Some(Exciter::Ieeet1(e));
+                        }
+                        m if is_exciter(m) => {
+                            return Err(model_err(
+                                r,
+                                "this exciter model is not implemented yet".into(),
+                            ))
+                        }
+                        _ => {}
+                    }
+                }
+            }
+            let x_gov = x.len();
+            let mut governor = None;
+            for r in &recs {
+                match &r.model {
+                    DynModel::Tgov1(d) => {
+                        let mut gv = Tgov1::new(d).map_err(|m| model_err(r, m))?;
+                        let (xs, issue) = gv.initialize(pm0);
+                        if let Some(message) = issue {
+                            warnings.push(InitWarning {
+                                unit: name.clone(),
+                                model: "TGOV1".into(),
+                                parameter: "VMAX/VMIN".into(),
+                                message,
+                            });
+                        }
+                        x.extend_from_slice(&xs);
+                        governor = Some(Governor::Tgov1(gv));
+                    }
+                    m if is_governor(m) => {
+                        return Err(model_err(
+                            r,
+                            "this governor model is not implemented yet".into(),
+                        ))
+                    }
+                    _ => {}
+                }
+            }
+            machines.push(Machine {
+                name,
+                bus: g.bus,
+                number,
+                id: case_id.trim().to_string(),
+                model,
+                exciter,
+                governor,
+                x_gen,
+                x_exc,
+                x_gov,
+                y_norton,
+                efd0,
+                pm0,
+                in_service: true,
+            });
+        }
+
+        let mut base_values = ybus.values().to_vec();
+        for (i, y) in extra.iter().enumerate() {
+            base_values[ybus.diag_pos()[i]] += *y;
+        }
+        let lu = SparseLu::new(n, ybus.col_ptr(), ybus.row_idx()).map_err(|e| {
+            DynamicError::Network {
+                t: 0.0,
+                message: e.to_string(),
+            }
+        })?;
+        let n_x = x.len();
+        let mut sim = Simulator {
+            net: net.clone(),
+            options,
+            values: base_values.clone(),
+            base_values,
+            ybus,
+            lu,
+            machines,
+            load_y,
+            load_factor: vec![1.0; n],
+            faults: Vec::new(),
+            tripped_branches: Vec::new(),
+            x_start: x.clone(),
+            x,
+            f0: vec![0.0; n_x],
+            f1: vec![0.0; n_x],
+            x1: vec![0.0; n_x],
+            v: v0.clone(),
+            v_prev: v0.clone(),
+            rhs: vec![C64::new(0.0, 0.0); n],
+            events: Vec::new(),
+            next_event: 0,
+            step: 0,
+            stats: RunStats::default(),
+            warnings,
+            init_mismatch: 0.0,
+        };
+        sim.refactor(0.0)?;
+        let x0 = std::mem::take(&mut sim.x);
+        sim.solve_network(&x0);
+        sim.x = x0;
+        sim.init_mismatch = sim
+            .v
+            .iter()
+            .zip(&v0)
+            .map(|(a, b)| (a - b).norm())
+            .fold(0.0, f64::max);
+        Ok(sim)
+    }
+
+    /// Largest difference between the power-flow voltages and the network solution with the
+    /// initial states, pu: the initialization residual.
+    pub fn init_mismatch(&self) -> f64 {
+        self.init_mismatch
+    }
+
+    /// Initialization warnings.
+    pub fn warnings(&self) -> &[InitWarning] {
+        &self.warnings
+    }
+
+    /// The network.
+    pub fn network(&self) -> &Network {
+        &self.net
+    }
+
+    /// Simulated time, s.
+    pub fn time(&self) -> f64 {
+        self.step as f64 * self.options.dt
+    }
+
+    /// Counters.
+    pub fn stats(&self) -> RunStats {
+        self.stats
+    }
+
+    /// Bus voltages at the current time (network bus order), pu.
+    pub fn voltages(&self) -> &[C64] {
+        &self.v
+    }
+
+    /// Machine names `<bus>_<id>`, in machine order.
+    pub fn machine_names(&self) -> impl Iterator<Item = &str> {
+        self.machines.iter().map(|m| m.name.as_str())
+    }
+
+    /// Number of machines with a dynamic model.
+    pub fn n_machines(&self) -> usize {
+        self.machines.len()
+    }
+
+    /// Index of the machine at bus number `bus` with identifier `id`.
+    pub fn machine_index(&self, bus: u32, id: &str) -> Option<usize> {
+        self.machines
+            .iter()
+            .position(|m| m.number == bus && ids_match(&m.id, id))
+    }
+
+    /// Speed (pu, 1 = synchronous) and rotor angle (rad) of machine `k`.
+    pub fn machine_speed_angle(&self, k: usize) -> (f64, f64) {
+        let m = &self.machines[k];
+        match m.model {
+            MachineModel::Genrou(_) => (
+                1.0 + self.x[m.x_gen + genrou::DW],
+                self.x[m.x_gen + genrou::DELTA],
+            ),
+            MachineModel::Gencls(_) => (
+                1.0 + self.x[m.x_gen + gencls::DW],
+                self.x[m.x_gen + gencls::DELTA],
+            ),
+        }
+    }
+
+    /// Field voltage and mechanical power (machine base) of machine `k` now.
+    pub fn machine_efd_pm(&self, k: usize) -> (f64, f64) {
+        let m = &self.machines[k];
+        let dw = self.machine_speed_angle(k).0 - 1.0;
+        let efd = match &m.exciter {
+            Some(Exciter::Ieeet1(e)) => e.efd(&self.x[m.x_exc..]),
+            None => m.efd0,
+        };
+        let pm = match &m.governor {
+            Some(Governor::Tgov1(g)) => g.pm(&self.x[m.x_gov..], dw),
+            None => m.pm0,
+        };
+        (efd, pm)
+    }
+
+    /// Schedules events; times must be multiples of the step.
+    ///
+    /// # Errors
+    /// An event before the current time, off the step grid, or naming something absent.
+    pub fn schedule(&mut self, events: &[Event]) -> Result<(), DynamicError> {
+        let dt = self.options.dt;
+        for e in events {
+            let k = (e.t / dt).round();
+            if (k * dt - e.t).abs() > 1e-9 || e.t < self.time() - 1e-12 {
+                return Err(DynamicError::Event {
+                    t: e.t,
+                    message: format!(
+                        "events must fall on the step grid (dt = {dt} s) at or after t = {}",
+                        self.time()
+                    ),
+                });
+            }
+            self.check_event(e)?;
+            self.events.push(e.clone());
+        }
+        self.events[self.next_event..].sort_by(|a, b| a.t.total_cmp(&b.t));
+        Ok(())
+    }
+
+    fn check_event(&self, e: &Event) -> Result<(), DynamicError> {
+        let err = |m: String| DynamicError::Event { t: e.t, message: m };
+        match &e.kind {
+            EventKind::FaultOn { bus, r, x } => {
+                self.net
+                    .bus_index(*bus)
+                    .ok_or_else(|| err(format!("bus {bus} is not in the network")))?;
+                if r * r + x * x == 0.0 {
+                    return Err(err(
+                        "a fault needs a non-zero impedance (use e.g. x = 1e-6)".into(),
+                    ));
+                }
+            }
+            EventKind::FaultOff { bus } | EventKind::ScaleLoad { bus, .. } => {
+                self.net
+                    .bus_index(*bus)
+                    .ok_or_else(|| err(format!("bus {bus} is not in the network")))?;
+            }
+            EventKind::TripBranch { from, to, ckt } => {
+                self.find_branch(*from, *to, ckt)
+                    .ok_or_else(|| err(format!("no branch {from}-{to} ckt {ckt}")))?;
+            }
+            EventKind::TripGenerator { bus, id } => {
+                self.machine_index(*bus, id)
+                    .ok_or_else(|| err(format!("no machine {bus} '{id}' with a dynamic model")))?;
+            }
+        }
+        Ok(())
+    }
+
+    fn find_branch(&self, from: u32, to: u32, ckt: &str) -> Option<usize> {
+        let (f, t) = (self.net.bus_index(from)?, self.net.bus_index(to)?);
+        self.net.branches.iter().position(|b| {
+            ((b.from == f && b.to == t) || (b.from == t && b.to == f))
+                && ids_match(&b.ckt, ckt)
+                && matches!(b.kind, BranchKind::Line(_) | BranchKind::Transformer(_))
+        })
+    }
+
+    /// Applies the events due at the current time; refactorizes if the matrix changed.
+    fn apply_due_events(&mut self) -> Result<bool, DynamicError> {
+        let now = self.time();
+        let mut matrix_changed = false;
+        let mut any = false;
+        while self.next_event < self.events.len() && self.events[self.next_event].t <= now + 1e-9 {
+            let e = self.events[self.next_event].clone();
+            self.next_event += 1;
+            any = true;
+            match e.kind {
+                EventKind::FaultOn { bus, r, x } => {
+                    let i = self.net.bus_index(bus).expect("checked");
+                    self.faults.retain(|f| f.0 != i);
+                    self.faults.push((i, C64::new(1.0, 0.0) / C64::new(r, x)));
+                    matrix_changed = true;
+                }
+                EventKind::FaultOff { bus } => {
+                    let i = self.net.bus_index(bus).expect("checked");
+                    self.faults.retain(|f| f.0 != i);
+                    matrix_changed = true;
+                }
+                EventKind::TripBranch { from, to, ckt } => {
+                    let k = self.find_branch(from, to, &ckt).expect("checked");
+                    if !self.tripped_branches.contains(&k) {
+                        self.tripped_branches.push(k);
+                        matrix_changed = true;
+                    }
+                }
+                EventKind::TripGenerator { bus, id } => {
+                    let k = self.machine_index(bus, &id).expect("checked");
+                    if self.machines[k].in_service {
+                        self.machines[k].in_service = false;
+                        matrix_changed = true;
+                    }
+                }
+                EventKind::ScaleLoad { bus, factor } => {
+                    let i = self.net.bus_index(bus).expect("checked");
+                    self.load_factor[i] = factor.max(0.0);
+                }
+            }
+        }
+        if matrix_changed {
+            self.refactor(now)?;
+        }
+        Ok(any)
+    }
+
+    fn refactor(&mut self, t: f64) -> Result<(), DynamicError> {
+        self.values.copy_from_slice(&self.base_values);
+        let diag = self.ybus.diag_pos();
+        for &(i, y) in &self.faults {
+            self.values[diag[i]] += y;
+        }
+        for &k in &self.tripped_branches {
+            let pos = self.ybus.branch_positions(k);
+            let y = self.net.branches[k].y;
+            for q in 0..4 {
+                self.values[pos[q]] -= y[q];
+            }
+        }
+        for m in &self.machines {
+            if !m.in_service {
+                self.values[diag[m.bus]] -= m.y_norton;
+            }
+        }
+        self.lu
+            .factor(&self.values)
+            .map_err(|e| DynamicError::Network {
+                t,
+                message: e.to_string(),
+            })?;
+        self.stats.factorizations += 1;
+        Ok(())
+    }
+
+    /// Solves the network for states `x` into `self.v`.
+    fn solve_network(&mut self, x: &[f64]) {
+        let scaled = self.load_factor.iter().any(|f| *f != 1.0);
+        self.v_prev.copy_from_slice(&self.v);
+        for iteration in 0..50 {
+            self.rhs.iter_mut().for_each(|r| *r = C64::new(0.0, 0.0));
+            for m in &self.machines {
+                if !m.in_service {
+                    continue;
+                }
+                let e = match &m.model {
+                    MachineModel::Genrou(g) => g.e_pp(&x[m.x_gen..m.x_gen + genrou::N_STATES]),
+                    MachineModel::Gencls(g) => g.e(&x[m.x_gen..m.x_gen + gencls::N_STATES]),
+                };
+                self.rhs[m.bus] += e * m.y_norton;
+            }
+            if scaled {
+                for (i, f) in self.load_factor.iter().enumerate() {
+                    if *f != 1.0 {
+                        self.rhs[i] += self.load_y[i] * (1.0 - f) * self.v[i];
+                    }
+                }
+            }
+            self.lu.solve_in_place(&mut self.rhs);
+            self.stats.network_solves += 1;
+            let mut change = 0.0f64;
+            for (v, r) in self.v.iter_mut().zip(&self.rhs) {
+                change = change.max((*v - *r).norm());
+                *v = *r;
+            }
+            if !scaled || change < self.options.network_tolerance {
+                break;
+            }
+            if iteration > 0 {
+                self.stats.extra_network_iterations += 1;
+            }
+        }
+    }
+
+    /// Derivatives of all states for `x` with the network voltages in `self.v`.
+    fn derivatives(&self, x: &[f64], dx: &mut [f64]) {
+        for m in &self.machines {
+            let v = self.v[m.bus];
+            if !m.in_service {
+                // A tripped machine keeps its states frozen.
+                let n = match m.model {
+                    MachineModel::Genrou(_) => genrou::N_STATES,
+                    MachineModel::Gencls(_) => gencls::N_STATES,
+                };
+                dx[m.x_gen..m.x_gen + n].iter_mut().for_each(|d| *d = 0.0);
+                continue;
+            }
+            let xg = &x[m.x_gen..];
+            let dw = match m.model {
+                MachineModel::Genrou(_) => xg[genrou::DW],
+                MachineModel::Gencls(_) => xg[gencls::DW],
+            };
+            let efd = match &m.exciter {
+                Some(Exciter::Ieeet1(e)) => e.efd(&x[m.x_exc..]),
+                None => m.efd0,
+            };
+            let pm = match &m.governor {
+                Some(Governor::Tgov1(g)) => g.pm(&x[m.x_gov..], dw),
+                None => m.pm0,
+            };
+            match &m.model {
+                MachineModel::Genrou(g) => {
+                    g.derivatives(xg, v, efd, pm, &mut dx[m.x_gen..m.x_gen + genrou::N_STATES]);
+                }
+                MachineModel::Gencls(g) => {
+                    g.derivatives(xg, v, pm, &mut dx[m.x_gen..m.x_gen + gencls::N_STATES]);
+                }
+            }
+            if let Some(Exciter::Ieeet1(e)) = &m.exciter {
+                e.derivatives(
+                    &x[m.x_exc..],
+                    v.norm(),
+                    &mut dx[m.x_exc..m.x_exc + ieeet1::N_STATES],
+                );
+            }
+            if let Some(Governor::Tgov1(g)) = &m.governor {
+                g.derivatives(
+                    &x[m.x_gov..],
+                    dw,
+                    &mut dx[m.x_gov..m.x_gov + tgov1::N_STATES],
+                );
+            }
+        }
+    }
+
+    fn enforce_limits(&self, x: &mut [f64]) {
+        for m in &self.machines {
+            if let Some(Exciter::Ieeet1(e)) = &m.exciter {
+                e.enforce_limits(&mut x[m.x_exc..m.x_exc + ieeet1::N_STATES]);
+            }
+            if let Some(Governor::Tgov1(g)) = &m.governor {
+                g.enforce_limits(&mut x[m.x_gov..m.x_gov + tgov1::N_STATES]);
+            }
+        }
+    }
+
+    /// Applies events due now (at the start) and advances one step.
+    ///
+    /// # Errors
+    /// Divergence, or a network matrix that cannot be factorized after an event.
+    pub fn step(&mut self) -> Result<(), DynamicError> {
+        if self.apply_due_events()? {
+            let x = std::mem::take(&mut self.x);
+            self.solve_network(&x);
+            self.x = x;
+        }
+        let h = self.options.dt;
+        let mut f0 = std::mem::take(&mut self.f0);
+        let mut f1 = std::mem::take(&mut self.f1);
+        let mut x1 = std::mem::take(&mut self.x1);
+        self.derivatives(&self.x, &mut f0);
+        for ((a, x), f) in x1.iter_mut().zip(&self.x).zip(&f0) {
+            *a = x + h * f;
+        }
+        self.enforce_limits(&mut x1);
+        self.solve_network(&x1);
+        self.derivatives(&x1, &mut f1);
+        for ((x, a), b) in self.x.iter_mut().zip(&f0).zip(&f1) {
+            *x += 0.5 * h * (a + b);
+        }
+        let mut x = std::mem::take(&mut self.x);
+        self.enforce_limits(&mut x);
+        self.solve_network(&x);
+        self.x = x;
+        self.f0 = f0;
+        self.f1 = f1;
+        self.x1 = x1;
+        self.step += 1;
+        self.stats.steps += 1;
+        // Divergence check: states and voltages finite and bounded.
+        if let Some(i) = self.v.iter().position(|v| !(v.norm() < 10.0)) {
+            return Err(DynamicError::Diverged {
+                t: self.time(),
+                what: format!("voltage at bus {}", self.net.buses[i].number),
+            });
+        }
+        if let Some(k) = self.x.iter().position(|v| !v.is_finite()) {
+            let m = self
+                .machines
+                .iter()
+                .rev()
+                .find(|m| m.x_gen <= k)
+                .map_or("?", |m| m.name.as_str());
+            return Err(DynamicError::Diverged {
+                t: self.time(),
+                what: format!("a state of unit {m}"),
+            });
+        }
+        Ok(())
+    }
+
+    /// Runs until `t_end` (s), calling `observe` after the start and after every step.
+    ///
+    /// # Errors
+    /// As [`Simulator::step`].
+    pub fn run(
+        &mut self,
+        t_end: f64,
+        mut observe: impl FnMut(&Simulator),
+    ) -> Result<(), DynamicError> {
+        // Events at the current time act before the first observation after them, but the
+        // pre-event state is observed first (as the reference simulator's output does).
+        observe(self);
+        let n_steps = ((t_end - self.time()) / self.options.dt).round().max(0.0) as usize;
+        for _ in 0..n_steps {
+            self.step()?;
+            observe(self);
+        }
+        Ok(())
+    }
+
+    /// Resets to the initial state (no events, no faults, all units in service).
+    pub fn reset(&mut self) -> Result<(), DynamicError> {
+        self.x.copy_from_slice(&self.x_start);
+        self.faults.clear();
+        self.tripped_branches.clear();
+        self.load_factor.iter_mut().for_each(|f| *f = 1.0);
+        for m in &mut self.machines {
+            m.in_service = true;
+        }
+        self.events.clear();
+        self.next_event = 0;
+        self.step = 0;
+        self.stats = RunStats::default();
+        self.refactor(0.0)?;
+        let x = std::mem::take(&mut self.x);
+        self.solve_network(&x);
+        self.x = x;
+        Ok(())
+    }
+}
+
+fn is_exciter(m: &DynModel) -> bool {
+    matches!(
+        m,
+        DynModel::Ieeet1(_)
+            | DynModel::Exst1(_)
+            | DynModel::Esst1a(..)
+            | DynModel::Sexs(_)
+            | DynModel::Exdc1(_)
+    )
+}
+
+fn is_governor(m: &DynModel) -> bool {
+    matches!(
+        m,
+        DynModel::Tgov1(_) | DynModel::Ieeeg1(..) | DynModel::Ieesgo(_) | DynModel::Gast(_)
+    )
+}

@@ -1,0 +1,318 @@
+//! GENROU: the round-rotor generator with sub-transient dynamics, as PSS/E defines it.
+//!
+//! States (machine base): `E'q`, `psi_kd`, `E'd`, `psi_kq`, speed deviation `dw` (pu), rotor angle
+//! `delta` (rad). With `X''q = X''d` (GENROU's assumption) the stator is a voltage
+//! `E'' = -psi''q + j psi''d` behind `R_a + j X''d` (PSS/E neglects speed in the stator; the
+//! option [`GenrouForm::speed_voltage`] multiplies `E''` by `1 + dw`), so its Norton admittance
+//! is constant and the network stays linear in the states.
+//!
+//! Equations (Sauer and Pai's two-axis model with damper windings and leakage, PSS/E's
+//! quadratic saturation on `|psi''|`, q-axis saturation scaled by `(Xq - Xl)/(Xd - Xl)`):
+//!
+//! ```text
+//! psi''d = g_d1 E'q + (1 - g_d1) psi_kd           g_d1 = (X''d - Xl)/(X'd - Xl)
+//! psi''q = -g_q1 E'd + (1 - g_q1) psi_kq          g_q1 = (X''q - Xl)/(X'q - Xl)
+//! T'do  dE'q/dt  = Efd - E'q - (Xd - X'd)(Id - g_d2 (psi_kd + (X'd - Xl) Id - E'q)) - S psi''d
+//! T''do dpsikd/dt = E'q - psi_kd - (X'd - Xl) Id
+//! T'qo  dE'd/dt  = -E'd + (Xq - X'q)(Iq - g_q2 (psi_kq + (X'q - Xl) Iq + E'd)) + S k psi''q
+//! T''qo dpsikq/dt = -E'd - psi_kq - (X'q - Xl) Iq
+//! 2H ddw/dt = (Pm - D dw)/(1 + dw) - Te,   Te = psi''d Iq - psi''q Id,   ddelta/dt = w_s dw
+//! ```
+//! with `g_d2 = (X'd - X''d)/(X'd - Xl)^2`, `g_q2 = (X'q - X''q)/(X'q - Xl)^2`,
+//! `S = S(|psi''|)` and `k = (Xq - Xl)/(Xd - Xl)`. `Pm` is mechanical power; PSS/E divides it
+//! by speed to get torque.
+
+use num_complex::Complex64 as C64;
+
+use super::saturation::QuadraticSaturation;
+use super::{from_dq, to_dq};
+use crate::case::dyr::Genrou as GenrouData;
+
+/// State indices.
+pub const EQP: usize = 0;
+/// `psi_kd`.
+pub const PSIKD: usize = 1;
+/// `E'd`.
+pub const EDP: usize = 2;
+/// `psi_kq`.
+pub const PSIKQ: usize = 3;
+/// Speed deviation.
+pub const DW: usize = 4;
+/// Rotor angle.
+pub const DELTA: usize = 5;
+/// Number of states.
+pub const N_STATES: usize = 6;
+
+/// Modelling choices where PSS/E and other simulators differ.
+///
+/// PSS/E (as the PSS/E-verified OpenIPSL GENROU also has it) leaves speed out of the stator
+/// equations and divides mechanical power by speed to get torque:
+/// `2H ddw/dt = (Pm - D dw)/(1 + dw) - Te`. ANDES keeps speed out of both:
+/// `2H ddw/dt = Pm - Te - D dw`. On the 300-bus bus-3 fault the torque conversion is worth up
+/// to 2.1 deg of relative rotor angle on the 1930 MW unit 10010 during the first back swing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GenrouForm {
+    /// Multiply the sub-transient flux by speed in the stator voltage (PSS/E: no).
+    pub speed_voltage: bool,
+    /// Convert mechanical power to torque by dividing by speed (PSS/E: yes).
+    pub torque_from_power: bool,
+}
+
+impl GenrouForm {
+    /// PSS/E's forms (the default).
+    pub const PSSE: GenrouForm = GenrouForm {
+        speed_voltage: false,
+        torque_from_power: true,
+    };
+    /// ANDES's forms: no speed in the stator, `M dw/dt = Pm - Te - D dw`.
+    pub const ANDES: GenrouForm = GenrouForm {
+        speed_voltage: false,
+        torque_from_power: false,
+    };
+}
+
+/// A GENROU unit with precomputed constants.
+#[derive(Debug, Clone)]
+pub struct Genrou {
+    /// DYR parameters.
+    pub data: GenrouData,
+    /// Stator resistance (`ZR` of the generator record), pu on MBASE.
+    pub ra: f64,
+    /// Source impedance `R_a + j X''d`, pu on MBASE.
+    pub z_pp: C64,
+    sat: QuadraticSaturation,
+    gd1: f64,
+    gq1: f64,
+    gd2: f64,
+    gq2: f64,
+    kq_sat: f64,
+    omega_s: f64,
+    form: GenrouForm,
+}
+
+/// Electrical quantities of one evaluation.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct GenrouOutputs {
+    /// Electrical torque, pu on MBASE.
+    pub te: f64,
+    /// Stator current in dq, pu on MBASE.
+    pub i_dq: C64,
+}
+
+impl Genrou {
+    /// Validates the data and precomputes constants.
+    ///
+    /// # Errors
+    /// The offending parameter and why.
+    pub fn new(
+        data: &GenrouData,
+        ra: f64,
+        base_frequency_hz: f64,
+        form: GenrouForm,
+    ) -> Result<Genrou, String> {
+        let p = data;
+        for (name, v) in [
+            ("T'do", p.tdo_p),
+            ("T''do", p.tdo_pp),
+            ("T'qo", p.tqo_p),
+            ("T''qo", p.tqo_pp),
+            ("H", p.h),
+        ] {
+            if !(v > 0.0) {
+                return Err(format!("{name} must be positive, got {v}"));
+            }
+        }
+        if !(p.xd_p > p.xl && p.xq_p > p.xl) {
+            return Err(format!(
+                "X'd ({}) and X'q ({}) must exceed Xl ({})",
+                p.xd_p, p.xq_p, p.xl
+            ));
+        }
+        if !(p.xd_pp >= p.xl && p.xd_pp <= p.xd_p && p.xd_pp <= p.xq_p) {
+            return Err(format!(
+                "X''d ({}) must lie between Xl ({}) and X'd, X'q",
+                p.xd_pp, p.xl
+            ));
+        }
+        if !(p.xd > p.xl) {
+            return Err(format!("Xd ({}) must exceed Xl ({})", p.xd, p.xl));
+        }
+        let sat = QuadraticSaturation::through(1.0, p.s10, 1.2, p.s12)?;
+        let x_pp = p.xd_pp;
+        Ok(Genrou {
+            data: p.clone(),
+            ra,
+            z_pp: C64::new(ra, x_pp),
+            sat,
+            gd1: (x_pp - p.xl) / (p.xd_p - p.xl),
+            gq1: (x_pp - p.xl) / (p.xq_p - p.xl),
+            gd2: (p.xd_p - x_pp) / ((p.xd_p - p.xl) * (p.xd_p - p.xl)),
+            gq2: (p.xq_p - x_pp) / ((p.xq_p - p.xl) * (p.xq_p - p.xl)),
+            kq_sat: (p.xq - p.xl) / (p.xd - p.xl),
+            omega_s: 2.0 * std::f64::consts::PI * base_frequency_hz,
+            form,
+        })
+    }
+
+    fn fluxes(&self, x: &[f64]) -> (f64, f64) {
+        let psi_d = self.gd1 * x[EQP] + (1.0 - self.gd1) * x[PSIKD];
+        let psi_q = -self.gq1 * x[EDP] + (1.0 - self.gq1) * x[PSIKQ];
+        (psi_d, psi_q)
+    }
+
+    /// The internal voltage `E''` as a network phasor, pu.
+    #[inline]
+    pub fn e_pp(&self, x: &[f64]) -> C64 {
+        let (psi_d, psi_q) = self.fluxes(x);
+        let speed = if self.form.speed_voltage {
+            1.0 + x[DW]
+        } else {
+            1.0
+        };
+        from_dq(C64::new(-psi_q, psi_d) * speed, x[DELTA])
+    }
+
+    /// Initializes the states from the terminal voltage and the machine-base current
+    /// (generator convention). Returns the states, the field voltage `Efd` and mechanical
+    /// power `Pm` that hold them in equilibrium.
+    pub fn initialize(&self, v: C64, i: C64) -> ([f64; N_STATES], f64, f64) {
+        let p = &self.data;
+        let x_pp = p.xd_pp;
+        let e_pp = v + self.z_pp * i;
+        let s = self.sat.factor(e_pp.norm());
+        // Steady state: psi''q = -(Xq - X'') Iq / (1 + k S): the q axis lies along
+        // V + (Ra + j Xq_s) I with Xq_s = X'' + (Xq - X'') / (1 + k S).
+        let xq_s = x_pp + (p.xq - x_pp) / (1.0 + self.kq_sat * s);
+        let delta = (v + C64::new(self.ra, xq_s) * i).arg();
+        let i_dq = to_dq(i, delta);
+        let e_dq = to_dq(e_pp, delta);
+        let (id, iq) = (i_dq.re, i_dq.im);
+        let psi_d = e_dq.im;
+        let psi_q = -e_dq.re;
+        let eqp = psi_d + (p.xd_p - x_pp) * id;
+        let psikd = eqp - (p.xd_p - p.xl) * id;
+        let edp = -psi_q - (p.xq_p - x_pp) * iq;
+        let psikq = -edp - (p.xq_p - p.xl) * iq;
+        let efd = eqp + (p.xd - p.xd_p) * id + s * psi_d;
+        let pm = psi_d * iq - psi_q * id;
+        ([eqp, psikd, edp, psikq, 0.0, delta], efd, pm)
+    }
+
+    /// Derivatives for terminal voltage `v` (network phasor, pu), field voltage `efd` and
+    /// mechanical power `pm` (pu on MBASE).
+    #[inline]
+    pub fn derivatives(
+        &self,
+        x: &[f64],
+        v: C64,
+        efd: f64,
+        pm: f64,
+        dx: &mut [f64],
+    ) -> GenrouOutputs {
+        let p = &self.data;
+        let i = (self.e_pp(x) - v) / self.z_pp;
+        let i_dq = to_dq(i, x[DELTA]);
+        let (id, iq) = (i_dq.re, i_dq.im);
+        let (psi_d, psi_q) = self.fluxes(x);
+        let s = self.sat.factor(psi_d.hypot(psi_q));
+        dx[EQP] = (efd
+            - x[EQP]
+            - (p.xd - p.xd_p) * (id - self.gd2 * (x[PSIKD] + (p.xd_p - p.xl) * id - x[EQP]))
+            - s * psi_d)
+            / p.tdo_p;
+        dx[PSIKD] = (x[EQP] - x[PSIKD] - (p.xd_p - p.xl) * id) / p.tdo_pp;
+        dx[EDP] = (-x[EDP]
+            + (p.xq - p.xq_p) * (iq - self.gq2 * (x[PSIKQ] + (p.xq_p - p.xl) * iq + x[EDP]))
+            + s * self.kq_sat * psi_q)
+            / p.tqo_p;
+        dx[PSIKQ] = (-x[EDP] - x[PSIKQ] - (p.xq_p - p.xl) * iq) / p.tqo_pp;
+        let te = psi_d * iq - psi_q * id;
+        let dw = x[DW];
+        let tm = if self.form.torque_from_power {
+            (pm - p.d * dw) / (1.0 + dw)
+        } else {
+            pm - p.d * dw
+        };
+        dx[DW] = (tm - te) / (2.0 * p.h);
+        dx[DELTA] = self.omega_s * dw;
+        GenrouOutputs { te, i_dq }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn unit_10000() -> GenrouData {
+        // 300-bus unit 10000: T'do 4.75, T''do .06, T'qo 1.5, T''qo .21, H 5.016, D 0, Xd 1.25,
+        // Xq 1.22, X'd .232, X'q .715, X''d .12, Xl .119, S(1.0) .279, S(1.2) .886.
+        GenrouData {
+            tdo_p: 4.75,
+            tdo_pp: 0.06,
+            tqo_p: 1.5,
+            tqo_pp: 0.21,
+            h: 5.016,
+            d: 0.0,
+            xd: 1.25,
+            xq: 1.22,
+            xd_p: 0.232,
+            xq_p: 0.715,
+            xd_pp: 0.12,
+            xl: 0.119,
+            s10: 0.279,
+            s12: 0.886,
+        }
+    }
+
+    #[test]
+    fn initialization_is_an_equilibrium() {
+        let g = Genrou::new(&unit_10000(), 0.0014, 60.0, GenrouForm::PSSE).unwrap();
+        let v = C64::from_polar(1.02, 0.3);
+        let s = C64::new(0.8, 0.35); // machine base
+        let i = (s / v).conj();
+        let (x, efd, pm) = g.initialize(v, i);
+        let mut dx = [0.0; N_STATES];
+        let out = g.derivatives(&x, v, efd, pm, &mut dx);
+        for (k, d) in dx.iter().enumerate() {
+            assert!(d.abs() < 1e-12, "state {k}: derivative {d}");
+        }
+        // Air-gap power is terminal power plus copper loss.
+        assert!((pm - (s.re + 0.0014 * i.norm_sqr())).abs() < 1e-12);
+        assert!((out.te - pm).abs() < 1e-12);
+        // The Norton current reproduces the terminal current.
+        assert!(((g.e_pp(&x) - v) / g.z_pp - i).norm() < 1e-12);
+    }
+
+    #[test]
+    fn unsaturated_field_voltage_by_hand() {
+        // Without saturation, resistance and with X'q = Xq... a classic check: Efd equals
+        // |V + j Xq I| projected, i.e. E_q = Xd Id + |V + j Xq I| - Xq Id... at unity voltage,
+        // 1 pu current in phase: V = 1, I = 1, Xd = Xq = 1.25: E = 1 + j1.25, delta = 51.34 deg,
+        // Id = |I| sin(delta) = 0.7809, Efd = |E| + (Xd - Xq) Id = 1.6008.
+        let mut d = unit_10000();
+        d.s10 = 0.0;
+        d.s12 = 0.0;
+        d.xq = 1.25;
+        let g = Genrou::new(&d, 0.0, 60.0, GenrouForm::PSSE).unwrap();
+        let (x, efd, pm) = g.initialize(C64::new(1.0, 0.0), C64::new(1.0, 0.0));
+        assert!(
+            (x[DELTA].to_degrees() - 51.340_19).abs() < 1e-4,
+            "{}",
+            x[DELTA].to_degrees()
+        );
+        assert!((efd - 1.600_78).abs() < 1e-4, "{efd}");
+        assert!((pm - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn rejects_bad_data() {
+        let mut d = unit_10000();
+        d.h = 0.0;
+        assert!(Genrou::new(&d, 0.0, 60.0, GenrouForm::PSSE)
+            .unwrap_err()
+            .contains("H"));
+        let mut d = unit_10000();
+        d.xl = 0.3;
+        assert!(Genrou::new(&d, 0.0, 60.0, GenrouForm::PSSE).is_err());
+    }
+}

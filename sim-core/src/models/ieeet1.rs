@@ -1,0 +1,221 @@
+//! IEEET1: the IEEE type 1 excitation system, PSS/E's form.
+//!
+//! ```text
+//! TR dVm/dt  = Ec - Vm                       (TR = 0: Vm = Ec)
+//! TA dVR/dt  = KA (Vref - Vm - VF) - VR      VRMIN <= VR <= VRMAX, non-windup
+//! TE dEfd/dt = VR - (KE + SE(Efd)) Efd       SE(Efd) Efd = B (Efd - A)^2 through (E1, SE1), (E2, SE2)
+//! VF = KF/TF (Efd - xf),  TF dxf/dt = Efd - xf     (rate feedback KF s / (1 + TF s))
+//! ```
+//! Initialization holds `Efd` at the generator's need: `VR0 = (KE + SE(Efd0)) Efd0`,
+//! `Vref = Ec0 + VR0/KA`. A `VR0` outside `[VRMIN, VRMAX]` is reported, and either kept (the
+//! data as given: `VR` clamps and `Efd` drifts, as in the reference simulator) or resolved by
+//! moving the violated limit to `VR0`.
+
+use super::saturation::QuadraticSaturation;
+use super::InitIssue;
+use crate::case::dyr::Ieeet1 as Ieeet1Data;
+
+/// Measured voltage.
+pub const VM: usize = 0;
+/// Regulator output.
+pub const VR: usize = 1;
+/// Field voltage.
+pub const EFD: usize = 2;
+/// Rate-feedback state.
+pub const XF: usize = 3;
+/// Number of states.
+pub const N_STATES: usize = 4;
+
+/// An IEEET1 exciter.
+#[derive(Debug, Clone)]
+pub struct Ieeet1 {
+    /// DYR parameters (limits possibly relaxed at initialization).
+    pub data: Ieeet1Data,
+    sat: QuadraticSaturation,
+    /// Voltage reference, set at initialization.
+    pub vref: f64,
+}
+
+impl Ieeet1 {
+    /// Validates the data.
+    ///
+    /// # Errors
+    /// The offending parameter.
+    pub fn new(data: &Ieeet1Data) -> Result<Ieeet1, String> {
+        if !(data.ta > 0.0) {
+            return Err(format!("TA must be positive, got {}", data.ta));
+        }
+        if !(data.te > 0.0) {
+            return Err(format!("TE must be positive, got {}", data.te));
+        }
+        if data.kf != 0.0 && !(data.tf > 0.0) {
+            return Err(format!(
+                "TF must be positive when KF is not zero, got {}",
+                data.tf
+            ));
+        }
+        if data.tr < 0.0 || data.vrmax < data.vrmin {
+            return Err(format!(
+                "need TR >= 0 and VRMAX >= VRMIN, got TR {} VRMAX {} VRMIN {}",
+                data.tr, data.vrmax, data.vrmin
+            ));
+        }
+        let sat = if data.e1 > 0.0 && data.e2 > data.e1 {
+            QuadraticSaturation::through(data.e1, data.se1, data.e2, data.se2)?
+        } else if data.se1 == 0.0 && data.se2 == 0.0 {
+            QuadraticSaturation::NONE
+        } else {
+            return Err(format!(
+                "saturation points need 0 < E1 < E2, got E1 {} E2 {}",
+                data.e1, data.e2
+            ));
+        };
+        Ok(Ieeet1 {
+            data: data.clone(),
+            sat,
+            vref: 1.0,
+        })
+    }
+
+    /// Initializes for terminal voltage `ec` and field voltage `efd`. With `relax_limits`, a
+    /// violated VR limit moves to the initial value. Returns the states and any limit issue.
+    pub fn initialize(
+        &mut self,
+        ec: f64,
+        efd: f64,
+        relax_limits: bool,
+    ) -> ([f64; N_STATES], Option<InitIssue>) {
+        let d = &mut self.data;
+        let vr = (d.ke + self.sat.factor(efd)) * efd;
+        self.vref = ec + vr / d.ka;
+        let mut issue = None;
+        let violated = if vr < d.vrmin {
+            Some(("VRMIN", d.vrmin))
+        } else if vr > d.vrmax {
+            Some(("VRMAX", d.vrmax))
+        } else {
+            None
+        };
+        if let Some((name, limit)) = violated {
+            let action = if relax_limits {
+                "relaxed to the initial value"
+            } else {
+                "kept as given"
+            };
+            issue = Some(InitIssue {
+                model: "IEEET1",
+                parameter: name,
+                message: format!("initial VR = {vr:.4} violates {name} = {limit} ({action})"),
+            });
+            if relax_limits {
+                if name == "VRMIN" {
+                    d.vrmin = vr;
+                } else {
+                    d.vrmax = vr;
+                }
+            }
+        }
+        ([ec, vr.clamp(d.vrmin, d.vrmax), efd, efd], issue)
+    }
+
+    /// Field voltage output.
+    #[inline]
+    pub fn efd(&self, x: &[f64]) -> f64 {
+        x[EFD]
+    }
+
+    /// Derivatives for terminal voltage magnitude `ec`.
+    #[inline]
+    pub fn derivatives(&self, x: &[f64], ec: f64, dx: &mut [f64]) {
+        let d = &self.data;
+        let vm = if d.tr > 0.0 {
+            dx[VM] = (ec - x[VM]) / d.tr;
+            x[VM]
+        } else {
+            dx[VM] = 0.0;
+            ec
+        };
+        let vf = if d.kf != 0.0 {
+            d.kf / d.tf * (x[EFD] - x[XF])
+        } else {
+            0.0
+        };
+        dx[XF] = if d.kf != 0.0 {
+            (x[EFD] - x[XF]) / d.tf
+        } else {
+            0.0
+        };
+        let dvr = (d.ka * (self.vref - vm - vf) - x[VR]) / d.ta;
+        // Non-windup limit: at a limit, VR only moves back inside.
+        dx[VR] = if (x[VR] >= d.vrmax && dvr > 0.0) || (x[VR] <= d.vrmin && dvr < 0.0) {
+            0.0
+        } else {
+            dvr
+        };
+        dx[EFD] = (x[VR] - (d.ke + self.sat.factor(x[EFD])) * x[EFD]) / d.te;
+    }
+
+    /// Clamps the limited state after an integration stage.
+    #[inline]
+    pub fn enforce_limits(&self, x: &mut [f64]) {
+        x[VR] = x[VR].clamp(self.data.vrmin, self.data.vrmax);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn data() -> Ieeet1Data {
+        // 300-bus: TR 0, KA .05, TA 20, VRMAX 6.812, VRMIN 1.395, KE 1, TE .7, KF 0, TF .04, SW 0,
+        // E1 2.675, SE1 .4135, E2 3.567, SE2 .907.
+        Ieeet1Data {
+            tr: 0.0,
+            ka: 0.05,
+            ta: 20.0,
+            vrmax: 6.812,
+            vrmin: 1.395,
+            ke: 1.0,
+            te: 0.7,
+            kf: 0.0,
+            tf: 0.04,
+            switch: 0.0,
+            e1: 2.675,
+            se1: 0.4135,
+            e2: 3.567,
+            se2: 0.907,
+        }
+    }
+
+    #[test]
+    fn equilibrium_and_reference() {
+        let mut e = Ieeet1::new(&data()).unwrap();
+        let (x, issue) = e.initialize(1.01, 2.675, false);
+        assert!(issue.is_none());
+        // VR0 = (KE + SE(E1)) E1 = 1.4135 * 2.675 = 3.7811; Vref = 1.01 + 3.7811 / 0.05.
+        assert!((x[VR] - 1.4135 * 2.675).abs() < 1e-12);
+        assert!((e.vref - (1.01 + 1.4135 * 2.675 / 0.05)).abs() < 1e-9);
+        let mut dx = [0.0; N_STATES];
+        e.derivatives(&x, 1.01, &mut dx);
+        assert!(dx.iter().all(|d| d.abs() < 1e-12), "{dx:?}");
+        // A voltage dip raises VR.
+        e.derivatives(&x, 0.9, &mut dx);
+        assert!((dx[VR] - 0.05 * 0.11 / 20.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn limit_violation_is_reported_and_optionally_relaxed() {
+        // The seven small units of the 300-bus case: VR0 = 1.3924 < VRMIN = 1.395 (reference
+        // README, section 6). Efd0 with VR0 = 1.3924: (1 + SE(Efd)) Efd = 1.3924, SE = 0 below A.
+        let mut e = Ieeet1::new(&data()).unwrap();
+        let (x, issue) = e.initialize(0.99, 1.3924, false);
+        let issue = issue.expect("violation reported");
+        assert_eq!((issue.model, issue.parameter), ("IEEET1", "VRMIN"));
+        assert!(issue.message.contains("kept as given"));
+        assert_eq!(x[VR], 1.395, "VR starts clamped");
+        let mut r = Ieeet1::new(&data()).unwrap();
+        let (x, issue) = r.initialize(0.99, 1.3924, true);
+        assert!(issue.unwrap().message.contains("relaxed"));
+        assert!((r.data.vrmin - 1.3924).abs() < 1e-12 && (x[VR] - 1.3924).abs() < 1e-12);
+    }
+}

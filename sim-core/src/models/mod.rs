@@ -1,0 +1,63 @@
+//! Dynamic device models, one per file: parameters (from the DYR record), states,
+//! initialization from the power flow, and the derivative function, each with a hand-checked
+//! unit test.
+//!
+//! Conventions shared by all models:
+//! - Per unit on the machine base (`MBASE`) inside a model; the simulator converts currents and
+//!   admittances to the system base at the network interface.
+//! - The network turns at synchronous speed; `delta` is the rotor angle against it (rad), `dw`
+//!   the speed deviation (pu of synchronous speed), `OMEGA_S = 2 pi f` converts.
+//! - Machine dq quantities come from network phasors by `X_dq = X j e^{-j delta}` (the q axis
+//!   leads the d axis, Sauer and Pai's convention); currents are generator currents (out of the
+//!   machine).
+
+pub mod gencls;
+pub mod genrou;
+pub mod ieeet1;
+pub mod saturation;
+pub mod tgov1;
+
+use num_complex::Complex64 as C64;
+
+/// Network phasor to machine dq: `x j e^{-j delta}`.
+#[inline]
+pub fn to_dq(x: C64, delta: f64) -> C64 {
+    let (s, c) = delta.sin_cos();
+    // j e^{-j delta} = sin(delta) + j cos(delta)
+    x * C64::new(s, c)
+}
+
+/// Machine dq to network phasor: `x (-j) e^{j delta}`.
+#[inline]
+pub fn from_dq(x: C64, delta: f64) -> C64 {
+    let (s, c) = delta.sin_cos();
+    // -j e^{j delta} = sin(delta) - j cos(delta)
+    x * C64::new(s, -c)
+}
+
+/// A problem found while initializing a model from the power flow.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InitIssue {
+    /// Model name.
+    pub model: &'static str,
+    /// Parameter concerned.
+    pub parameter: &'static str,
+    /// What happened.
+    pub message: String,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dq_round_trip() {
+        let x = C64::new(0.3, -1.2);
+        let d = 0.7;
+        let back = from_dq(to_dq(x, d), d);
+        assert!((back - x).norm() < 1e-15);
+        // A phasor along the q axis (angle delta) has d = 0, q = |x|.
+        let q = to_dq(C64::from_polar(2.0, d), d);
+        assert!(q.re.abs() < 1e-15 && (q.im - 2.0).abs() < 1e-15);
+    }
+}

@@ -1,0 +1,125 @@
+//! TGOV1: the steam turbine-governor, PSS/E's form (machine base).
+//!
+//! ```text
+//! T1 dx1/dt = Pref - dw/R - x1        VMIN <= x1 <= VMAX, non-windup
+//! T3 dx2/dt = x1 - x2
+//! Pm = x2 + (T2/T3)(x1 - x2) - Dt dw
+//! ```
+
+use crate::case::dyr::Tgov1 as Tgov1Data;
+
+/// Valve state.
+pub const X1: usize = 0;
+/// Lead-lag state.
+pub const X2: usize = 1;
+/// Number of states.
+pub const N_STATES: usize = 2;
+
+/// A TGOV1 governor.
+#[derive(Debug, Clone)]
+pub struct Tgov1 {
+    /// DYR parameters.
+    pub data: Tgov1Data,
+    /// Load reference, set at initialization.
+    pub pref: f64,
+}
+
+impl Tgov1 {
+    /// Validates the data.
+    ///
+    /// # Errors
+    /// The offending parameter.
+    pub fn new(data: &Tgov1Data) -> Result<Tgov1, String> {
+        if !(data.r > 0.0) {
+            return Err(format!("R must be positive, got {}", data.r));
+        }
+        if !(data.t1 > 0.0 && data.t3 > 0.0) {
+            return Err(format!(
+                "T1 and T3 must be positive, got {} and {}",
+                data.t1, data.t3
+            ));
+        }
+        if data.vmax < data.vmin {
+            return Err(format!(
+                "VMAX ({}) is below VMIN ({})",
+                data.vmax, data.vmin
+            ));
+        }
+        Ok(Tgov1 {
+            data: data.clone(),
+            pref: 0.0,
+        })
+    }
+
+    /// Initializes for mechanical power `pm` (machine base). Returns the states and whether
+    /// `pm` lies outside the valve limits.
+    pub fn initialize(&mut self, pm: f64) -> ([f64; N_STATES], Option<String>) {
+        self.pref = pm;
+        let d = &self.data;
+        let issue = (pm > d.vmax || pm < d.vmin).then(|| {
+            format!(
+                "initial valve position {pm:.4} outside [VMIN {}, VMAX {}]",
+                d.vmin, d.vmax
+            )
+        });
+        ([pm, pm], issue)
+    }
+
+    /// Mechanical power for the states and speed deviation.
+    #[inline]
+    pub fn pm(&self, x: &[f64], dw: f64) -> f64 {
+        let d = &self.data;
+        x[X2] + d.t2 / d.t3 * (x[X1] - x[X2]) - d.dt * dw
+    }
+
+    /// Derivatives for speed deviation `dw`.
+    #[inline]
+    pub fn derivatives(&self, x: &[f64], dw: f64, dx: &mut [f64]) {
+        let d = &self.data;
+        let dx1 = (self.pref - dw / d.r - x[X1]) / d.t1;
+        dx[X1] = if (x[X1] >= d.vmax && dx1 > 0.0) || (x[X1] <= d.vmin && dx1 < 0.0) {
+            0.0
+        } else {
+            dx1
+        };
+        dx[X2] = (x[X1] - x[X2]) / d.t3;
+    }
+
+    /// Clamps the valve after an integration stage.
+    #[inline]
+    pub fn enforce_limits(&self, x: &mut [f64]) {
+        x[X1] = x[X1].clamp(self.data.vmin, self.data.vmax);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn droop_and_lead_lag() {
+        // 300-bus data: R .01, T1 .2, VMAX 1.5, VMIN -1.5, T2 2.616, T3 8.72, Dt 0.
+        let mut g = Tgov1::new(&Tgov1Data {
+            r: 0.01,
+            t1: 0.2,
+            vmax: 1.5,
+            vmin: -1.5,
+            t2: 2.616,
+            t3: 8.72,
+            dt: 0.0,
+        })
+        .unwrap();
+        let (x, issue) = g.initialize(0.8);
+        assert!(issue.is_none());
+        assert_eq!(g.pm(&x, 0.0), 0.8);
+        let mut dx = [0.0; 2];
+        g.derivatives(&x, 0.0, &mut dx);
+        assert_eq!(dx, [0.0, 0.0]);
+        // 1e-3 pu overspeed closes the valve at (0.1 pu) / T1 = 0.5 pu/s.
+        g.derivatives(&x, 1e-3, &mut dx);
+        assert!((dx[X1] + 0.5).abs() < 1e-12);
+        // An instantaneous valve step passes T2/T3 = 0.3 of itself at once.
+        let y = g.pm(&[0.9, 0.8], 0.0);
+        assert!((y - (0.8 + 0.3 * 0.1)).abs() < 1e-12);
+    }
+}
