@@ -38,15 +38,19 @@ pub trait LuScalar:
     + std::ops::Sub<Output = Self>
     + std::ops::Div<Output = Self>
     + std::ops::SubAssign
+    + PartialEq
 {
     /// Zero.
     const ZERO: Self;
+    /// One.
+    const ONE: Self;
     /// Magnitude.
     fn modulus(self) -> f64;
 }
 
 impl LuScalar for f64 {
     const ZERO: Self = 0.0;
+    const ONE: Self = 1.0;
     fn modulus(self) -> f64 {
         self.abs()
     }
@@ -54,6 +58,7 @@ impl LuScalar for f64 {
 
 impl LuScalar for num_complex::Complex64 {
     const ZERO: Self = num_complex::Complex64::new(0.0, 0.0);
+    const ONE: Self = num_complex::Complex64::new(1.0, 0.0);
     fn modulus(self) -> f64 {
         self.norm()
     }
@@ -62,16 +67,16 @@ impl LuScalar for num_complex::Complex64 {
 /// L and U in pivot order, as plain CSC arrays, for the refactorization fast path.
 #[derive(Debug, Clone)]
 struct Factors<T> {
-    /// Strictly lower part of L (unit diagonal implied), rows in pivot positions.
+    /// Strictly lower part of L (unit diagonal implied) as (pivot row, value) pairs.
     l_ptr: Vec<usize>,
-    l_idx: Vec<usize>,
-    l_val: Vec<T>,
-    /// Strictly upper part of U, rows ascending.
+    l: Vec<(usize, T)>,
+    /// Strictly upper part of U as (row, value) pairs, rows ascending.
     u_ptr: Vec<usize>,
-    u_idx: Vec<usize>,
-    u_val: Vec<T>,
+    u: Vec<(usize, T)>,
     /// Diagonal of U.
     diag: Vec<T>,
+    /// Its reciprocals, for the solves.
+    diag_inv: Vec<T>,
 }
 
 /// Failure of the linear solver.
@@ -93,12 +98,11 @@ impl<T> Factors<T> {
     fn new() -> Self {
         Factors {
             l_ptr: Vec::new(),
-            l_idx: Vec::new(),
-            l_val: Vec::new(),
+            l: Vec::new(),
             u_ptr: Vec::new(),
-            u_idx: Vec::new(),
-            u_val: Vec::new(),
+            u: Vec::new(),
             diag: Vec::new(),
+            diag_inv: Vec::new(),
         }
     }
 }
@@ -258,11 +262,9 @@ impl<T: LuScalar> SparseLu<T> {
         let l = self.lu.l_factor_unsorted();
         let u = self.lu.u_factor_unsorted();
         f.l_ptr.clear();
-        f.l_idx.clear();
-        f.l_val.clear();
+        f.l.clear();
         f.u_ptr.clear();
-        f.u_idx.clear();
-        f.u_val.clear();
+        f.u.clear();
         f.diag.clear();
         f.l_ptr.push(0);
         f.u_ptr.push(0);
@@ -275,9 +277,8 @@ impl<T: LuScalar> SparseLu<T> {
                     .filter(|(r, _)| *r != j),
             );
             col.sort_unstable_by_key(|e| e.0);
-            f.l_idx.extend(col.iter().map(|e| e.0));
-            f.l_val.extend(col.iter().map(|e| e.1));
-            f.l_ptr.push(f.l_idx.len());
+            f.l.extend_from_slice(&col);
+            f.l_ptr.push(f.l.len());
             col.clear();
             let mut d = T::ZERO;
             for (r, v) in u.row_idx_of_col(j).zip(u.val_of_col(j).iter().copied()) {
@@ -288,14 +289,15 @@ impl<T: LuScalar> SparseLu<T> {
                 }
             }
             col.sort_unstable_by_key(|e| e.0);
-            f.u_idx.extend(col.iter().map(|e| e.0));
-            f.u_val.extend(col.iter().map(|e| e.1));
-            f.u_ptr.push(f.u_idx.len());
+            f.u.extend_from_slice(&col);
+            f.u_ptr.push(f.u.len());
             f.diag.push(d);
         }
         for (p, &r) in self.row_idx.iter().enumerate() {
             self.a_rows[p] = self.row_perm_inv[r];
         }
+        f.diag_inv.clear();
+        f.diag_inv.extend(f.diag.iter().map(|d| T::ONE / *d));
     }
 
     /// Recomputes L and U with the current pattern and pivots. Returns false (leaving the
@@ -310,33 +312,35 @@ impl<T: LuScalar> SparseLu<T> {
                 x[self.a_rows[p]] = values[p];
             }
             for q in f.u_ptr[j]..f.u_ptr[j + 1] {
-                let k = f.u_idx[q];
+                let k = f.u[q].0;
                 let ukj = x[k];
                 x[k] = T::ZERO;
-                f.u_val[q] = ukj;
+                f.u[q].1 = ukj;
                 for m in f.l_ptr[k]..f.l_ptr[k + 1] {
-                    x[f.l_idx[m]] -= f.l_val[m] * ukj;
+                    let (r, l) = f.l[m];
+                    x[r] -= l * ukj;
                 }
             }
             let pivot = x[j];
             x[j] = T::ZERO;
             let mut largest = 0.0f64;
             for m in f.l_ptr[j]..f.l_ptr[j + 1] {
-                largest = largest.max(x[f.l_idx[m]].modulus());
+                largest = largest.max(x[f.l[m].0].modulus());
             }
             let pm = pivot.modulus();
             if !(pm.is_finite() && pm > 0.0 && pm >= PIVOT_TOLERANCE * largest) {
                 // Leave the work vector clean for the next use.
                 for m in f.l_ptr[j]..f.l_ptr[j + 1] {
-                    x[f.l_idx[m]] = T::ZERO;
+                    x[f.l[m].0] = T::ZERO;
                 }
                 self.factored = false;
                 return false;
             }
             f.diag[j] = pivot;
+            f.diag_inv[j] = T::ONE / pivot;
             for m in f.l_ptr[j]..f.l_ptr[j + 1] {
-                let r = f.l_idx[m];
-                f.l_val[m] = x[r] / pivot;
+                let r = f.l[m].0;
+                f.l[m].1 = x[r] * f.diag_inv[j];
                 x[r] = T::ZERO;
             }
         }
@@ -355,25 +359,31 @@ impl<T: LuScalar> SparseLu<T> {
         let f = &self.factors;
         let z = &mut self.work;
         // P A Q = L U: z = P b, L U z' = z, x = Q z'.
-        for j in 0..n {
-            z[j] = rhs[self.row_perm[j]];
+        for (zj, &r) in z.iter_mut().zip(&self.row_perm) {
+            *zj = rhs[r];
         }
         for j in 0..n {
             let zj = z[j];
-            for m in f.l_ptr[j]..f.l_ptr[j + 1] {
-                z[f.l_idx[m]] -= f.l_val[m] * zj;
+            // Right-hand sides are often sparse (network injections at generator buses only).
+            if zj == T::ZERO {
+                continue;
+            }
+            let (a, b) = (f.l_ptr[j], f.l_ptr[j + 1]);
+            for &(r, l) in &f.l[a..b] {
+                z[r] -= l * zj;
             }
         }
         for j in (0..n).rev() {
-            let zj = z[j] / f.diag[j];
+            let zj = z[j] * f.diag_inv[j];
             z[j] = zj;
-            for q in f.u_ptr[j]..f.u_ptr[j + 1] {
-                z[f.u_idx[q]] -= f.u_val[q] * zj;
+            let (a, b) = (f.u_ptr[j], f.u_ptr[j + 1]);
+            for &(r, u) in &f.u[a..b] {
+                z[r] -= u * zj;
             }
         }
-        for j in 0..n {
-            rhs[self.col_perm[j]] = z[j];
-            z[j] = T::ZERO;
+        for (zj, &c) in z.iter_mut().zip(&self.col_perm) {
+            rhs[c] = *zj;
+            *zj = T::ZERO;
         }
     }
 

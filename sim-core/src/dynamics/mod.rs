@@ -252,7 +252,6 @@ pub struct Simulator {
     f1: Vec<f64>,
     x1: Vec<f64>,
     v: Vec<C64>,
-    v_prev: Vec<C64>,
     rhs: Vec<C64>,
     events: Vec<Event>,
     next_event: usize,
@@ -470,7 +469,6 @@ impl Simulator {
             f1: vec![0.0; n_x],
             x1: vec![0.0; n_x],
             v: v0.clone(),
-            v_prev: v0.clone(),
             rhs: vec![C64::new(0.0, 0.0); n],
             events: Vec::new(),
             next_event: 0,
@@ -711,7 +709,6 @@ impl Simulator {
     /// Solves the network for states `x` into `self.v`.
     fn solve_network(&mut self, x: &[f64]) {
         let scaled = self.load_factor.iter().any(|f| *f != 1.0);
-        self.v_prev.copy_from_slice(&self.v);
         for iteration in 0..50 {
             self.rhs.iter_mut().for_each(|r| *r = C64::new(0.0, 0.0));
             for m in &self.machines {
@@ -733,12 +730,16 @@ impl Simulator {
             }
             self.lu.solve_in_place(&mut self.rhs);
             self.stats.network_solves += 1;
+            if !scaled {
+                self.v.copy_from_slice(&self.rhs);
+                break;
+            }
             let mut change = 0.0f64;
             for (v, r) in self.v.iter_mut().zip(&self.rhs) {
-                change = change.max((*v - *r).norm());
+                change = change.max((*v - *r).norm_sqr());
                 *v = *r;
             }
-            if !scaled || change < self.options.network_tolerance {
+            if change.sqrt() < self.options.network_tolerance {
                 break;
             }
             if iteration > 0 {
@@ -784,7 +785,7 @@ impl Simulator {
             if let Some(Exciter::Ieeet1(e)) = &m.exciter {
                 e.derivatives(
                     &x[m.x_exc..],
-                    v.norm(),
+                    v.norm_sqr().sqrt(),
                     &mut dx[m.x_exc..m.x_exc + ieeet1::N_STATES],
                 );
             }
@@ -843,7 +844,7 @@ impl Simulator {
         self.step += 1;
         self.stats.steps += 1;
         // Divergence check: states and voltages finite and bounded.
-        if let Some(i) = self.v.iter().position(|v| !(v.norm() < 10.0)) {
+        if let Some(i) = self.v.iter().position(|v| !(v.norm_sqr() < 100.0)) {
             return Err(DynamicError::Diverged {
                 t: self.time(),
                 what: format!("voltage at bus {}", self.net.buses[i].number),

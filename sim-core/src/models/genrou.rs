@@ -214,7 +214,7 @@ impl Genrou {
         let i_dq = to_dq(i, x[DELTA]);
         let (id, iq) = (i_dq.re, i_dq.im);
         let (psi_d, psi_q) = self.fluxes(x);
-        let s = self.sat.factor(psi_d.hypot(psi_q));
+        let s = self.sat.factor((psi_d * psi_d + psi_q * psi_q).sqrt());
         dx[EQP] = (efd
             - x[EQP]
             - (p.xd - p.xd_p) * (id - self.gd2 * (x[PSIKD] + (p.xd_p - p.xl) * id - x[EQP]))
