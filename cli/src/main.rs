@@ -4,7 +4,9 @@
 //! Exit codes: 0 success; 1 the computation ran but failed (e.g. a power flow did not converge);
 //! 2 bad input or usage (unreadable or malformed case, unknown scenario).
 
+mod plot;
 mod powerflow;
+mod simulate;
 
 use std::process::ExitCode;
 
@@ -25,6 +27,8 @@ struct Cli {
 enum Command {
     /// Solve the power flow of a PSS/E RAW case.
     Powerflow(powerflow::Args),
+    /// Run a dynamic simulation (fault, events) and write voltages, machines, summary and plot.
+    Simulate(simulate::Args),
 }
 
 /// An error that maps to an exit code.
@@ -51,6 +55,7 @@ fn main() -> ExitCode {
         .init();
     let result = match cli.command {
         Command::Powerflow(args) => powerflow::run(args),
+        Command::Simulate(args) => simulate::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,331 @@
+//! `fidvr simulate`: a dynamic simulation of a case with a fault, written as CSV, JSON and a
+//! voltage plot.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{anyhow, bail, Context};
+use serde::Serialize;
+use sim_core::case::dyr::{read_dyr_file, DyrOptions};
+use sim_core::case::raw::read_raw_file;
+use sim_core::dynamics::{DynamicOptions, Event, InitWarning, RunStats, Simulator};
+use sim_core::models::genrou::GenrouForm;
+use sim_core::network::{Network, NetworkOptions};
+use sim_core::powerflow::{PowerFlow, PowerFlowOptions};
+use sim_core::scenario::OperatingPoint;
+
+use crate::plot::{plot_voltages, Envelope};
+use crate::Failure;
+
+/// Arguments of `fidvr simulate`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The PSS/E RAW file.
+    #[arg(long, value_name = "RAW")]
+    case: PathBuf,
+    /// The PSS/E DYR file.
+    #[arg(long, value_name = "DYR")]
+    dyr: PathBuf,
+    /// Scale the case to one of the paper's operating points first (pf1 ... pf4).
+    #[arg(long, value_name = "NAME")]
+    scenario: Option<String>,
+    /// Bus of a three-phase fault (none: a flat run).
+    #[arg(long, value_name = "BUS")]
+    fault_bus: Option<u32>,
+    /// Fault start, s.
+    #[arg(long, value_name = "S", default_value_t = 1.0)]
+    fault_start: f64,
+    /// Fault duration, s.
+    #[arg(long, value_name = "S", default_value_t = 0.1)]
+    fault_duration: f64,
+    /// Fault resistance, pu on the system base.
+    #[arg(long, value_name = "PU", default_value_t = 0.0)]
+    fault_r: f64,
+    /// Fault reactance, pu on the system base (essentially a bolted fault by default).
+    #[arg(long, value_name = "PU", default_value_t = 1e-6)]
+    fault_x: f64,
+    /// End time, s.
+    #[arg(long, value_name = "S", default_value_t = 10.0)]
+    t_end: f64,
+    /// Integration step, s (a fraction such as 1/240 or a decimal); must divide the event times.
+    #[arg(long, value_name = "S", default_value = "1/240", value_parser = parse_time)]
+    dt: f64,
+    /// Solve the initial power flow without generator reactive limits.
+    #[arg(long)]
+    no_q_limits: bool,
+    /// Move exciter limits violated by the initial condition to the initial value.
+    #[arg(long)]
+    relax_limits: bool,
+    /// GENROU equation forms: psse (default) or andes (no speed in the torque).
+    #[arg(long, value_name = "FORM", default_value = "psse", value_parser = parse_form)]
+    genrou_form: GenrouForm,
+    /// Skip DYR records of unknown models (with a warning) instead of failing.
+    #[arg(long)]
+    skip_unknown_models: bool,
+    /// Output directory (created if needed).
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+}
+
+fn parse_time(s: &str) -> Result<f64, String> {
+    let v = match s.split_once('/') {
+        Some((a, b)) => {
+            let a: f64 = a
+                .trim()
+                .parse()
+                .map_err(|_| format!("bad numerator in {s:?}"))?;
+            let b: f64 = b
+                .trim()
+                .parse()
+                .map_err(|_| format!("bad denominator in {s:?}"))?;
+            a / b
+        }
+        None => s
+            .trim()
+            .parse()
+            .map_err(|_| format!("expected seconds like 1/240 or 0.005, got {s:?}"))?,
+    };
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("the step must be positive, got {s:?}"))
+    }
+}
+
+fn parse_form(s: &str) -> Result<GenrouForm, String> {
+    match s {
+        "psse" => Ok(GenrouForm::PSSE),
+        "andes" => Ok(GenrouForm::ANDES),
+        _ => Err(format!("expected psse or andes, got {s:?}")),
+    }
+}
+
+#[derive(Serialize)]
+struct Summary<'a> {
+    case: String,
+    dyr: String,
+    scenario: Option<&'a str>,
+    events: Vec<Event>,
+    dt_s: f64,
+    t_end_s: f64,
+    wall_time_s: f64,
+    steps: usize,
+    /// The partitioned scheme solves the linear network directly: no Newton iterations.
+    newton_iterations: usize,
+    network_solves: usize,
+    refactorizations: usize,
+    stats: RunStats,
+    init_mismatch_pu: f64,
+    init_warnings: &'a [InitWarning],
+    min_voltage_pu: f64,
+    min_voltage_bus: u32,
+    min_voltage_time_s: f64,
+    n_buses: usize,
+    n_machines: usize,
+}
+
+/// Runs `fidvr simulate`.
+pub fn run(args: Args) -> Result<(), Failure> {
+    let mut case = read_raw_file(&args.case).map_err(|e| anyhow!(e))?;
+    if let Some(name) = &args.scenario {
+        let op =
+            OperatingPoint::by_name(name).ok_or_else(|| anyhow!("unknown scenario {name:?}"))?;
+        case = op.build(&case).map_err(|e| anyhow!(e))?;
+    }
+    let dyr = read_dyr_file(
+        &args.dyr,
+        DyrOptions {
+            skip_unknown: args.skip_unknown_models,
+        },
+    )
+    .map_err(|e| anyhow!(e))?;
+    for w in case.warnings.iter().chain(&dyr.warnings) {
+        tracing::warn!("{w}");
+    }
+    let net = Network::from_case(&case, &NetworkOptions::default()).map_err(|e| anyhow!(e))?;
+    let pf = PowerFlow::new(
+        &net,
+        PowerFlowOptions {
+            enforce_q_limits: !args.no_q_limits,
+            ..Default::default()
+        },
+    )
+    .map_err(|e| anyhow!("cannot prepare the power flow: {e}"))?
+    .solve();
+    if !pf.converged {
+        return Err(Failure::Computation(anyhow!(
+            "the initial power flow did not converge ({})",
+            pf.failure.map_or_else(String::new, |f| f.to_string())
+        )));
+    }
+    let options = DynamicOptions {
+        dt: args.dt,
+        relax_violated_limits: args.relax_limits,
+        genrou_form: args.genrou_form,
+        ..Default::default()
+    };
+    let mut sim = Simulator::new(&net, &pf, &dyr, options).map_err(|e| anyhow!(e))?;
+    for w in sim.warnings() {
+        tracing::warn!("{} {} {}: {}", w.unit, w.model, w.parameter, w.message);
+    }
+    let mut events = Vec::new();
+    if let Some(bus) = args.fault_bus {
+        events.extend(Event::fault(
+            bus,
+            args.fault_start,
+            args.fault_duration,
+            args.fault_r,
+            args.fault_x,
+        ));
+    }
+    sim.schedule(&events).map_err(|e| anyhow!(e))?;
+
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    let n_steps = (args.t_end / args.dt).round() as u64;
+    let bar = indicatif::ProgressBar::new(n_steps);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} steps, t = {msg} s, eta {eta}",
+        )
+        .map_err(|e| anyhow!(e))?,
+    );
+    let n = net.n_buses();
+    let mut times = Vec::with_capacity(n_steps as usize + 1);
+    let mut vm: Vec<f32> = Vec::with_capacity((n_steps as usize + 1) * n);
+    let mut machines: Vec<f64> = Vec::new();
+    let n_m = sim.n_machines();
+    let mut min_v = (f64::INFINITY, 0usize, 0.0);
+    let started = Instant::now();
+    let result = sim.run(args.t_end, |s| {
+        let t = s.time();
+        times.push(t);
+        for (i, v) in s.voltages().iter().enumerate() {
+            let m = v.norm();
+            vm.push(m as f32);
+            if m < min_v.0 && s.network().is_energized(i) {
+                min_v = (m, i, t);
+            }
+        }
+        for k in 0..n_m {
+            let (w, d) = s.machine_speed_angle(k);
+            machines.push(w);
+            machines.push(d.to_degrees());
+        }
+        if times.len() % 24 == 0 {
+            bar.set_position(times.len() as u64 - 1);
+            bar.set_message(format!("{t:.2}"));
+        }
+    });
+    let wall = started.elapsed().as_secs_f64();
+    bar.finish_and_clear();
+    let stats = sim.stats();
+
+    write_voltages(&args.out.join("voltages.csv"), &net, &times, &vm)?;
+    write_machines(&args.out.join("machines.csv"), &sim, &times, &machines)?;
+    let envelope = args
+        .fault_bus
+        .map(|_| Envelope::reference(args.fault_start + args.fault_duration));
+    let observed: Vec<usize> = (0..n).filter(|&i| net.is_energized(i)).collect();
+    plot_voltages(
+        &args.out.join("voltages.png"),
+        &times,
+        &vm,
+        n,
+        &observed,
+        envelope.as_ref(),
+        "bus voltages",
+    )
+    .context("cannot draw voltages.png")?;
+    let summary = Summary {
+        case: args.case.display().to_string(),
+        dyr: args.dyr.display().to_string(),
+        scenario: args.scenario.as_deref(),
+        events,
+        dt_s: args.dt,
+        t_end_s: args.t_end,
+        wall_time_s: wall,
+        steps: stats.steps,
+        newton_iterations: 0,
+        network_solves: stats.network_solves,
+        refactorizations: stats.factorizations,
+        stats,
+        init_mismatch_pu: sim.init_mismatch(),
+        init_warnings: sim.warnings(),
+        min_voltage_pu: min_v.0,
+        min_voltage_bus: net.buses.get(min_v.1).map_or(0, |b| b.number),
+        min_voltage_time_s: min_v.2,
+        n_buses: n,
+        n_machines: n_m,
+    };
+    let f = std::fs::File::create(args.out.join("summary.json"))
+        .context("cannot write summary.json")?;
+    serde_json::to_writer_pretty(f, &summary).context("cannot write summary.json")?;
+    if let Err(e) = result {
+        return Err(Failure::Computation(anyhow!(
+            "{e} (outputs up to that time are in {})",
+            args.out.display()
+        )));
+    }
+    println!(
+        "simulated {:.2} s in {} steps ({:.1} ms wall); min voltage {:.4} pu at bus {} at t = {:.3} s; outputs in {}",
+        args.t_end,
+        stats.steps,
+        wall * 1e3,
+        summary.min_voltage_pu,
+        summary.min_voltage_bus,
+        summary.min_voltage_time_s,
+        args.out.display()
+    );
+    Ok(())
+}
+
+fn write_voltages(path: &Path, net: &Network, times: &[f64], vm: &[f32]) -> anyhow::Result<()> {
+    let n = net.n_buses();
+    let mut f = std::io::BufWriter::new(
+        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?,
+    );
+    write!(f, "time")?;
+    for b in &net.buses {
+        write!(f, ",{}", b.number)?;
+    }
+    writeln!(f)?;
+    for (k, t) in times.iter().enumerate() {
+        write!(f, "{t:.6}")?;
+        for v in &vm[k * n..(k + 1) * n] {
+            write!(f, ",{v:.6}")?;
+        }
+        writeln!(f)?;
+    }
+    f.flush()?;
+    Ok(())
+}
+
+fn write_machines(path: &Path, sim: &Simulator, times: &[f64], data: &[f64]) -> anyhow::Result<()> {
+    let n_m = sim.n_machines();
+    if data.len() != times.len() * 2 * n_m {
+        bail!(
+            "internal: machine trace has {} values for {} samples",
+            data.len(),
+            times.len()
+        );
+    }
+    let mut f = std::io::BufWriter::new(
+        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?,
+    );
+    write!(f, "time")?;
+    for name in sim.machine_names() {
+        write!(f, ",{name}_speed,{name}_angle_deg")?;
+    }
+    writeln!(f)?;
+    for (k, t) in times.iter().enumerate() {
+        write!(f, "{t:.6}")?;
+        for v in &data[k * 2 * n_m..(k + 1) * 2 * n_m] {
+            write!(f, ",{v:.8}")?;
+        }
+        writeln!(f)?;
+    }
+    f.flush()?;
+    Ok(())
+}

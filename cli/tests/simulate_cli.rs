@@ -1,0 +1,106 @@
+//! `fidvr simulate` end to end on the 300-bus case.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn fidvr(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_fidvr"))
+        .args(args)
+        .current_dir(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".."))
+        .output()
+        .expect("spawn fidvr")
+}
+
+const RAW: &str = "data/ieee300/IEEE300Bus_modified_noHVDC_v2.raw";
+const DYR: &str = "data/ieee300/IEEE300_dyn_v2.dyr";
+
+#[test]
+fn fault_run_writes_csv_json_and_plot() {
+    let dir = std::env::temp_dir().join(format!("fidvr-sim-{}", std::process::id()));
+    let out = fidvr(&[
+        "simulate",
+        "--case",
+        RAW,
+        "--dyr",
+        DYR,
+        "--fault-bus",
+        "3",
+        "--fault-start",
+        "1.0",
+        "--fault-duration",
+        "0.1",
+        "--t-end",
+        "2",
+        "--dt",
+        "1/240",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let volts = std::fs::read_to_string(dir.join("voltages.csv")).unwrap();
+    let mut lines = volts.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(header[0], "time");
+    assert_eq!(header.len(), 1 + 369);
+    assert!(header.contains(&"3") && header.contains(&"10055"));
+    // 2 s at 1/240 s: 480 steps plus the initial row.
+    assert_eq!(lines.count(), 481);
+    let machines = std::fs::read_to_string(dir.join("machines.csv")).unwrap();
+    let mh = machines.lines().next().unwrap();
+    assert!(
+        mh.starts_with("time,10000_1_speed,10000_1_angle_deg"),
+        "{mh}"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["steps"], 480);
+    assert_eq!(summary["refactorizations"], 3);
+    assert!(summary["wall_time_s"].as_f64().unwrap() > 0.0);
+    // The bolted fault pulls bus 3 to almost zero while it lasts.
+    assert_eq!(summary["min_voltage_bus"], 3);
+    assert!(summary["min_voltage_pu"].as_f64().unwrap() < 0.01);
+    let t = summary["min_voltage_time_s"].as_f64().unwrap();
+    assert!(t > 1.0 && t <= 1.1 + 1e-9, "{t}");
+    assert_eq!(summary["init_warnings"][0]["unit"], "10064_1");
+    let png = std::fs::read(dir.join("voltages.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn bad_event_is_an_input_error() {
+    let dir = std::env::temp_dir().join(format!("fidvr-sim-bad-{}", std::process::id()));
+    let out = fidvr(&[
+        "simulate",
+        "--case",
+        RAW,
+        "--dyr",
+        DYR,
+        "--fault-bus",
+        "99999",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("bus 99999 is not in the network"));
+    let out = fidvr(&[
+        "simulate",
+        "--case",
+        RAW,
+        "--dyr",
+        DYR,
+        "--fault-bus",
+        "3",
+        "--fault-start",
+        "1.001",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("step grid"));
+    std::fs::remove_dir_all(&dir).ok();
+}
