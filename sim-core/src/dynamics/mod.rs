@@ -16,14 +16,14 @@
 use num_complex::Complex64 as C64;
 use serde::Serialize;
 
-use crate::case::dyr::{DynModel, DynamicData};
-use crate::models::gencls::{self, Gencls};
-use crate::models::genrou::{self, Genrou, GenrouForm};
-use crate::models::ieeet1::{self, Ieeet1};
-use crate::models::tgov1::{self, Tgov1};
+mod units;
+
+use crate::case::dyr::DynamicData;
+use crate::models::genrou::{Electrical, GenrouForm};
 use crate::network::{BranchKind, Network, YBus};
 use crate::powerflow::PowerFlowSolution;
 use crate::sparse_lu::SparseLu;
+use units::{Exciter, Governor, MachineModel};
 
 /// Simulation settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -182,22 +182,6 @@ pub struct InitWarning {
 }
 
 #[derive(Debug, Clone)]
-enum MachineModel {
-    Genrou(Genrou),
-    Gencls(Gencls),
-}
-
-#[derive(Debug, Clone)]
-enum Exciter {
-    Ieeet1(Ieeet1),
-}
-
-#[derive(Debug, Clone)]
-enum Governor {
-    Tgov1(Tgov1),
-}
-
-#[derive(Debug, Clone)]
 struct Machine {
     name: String,
     bus: usize,
@@ -324,10 +308,11 @@ impl Simulator {
             let v = v0[g.bus];
             let ratio = g.mbase_mva / sbase;
             let i_mach = (s_sys / v).conj() / ratio;
-            let gen_rec = recs
-                .iter()
-                .find(|r| matches!(r.model, DynModel::Genrou(_) | DynModel::Gencls(_)));
-            let Some(gen_rec) = gen_rec else {
+            let gen_rec = recs.iter().find_map(|r| {
+                MachineModel::from_record(r, g.zsource_pu, f_hz, options.genrou_form)
+                    .map(|m| (r, m))
+            });
+            let Some((gen_rec, model)) = gen_rec else {
                 // No machine model: keep the unit as a constant negative admittance.
                 let y = -s_sys.conj() / v.norm_sqr();
                 extra[g.bus] += y;
@@ -341,86 +326,69 @@ impl Simulator {
                 });
                 continue;
             };
-            let (zr, zx) = g.zsource_pu;
+            let mut model = model.map_err(|e| model_err(gen_rec, e))?;
             let x_gen = x.len();
-            let (model, efd0, pm0, z_mach) = match &gen_rec.model {
-                DynModel::Genrou(d) => {
-                    let m = Genrou::new(d, zr, f_hz, options.genrou_form)
-                        .map_err(|e| model_err(gen_rec, e))?;
-                    let (xs, efd, pm) = m.initialize(v, i_mach);
-                    x.extend_from_slice(&xs);
-                    let z = m.z_pp;
-                    (MachineModel::Genrou(m), efd, pm, z)
-                }
-                DynModel::Gencls(d) => {
-                    let mut m = Gencls::new(d, C64::new(zr, zx), f_hz)
-                        .map_err(|e| model_err(gen_rec, e))?;
-                    let (xs, pm) = m.initialize(v, i_mach);
-                    x.extend_from_slice(&xs);
-                    let z = m.z;
-                    (MachineModel::Gencls(m), 0.0, pm, z)
-                }
-                _ => unreachable!(),
-            };
-            let y_norton = ratio / z_mach;
+            let (xs, efd0, pm0) = model.initialize(v, i_mach);
+            x.extend_from_slice(&xs);
+            let ifd0 = model.electrical(&xs, v).xadifd;
+            let y_norton = ratio / model.z();
             extra[g.bus] += y_norton;
 
             let x_exc = x.len();
             let mut exciter = None;
-            if let MachineModel::Genrou(_) = model {
-                for r in &recs {
-                    match &r.model {
-                        DynModel::Ieeet1(d) => {
-                            let mut e = Ieeet1::new(d).map_err(|m| model_err(r, m))?;
-                            let (xs, issue) =
-                                e.initialize(v.norm(), efd0, options.relax_violated_limits);
-                            if let Some(issue) = issue {
-                                warnings.push(InitWarning {
-                                    unit: name.clone(),
-                                    model: issue.model.into(),
-                                    parameter: issue.parameter.into(),
-                                    message: issue.message,
-                                });
-                            }
-                            x.extend_from_slice(&xs);
-                            exciter = Some(Exciter::Ieeet1(e));
-                        }
-                        m if is_exciter(m) => {
-                            return Err(model_err(
-                                r,
-                                "this exciter model is not implemented yet".into(),
-                            ))
-                        }
-                        _ => {}
-                    }
+            for r in &recs {
+                let Some(e) = Exciter::from_record(r) else {
+                    continue;
+                };
+                if !model.has_field() {
+                    return Err(model_err(
+                        r,
+                        format!(
+                            "an exciter needs a machine with a field, not {}",
+                            gen_rec.model.name()
+                        ),
+                    ));
                 }
+                if exciter.is_some() {
+                    return Err(model_err(r, "a second exciter for the same machine".into()));
+                }
+                let mut e = e.map_err(|m| model_err(r, m))?;
+                let (xs, issue) = e.initialize(v.norm(), efd0, ifd0, options.relax_violated_limits);
+                if let Some(issue) = issue {
+                    warnings.push(InitWarning {
+                        unit: name.clone(),
+                        model: issue.model.into(),
+                        parameter: issue.parameter.into(),
+                        message: issue.message,
+                    });
+                }
+                x.extend_from_slice(&xs);
+                exciter = Some(e);
             }
             let x_gov = x.len();
             let mut governor = None;
             for r in &recs {
-                match &r.model {
-                    DynModel::Tgov1(d) => {
-                        let mut gv = Tgov1::new(d).map_err(|m| model_err(r, m))?;
-                        let (xs, issue) = gv.initialize(pm0);
-                        if let Some(message) = issue {
-                            warnings.push(InitWarning {
-                                unit: name.clone(),
-                                model: "TGOV1".into(),
-                                parameter: "VMAX/VMIN".into(),
-                                message,
-                            });
-                        }
-                        x.extend_from_slice(&xs);
-                        governor = Some(Governor::Tgov1(gv));
-                    }
-                    m if is_governor(m) => {
-                        return Err(model_err(
-                            r,
-                            "this governor model is not implemented yet".into(),
-                        ))
-                    }
-                    _ => {}
+                let Some(gv) = Governor::from_record(r) else {
+                    continue;
+                };
+                if governor.is_some() {
+                    return Err(model_err(
+                        r,
+                        "a second governor for the same machine".into(),
+                    ));
                 }
+                let mut gv = gv.map_err(|m| model_err(r, m))?;
+                let (xs, issue) = gv.initialize(pm0);
+                if let Some(message) = issue {
+                    warnings.push(InitWarning {
+                        unit: name.clone(),
+                        model: gv.name().into(),
+                        parameter: "limits".into(),
+                        message,
+                    });
+                }
+                x.extend_from_slice(&xs);
+                governor = Some(gv);
             }
             machines.push(Machine {
                 name,
@@ -437,6 +405,28 @@ impl Simulator {
                 efd0,
                 pm0,
                 in_service: true,
+            });
+        }
+
+        // Records that drive nothing here: load models (simulated by the FIDVR environment),
+        // data kept without a model, and device models whose unit is not in service.
+        for r in &dyr.records {
+            let used = machines
+                .iter()
+                .any(|m: &Machine| m.number == r.bus && ids_match(&m.id, &r.id));
+            let (model, why) = match &r.model {
+                crate::case::dyr::DynModel::Cmldblu2(_) | crate::case::dyr::DynModel::Acmtblu1(_) => {
+                    (r.model.name(), "load models are not part of the plain dynamic simulation; their load is constant impedance")
+                }
+                crate::case::dyr::DynModel::Unmodelled { name, .. } => (name.as_str(), "this model is not simulated"),
+                _ if !used => (r.model.name(), "no in-service machine with this bus and identifier"),
+                _ => continue,
+            };
+            warnings.push(InitWarning {
+                unit: format!("{}_{}", r.bus, r.id),
+                model: model.to_string(),
+                parameter: String::new(),
+                message: format!("{}:{}: ignored: {why}", dyr.source, r.line),
             });
         }
 
@@ -496,6 +486,35 @@ impl Simulator {
         self.init_mismatch
     }
 
+    /// The largest state derivative at the current states, with the unit it belongs to: at
+    /// initialization every derivative should vanish, so this names any model whose
+    /// initialization is off.
+    pub fn max_derivative(&self) -> (f64, String) {
+        let mut dx = vec![0.0; self.x.len()];
+        self.derivatives(&self.x, &mut dx);
+        let (k, d) =
+            dx.iter().enumerate().fold(
+                (0, 0.0f64),
+                |a, (k, d)| if d.abs() > a.1 { (k, d.abs()) } else { a },
+            );
+        let unit = self
+            .machines
+            .iter()
+            .rev()
+            .find(|m| m.x_gen <= k)
+            .map_or_else(String::new, |m| {
+                let (part, start) = if k >= m.x_gov {
+                    ("governor", m.x_gov)
+                } else if k >= m.x_exc {
+                    ("exciter", m.x_exc)
+                } else {
+                    ("machine", m.x_gen)
+                };
+                format!("{} {part} state {}", m.name, k - start)
+            });
+        (d, unit)
+    }
+
     /// Initialization warnings.
     pub fn warnings(&self) -> &[InitWarning] {
         &self.warnings
@@ -541,31 +560,33 @@ impl Simulator {
     /// Speed (pu, 1 = synchronous) and rotor angle (rad) of machine `k`.
     pub fn machine_speed_angle(&self, k: usize) -> (f64, f64) {
         let m = &self.machines[k];
-        match m.model {
-            MachineModel::Genrou(_) => (
-                1.0 + self.x[m.x_gen + genrou::DW],
-                self.x[m.x_gen + genrou::DELTA],
-            ),
-            MachineModel::Gencls(_) => (
-                1.0 + self.x[m.x_gen + gencls::DW],
-                self.x[m.x_gen + gencls::DELTA],
-            ),
-        }
+        let (dw, delta) = m.model.speed_angle(&self.x[m.x_gen..]);
+        (1.0 + dw, delta)
     }
 
     /// Field voltage and mechanical power (machine base) of machine `k` now.
     pub fn machine_efd_pm(&self, k: usize) -> (f64, f64) {
         let m = &self.machines[k];
-        let dw = self.machine_speed_angle(k).0 - 1.0;
+        let (efd, pm, _) = self.controls(m, &self.x);
+        (efd, pm)
+    }
+
+    /// Field voltage, mechanical power and electrical quantities of a machine at states `x`.
+    #[inline]
+    fn controls(&self, m: &Machine, x: &[f64]) -> (f64, f64, Electrical) {
+        let v = self.v[m.bus];
+        let xg = &x[m.x_gen..m.x_gen + m.model.n_states()];
+        let el = m.model.electrical(xg, v);
+        let (dw, _) = m.model.speed_angle(xg);
         let efd = match &m.exciter {
-            Some(Exciter::Ieeet1(e)) => e.efd(&self.x[m.x_exc..]),
+            Some(e) => e.efd(&x[m.x_exc..m.x_gov], v.norm_sqr().sqrt(), el.xadifd),
             None => m.efd0,
         };
         let pm = match &m.governor {
-            Some(Governor::Tgov1(g)) => g.pm(&self.x[m.x_gov..], dw),
+            Some(g) => g.pm(&x[m.x_gov..m.x_gov + g.n_states()], dw),
             None => m.pm0,
         };
-        (efd, pm)
+        (efd, pm, el)
     }
 
     /// Schedules events; times must be multiples of the step.
@@ -715,10 +736,7 @@ impl Simulator {
                 if !m.in_service {
                     continue;
                 }
-                let e = match &m.model {
-                    MachineModel::Genrou(g) => g.e_pp(&x[m.x_gen..m.x_gen + genrou::N_STATES]),
-                    MachineModel::Gencls(g) => g.e(&x[m.x_gen..m.x_gen + gencls::N_STATES]),
-                };
+                let e = m.model.source(&x[m.x_gen..m.x_gen + m.model.n_states()]);
                 self.rhs[m.bus] += e * m.y_norton;
             }
             if scaled {
@@ -751,61 +769,49 @@ impl Simulator {
     /// Derivatives of all states for `x` with the network voltages in `self.v`.
     fn derivatives(&self, x: &[f64], dx: &mut [f64]) {
         for m in &self.machines {
-            let v = self.v[m.bus];
+            let n_gen = m.model.n_states();
             if !m.in_service {
                 // A tripped machine keeps its states frozen.
-                let n = match m.model {
-                    MachineModel::Genrou(_) => genrou::N_STATES,
-                    MachineModel::Gencls(_) => gencls::N_STATES,
-                };
-                dx[m.x_gen..m.x_gen + n].iter_mut().for_each(|d| *d = 0.0);
+                dx[m.x_gen..m.x_gen + n_gen]
+                    .iter_mut()
+                    .for_each(|d| *d = 0.0);
                 continue;
             }
-            let xg = &x[m.x_gen..];
-            let dw = match m.model {
-                MachineModel::Genrou(_) => xg[genrou::DW],
-                MachineModel::Gencls(_) => xg[gencls::DW],
-            };
-            let efd = match &m.exciter {
-                Some(Exciter::Ieeet1(e)) => e.efd(&x[m.x_exc..]),
-                None => m.efd0,
-            };
-            let pm = match &m.governor {
-                Some(Governor::Tgov1(g)) => g.pm(&x[m.x_gov..], dw),
-                None => m.pm0,
-            };
-            match &m.model {
-                MachineModel::Genrou(g) => {
-                    g.derivatives(xg, v, efd, pm, &mut dx[m.x_gen..m.x_gen + genrou::N_STATES]);
-                }
-                MachineModel::Gencls(g) => {
-                    g.derivatives(xg, v, pm, &mut dx[m.x_gen..m.x_gen + gencls::N_STATES]);
-                }
-            }
-            if let Some(Exciter::Ieeet1(e)) = &m.exciter {
+            let v = self.v[m.bus];
+            let (efd, pm, el) = self.controls(m, x);
+            let xg = &x[m.x_gen..m.x_gen + n_gen];
+            m.model
+                .derivatives(xg, v, &el, efd, pm, &mut dx[m.x_gen..m.x_gen + n_gen]);
+            if let Some(e) = &m.exciter {
+                debug_assert_eq!(m.x_gov - m.x_exc, e.n_states());
                 e.derivatives(
-                    &x[m.x_exc..],
+                    &x[m.x_exc..m.x_gov],
                     v.norm_sqr().sqrt(),
-                    &mut dx[m.x_exc..m.x_exc + ieeet1::N_STATES],
+                    el.xadifd,
+                    &mut dx[m.x_exc..m.x_gov],
                 );
             }
-            if let Some(Governor::Tgov1(g)) = &m.governor {
-                g.derivatives(
-                    &x[m.x_gov..],
-                    dw,
-                    &mut dx[m.x_gov..m.x_gov + tgov1::N_STATES],
-                );
+            if let Some(g) = &m.governor {
+                let (dw, _) = m.model.speed_angle(xg);
+                let end = m.x_gov + g.n_states();
+                g.derivatives(&x[m.x_gov..end], dw, &mut dx[m.x_gov..end]);
             }
         }
     }
 
     fn enforce_limits(&self, x: &mut [f64]) {
         for m in &self.machines {
-            if let Some(Exciter::Ieeet1(e)) = &m.exciter {
-                e.enforce_limits(&mut x[m.x_exc..m.x_exc + ieeet1::N_STATES]);
+            if let Some(e) = &m.exciter {
+                let v = self.v[m.bus];
+                let ifd = m
+                    .model
+                    .electrical(&x[m.x_gen..m.x_gen + m.model.n_states()], v)
+                    .xadifd;
+                e.enforce_limits(&mut x[m.x_exc..m.x_gov], v.norm_sqr().sqrt(), ifd);
             }
-            if let Some(Governor::Tgov1(g)) = &m.governor {
-                g.enforce_limits(&mut x[m.x_gov..m.x_gov + tgov1::N_STATES]);
+            if let Some(g) = &m.governor {
+                let end = m.x_gov + g.n_states();
+                g.enforce_limits(&mut x[m.x_gov..end]);
             }
         }
     }
@@ -904,22 +910,4 @@ impl Simulator {
         self.x = x;
         Ok(())
     }
-}
-
-fn is_exciter(m: &DynModel) -> bool {
-    matches!(
-        m,
-        DynModel::Ieeet1(_)
-            | DynModel::Exst1(_)
-            | DynModel::Esst1a(..)
-            | DynModel::Sexs(_)
-            | DynModel::Exdc1(_)
-    )
-}
-
-fn is_governor(m: &DynModel) -> bool {
-    matches!(
-        m,
-        DynModel::Tgov1(_) | DynModel::Ieeeg1(..) | DynModel::Ieesgo(_) | DynModel::Gast(_)
-    )
 }

@@ -90,15 +90,6 @@ pub struct Genrou {
     form: GenrouForm,
 }
 
-/// Electrical quantities of one evaluation.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct GenrouOutputs {
-    /// Electrical torque, pu on MBASE.
-    pub te: f64,
-    /// Stator current in dq, pu on MBASE.
-    pub i_dq: C64,
-}
-
 impl Genrou {
     /// Validates the data and precomputes constants.
     ///
@@ -198,44 +189,77 @@ impl Genrou {
         ([eqp, psikd, edp, psikq, 0.0, delta], efd, pm)
     }
 
-    /// Derivatives for terminal voltage `v` (network phasor, pu), field voltage `efd` and
-    /// mechanical power `pm` (pu on MBASE).
+    /// Stator current, fluxes, saturation and field current for terminal voltage `v`.
     #[inline]
-    pub fn derivatives(
-        &self,
-        x: &[f64],
-        v: C64,
-        efd: f64,
-        pm: f64,
-        dx: &mut [f64],
-    ) -> GenrouOutputs {
+    pub fn electrical(&self, x: &[f64], v: C64) -> Electrical {
         let p = &self.data;
         let i = (self.e_pp(x) - v) / self.z_pp;
         let i_dq = to_dq(i, x[DELTA]);
         let (id, iq) = (i_dq.re, i_dq.im);
         let (psi_d, psi_q) = self.fluxes(x);
-        let s = self.sat.factor((psi_d * psi_d + psi_q * psi_q).sqrt());
-        dx[EQP] = (efd
-            - x[EQP]
-            - (p.xd - p.xd_p) * (id - self.gd2 * (x[PSIKD] + (p.xd_p - p.xl) * id - x[EQP]))
-            - s * psi_d)
-            / p.tdo_p;
+        let sat = self.sat.factor((psi_d * psi_d + psi_q * psi_q).sqrt());
+        let xadifd = x[EQP]
+            + (p.xd - p.xd_p) * (id - self.gd2 * (x[PSIKD] + (p.xd_p - p.xl) * id - x[EQP]))
+            + sat * psi_d;
+        Electrical {
+            id,
+            iq,
+            psi_d,
+            psi_q,
+            sat,
+            xadifd,
+            te: psi_d * iq - psi_q * id,
+        }
+    }
+
+    /// Derivatives for the electrical quantities `el` (from [`Genrou::electrical`] at the same
+    /// states), field voltage `efd` and mechanical power `pm` (pu on MBASE).
+    #[inline]
+    pub fn derivatives(&self, x: &[f64], el: &Electrical, efd: f64, pm: f64, dx: &mut [f64]) {
+        let p = &self.data;
+        let (id, iq) = (el.id, el.iq);
+        dx[EQP] = (efd - el.xadifd) / p.tdo_p;
         dx[PSIKD] = (x[EQP] - x[PSIKD] - (p.xd_p - p.xl) * id) / p.tdo_pp;
         dx[EDP] = (-x[EDP]
             + (p.xq - p.xq_p) * (iq - self.gq2 * (x[PSIKQ] + (p.xq_p - p.xl) * iq + x[EDP]))
-            + s * self.kq_sat * psi_q)
+            + el.sat * self.kq_sat * el.psi_q)
             / p.tqo_p;
         dx[PSIKQ] = (-x[EDP] - x[PSIKQ] - (p.xq_p - p.xl) * iq) / p.tqo_pp;
-        let te = psi_d * iq - psi_q * id;
         let dw = x[DW];
-        let tm = if self.form.torque_from_power {
-            (pm - p.d * dw) / (1.0 + dw)
-        } else {
-            pm - p.d * dw
-        };
-        dx[DW] = (tm - te) / (2.0 * p.h);
+        dx[DW] = (self.form.mechanical_torque(pm, p.d, dw) - el.te) / (2.0 * p.h);
         dx[DELTA] = self.omega_s * dw;
-        GenrouOutputs { te, i_dq }
+    }
+}
+
+/// Electrical quantities of a sub-transient machine at one instant (machine base).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Electrical {
+    /// d-axis stator current.
+    pub id: f64,
+    /// q-axis stator current.
+    pub iq: f64,
+    /// d-axis sub-transient flux.
+    pub psi_d: f64,
+    /// q-axis sub-transient flux.
+    pub psi_q: f64,
+    /// Saturation factor in force.
+    pub sat: f64,
+    /// Field current `Xad Ifd`, pu (what KC-type exciter limits use).
+    pub xadifd: f64,
+    /// Electrical (air-gap) torque.
+    pub te: f64,
+}
+
+impl GenrouForm {
+    /// Net accelerating mechanical torque for mechanical power `pm`, damping `d`, speed
+    /// deviation `dw`.
+    #[inline]
+    pub fn mechanical_torque(&self, pm: f64, d: f64, dw: f64) -> f64 {
+        if self.torque_from_power {
+            (pm - d * dw) / (1.0 + dw)
+        } else {
+            pm - d * dw
+        }
     }
 }
 
@@ -272,7 +296,12 @@ mod tests {
         let i = (s / v).conj();
         let (x, efd, pm) = g.initialize(v, i);
         let mut dx = [0.0; N_STATES];
-        let out = g.derivatives(&x, v, efd, pm, &mut dx);
+        let out = g.electrical(&x, v);
+        g.derivatives(&x, &out, efd, pm, &mut dx);
+        assert!(
+            (out.xadifd - efd).abs() < 1e-12,
+            "field current equals Efd in steady state"
+        );
         for (k, d) in dx.iter().enumerate() {
             assert!(d.abs() < 1e-12, "state {k}: derivative {d}");
         }

@@ -11,10 +11,18 @@
 //!   leads the d axis, Sauer and Pai's convention); currents are generator currents (out of the
 //!   machine).
 
+pub mod esst1a;
+pub mod exdc1;
+pub mod exst1;
+pub mod gast;
 pub mod gencls;
 pub mod genrou;
+pub mod gensal;
+pub mod ieeeg1;
 pub mod ieeet1;
+pub mod ieesgo;
 pub mod saturation;
+pub mod sexs;
 pub mod tgov1;
 
 use num_complex::Complex64 as C64;

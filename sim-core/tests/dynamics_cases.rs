@@ -1,0 +1,97 @@
+//! Every shipped case/dynamic-data pair initializes to an equilibrium (all derivatives zero,
+//! the network solution reproducing the power flow) and survives a fault without diverging.
+
+mod common;
+
+use common::*;
+use sim_core::case::dyr::{read_dyr_file, DyrOptions};
+use sim_core::dynamics::{DynamicOptions, Event, Simulator};
+
+fn prepared(raw: &str, dyr: &str) -> Simulator {
+    let case = case(raw);
+    let (net, pf) = solve(&case, true);
+    assert!(pf.converged, "{raw}");
+    let dyr_data = read_dyr_file(&data(dyr), DyrOptions::default()).unwrap();
+    Simulator::new(
+        &net,
+        &pf,
+        &dyr_data,
+        DynamicOptions {
+            relax_violated_limits: true,
+            ..Default::default()
+        },
+    )
+    .unwrap_or_else(|e| panic!("{raw} + {dyr}: {e}"))
+}
+
+fn check(raw: &str, dyr: &str, fault_bus: u32) {
+    let mut sim = prepared(raw, dyr);
+    let (d, unit) = sim.max_derivative();
+    println!(
+        "{raw} + {dyr}: init mismatch {:.1e} pu, largest initial derivative {d:.1e} ({unit})",
+        sim.init_mismatch()
+    );
+    for w in sim.warnings().iter().filter(|w| w.model != "CMLDBLU2") {
+        println!("  {} {} {}: {}", w.unit, w.model, w.parameter, w.message);
+    }
+    assert!(
+        sim.init_mismatch() < 1e-8,
+        "init mismatch {}",
+        sim.init_mismatch()
+    );
+    // The power flow converges to 1e-8 pu, so its voltages carry errors of about 1e-10 pu; a
+    // high-gain exciter (KA / TA up to 1e4 per s) turns that into derivatives of about 1e-6.
+    assert!(d < 1e-5, "derivative {d} at {unit}");
+    // A flat second stays put; then a fault must be survived without divergence.
+    let v0: Vec<f64> = sim.voltages().iter().map(|v| v.norm()).collect();
+    sim.run(1.0, |_| {}).unwrap();
+    let drift = sim
+        .voltages()
+        .iter()
+        .zip(&v0)
+        .map(|(v, a)| (v.norm() - a).abs())
+        .fold(0.0, f64::max);
+    assert!(drift < 1e-6, "{raw}: flat drift {drift}");
+    sim.schedule(&Event::fault(fault_bus, 1.0, 0.1, 0.0, 1e-4))
+        .unwrap();
+    sim.run(5.0, |_| {}).unwrap();
+    let vmin = sim
+        .voltages()
+        .iter()
+        .map(|v| v.norm())
+        .fold(f64::INFINITY, f64::min);
+    assert!(vmin > 0.5, "{raw}: voltage still {vmin} after the fault");
+}
+
+#[test]
+fn ieee39_genrou_ieeet1_ieeeg1_ieesgo_gast_tgov1_gencls() {
+    check("ieee39/IEEE39bus_v30.raw", "ieee39/IEEE39bus.dyr", 4);
+}
+
+#[test]
+fn ieee39_multiload_with_ac_motor_records() {
+    check(IEEE39, "ieee39/IEEE39bus_3AC.dyr", 4);
+}
+
+#[test]
+fn ieee39_gensal_esst1a() {
+    check(
+        IEEE39,
+        "ieee39/hadrec/IEEE39_rllib/IEEE39bus_3AC_gridpack.dyr",
+        4,
+    );
+}
+
+#[test]
+fn ieee39_gensal_exdc1() {
+    check(
+        IEEE39,
+        "ieee39/hadrec/IEEE39/IEEE39bus_3AC_exdc1_gridpack.dyr",
+        4,
+    );
+}
+
+#[test]
+fn ieee300_composite_load_data() {
+    check(IEEE300, "ieee300/IEEE300_dyn_cmld_zone1.dyr", 3);
+}
