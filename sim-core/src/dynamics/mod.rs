@@ -35,8 +35,55 @@ pub struct DynamicOptions {
     pub relax_violated_limits: bool,
     /// GENROU model forms.
     pub genrou_form: GenrouForm,
-    /// Convergence of the right-hand-side iteration (load scaling), pu voltage.
+    /// Convergence of the right-hand-side iteration (load scaling, ZIP loads), pu voltage.
     pub network_tolerance: f64,
+    /// How the static loads of the power flow behave in the simulation.
+    pub static_load: StaticLoadModel,
+}
+
+/// The voltage dependence of static loads in the simulation: fractions of the power-flow load
+/// (its constant-power and constant-current parts at the solved voltage) that act as constant
+/// impedance, constant current and constant power. The constant-admittance part of a RAW load
+/// always stays an impedance. Constant impedance (the default, as in the reference simulator)
+/// lives in the network matrix; the other parts are injections iterated with the network
+/// solution, and below `breakpoint_pu` they turn into impedances (PSS/E's PQBRAK idea), so a
+/// fault cannot make the iteration run away.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct StaticLoadModel {
+    /// Active power fractions `[Z, I, P]`, summing to 1.
+    pub p: [f64; 3],
+    /// Reactive power fractions `[Z, I, P]`, summing to 1.
+    pub q: [f64; 3],
+    /// Below this voltage, pu, constant-current and constant-power parts behave as impedances.
+    pub breakpoint_pu: f64,
+}
+
+impl StaticLoadModel {
+    /// All constant impedance.
+    pub const CONSTANT_IMPEDANCE: StaticLoadModel = StaticLoadModel {
+        p: [1.0, 0.0, 0.0],
+        q: [1.0, 0.0, 0.0],
+        breakpoint_pu: 0.7,
+    };
+
+    fn validate(&self) -> Result<(), String> {
+        for (name, f) in [("p", self.p), ("q", self.q)] {
+            if f.iter().any(|x| !(0.0..=1.0).contains(x))
+                || (f.iter().sum::<f64>() - 1.0).abs() > 1e-9
+            {
+                return Err(format!(
+                    "static load {name} fractions must be in [0, 1] and sum to 1, got {f:?}"
+                ));
+            }
+        }
+        if !(self.breakpoint_pu > 0.0 && self.breakpoint_pu <= 1.0) {
+            return Err(format!(
+                "the static load breakpoint must be in (0, 1] pu, got {}",
+                self.breakpoint_pu
+            ));
+        }
+        Ok(())
+    }
 }
 
 impl Default for DynamicOptions {
@@ -46,6 +93,7 @@ impl Default for DynamicOptions {
             relax_violated_limits: false,
             genrou_form: GenrouForm::PSSE,
             network_tolerance: 1e-10,
+            static_load: StaticLoadModel::CONSTANT_IMPEDANCE,
         }
     }
 }
@@ -227,6 +275,11 @@ pub struct Simulator {
     machines: Vec<Machine>,
     /// Per bus: the load admittance placed in the matrix, and the load factor now in force.
     load_y: Vec<C64>,
+    /// Per bus: constant-current load (S at 1 pu) and constant-power load, pu.
+    load_i: Vec<C64>,
+    load_p: Vec<C64>,
+    /// Buses with constant-current or constant-power load.
+    rhs_loads: Vec<usize>,
     load_factor: Vec<f64>,
     faults: Vec<(usize, C64)>,
     tripped_branches: Vec<usize>,
@@ -274,16 +327,30 @@ impl Simulator {
         let mut extra = vec![C64::new(0.0, 0.0); n];
         let mut warnings = Vec::new();
 
-        // Loads: constant-power and constant-current parts become impedances at the solved
-        // voltage (the constant-admittance part is already in the Y-bus).
+        // Loads: the constant-power and constant-current parts of the power flow, at the solved
+        // voltage, split by the static load model; the impedance part joins the matrix (the
+        // constant-admittance part of the RAW load already is in the Y-bus).
+        options
+            .static_load
+            .validate()
+            .map_err(|m| DynamicError::Event { t: 0.0, message: m })?;
+        let zip = options.static_load;
         let mut load_y = vec![C64::new(0.0, 0.0); n];
+        let mut load_i = vec![C64::new(0.0, 0.0); n];
+        let mut load_p = vec![C64::new(0.0, 0.0); n];
         for l in &net.loads {
             let vm = v0[l.bus].norm();
             let s = l.s_pu + l.i_pu * vm;
-            let y = s.conj() / (vm * vm);
+            let part = |k: usize| C64::new(s.re * zip.p[k], s.im * zip.q[k]);
+            let y = part(0).conj() / (vm * vm);
             extra[l.bus] += y;
             load_y[l.bus] += y + l.y_pu.conj();
+            load_i[l.bus] += part(1) / vm;
+            load_p[l.bus] += part(2);
         }
+        let rhs_loads: Vec<usize> = (0..n)
+            .filter(|&i| load_i[i] != C64::new(0.0, 0.0) || load_p[i] != C64::new(0.0, 0.0))
+            .collect();
 
         let model_err = |rec: &crate::case::dyr::DynRecord, message: String| DynamicError::Model {
             file: dyr.source.clone(),
@@ -450,6 +517,9 @@ impl Simulator {
             lu,
             machines,
             load_y,
+            load_i,
+            load_p,
+            rhs_loads,
             load_factor: vec![1.0; n],
             faults: Vec::new(),
             tripped_branches: Vec::new(),
@@ -467,7 +537,7 @@ impl Simulator {
             warnings,
             init_mismatch: 0.0,
         };
-        sim.refactor(0.0)?;
+        sim.factor_initial()?;
         let x0 = std::mem::take(&mut sim.x);
         sim.solve_network(&x0);
         sim.x = x0;
@@ -699,6 +769,18 @@ impl Simulator {
         Ok(any)
     }
 
+    /// Chooses the pivots afresh on the event-free matrix, then refactors with them, so the
+    /// factors at the start of every episode are the same bits whatever happened before.
+    fn factor_initial(&mut self) -> Result<(), DynamicError> {
+        self.lu
+            .factor_with_pivoting(&self.base_values)
+            .map_err(|e| DynamicError::Network {
+                t: 0.0,
+                message: e.to_string(),
+            })?;
+        self.refactor(0.0)
+    }
+
     fn refactor(&mut self, t: f64) -> Result<(), DynamicError> {
         self.values.copy_from_slice(&self.base_values);
         let diag = self.ybus.diag_pos();
@@ -730,6 +812,8 @@ impl Simulator {
     /// Solves the network for states `x` into `self.v`.
     fn solve_network(&mut self, x: &[f64]) {
         let scaled = self.load_factor.iter().any(|f| *f != 1.0);
+        let iterate = scaled || !self.rhs_loads.is_empty();
+        let vb = self.options.static_load.breakpoint_pu;
         for iteration in 0..50 {
             self.rhs.iter_mut().for_each(|r| *r = C64::new(0.0, 0.0));
             for m in &self.machines {
@@ -740,15 +824,31 @@ impl Simulator {
                 self.rhs[m.bus] += e * m.y_norton;
             }
             if scaled {
+                // The matrix holds the full impedance load; give back the shed share.
                 for (i, f) in self.load_factor.iter().enumerate() {
                     if *f != 1.0 {
                         self.rhs[i] += self.load_y[i] * (1.0 - f) * self.v[i];
                     }
                 }
             }
+            for &i in &self.rhs_loads {
+                let v = self.v[i];
+                let vm = v.norm_sqr().sqrt();
+                // Drawn power of the constant-current and constant-power parts; below the
+                // breakpoint both fall off as impedances.
+                let s = if vm >= vb {
+                    self.load_i[i] * vm + self.load_p[i]
+                } else {
+                    let k = vm / vb;
+                    (self.load_i[i] * vb + self.load_p[i]) * k * k
+                };
+                if vm > 0.0 {
+                    self.rhs[i] -= (s * self.load_factor[i] / v).conj();
+                }
+            }
             self.lu.solve_in_place(&mut self.rhs);
             self.stats.network_solves += 1;
-            if !scaled {
+            if !iterate {
                 self.v.copy_from_slice(&self.rhs);
                 break;
             }
@@ -904,7 +1004,7 @@ impl Simulator {
         self.next_event = 0;
         self.step = 0;
         self.stats = RunStats::default();
-        self.refactor(0.0)?;
+        self.factor_initial()?;
         let x = std::mem::take(&mut self.x);
         self.solve_network(&x);
         self.x = x;

@@ -1,0 +1,178 @@
+//! Switching events and load models on the 300-bus case: what each must do, and that the
+//! matrix is refactorized only when the topology changes.
+
+mod common;
+
+use common::*;
+use sim_core::case::dyr::{read_dyr_file, DyrOptions};
+use sim_core::dynamics::{DynamicOptions, Event, EventKind, Simulator, StaticLoadModel};
+
+fn sim(options: DynamicOptions) -> (Simulator, sim_core::network::Network) {
+    let case = case(IEEE300);
+    let (net, pf) = solve(&case, true);
+    let dyr = read_dyr_file(&data("ieee300/IEEE300_dyn_v2.dyr"), DyrOptions::default()).unwrap();
+    let s = Simulator::new(
+        &net,
+        &pf,
+        &dyr,
+        DynamicOptions {
+            relax_violated_limits: true,
+            ..options
+        },
+    )
+    .unwrap();
+    (s, net)
+}
+
+fn vm(s: &Simulator, net: &sim_core::network::Network, bus: u32) -> f64 {
+    s.voltages()[net.bus_index(bus).unwrap()].norm()
+}
+
+#[test]
+fn shedding_load_is_a_right_hand_side_change() {
+    let (mut s, net) = sim(DynamicOptions::default());
+    let v_before = vm(&s, &net, 5);
+    s.schedule(&[Event {
+        t: 0.5,
+        kind: EventKind::ScaleLoad {
+            bus: 5,
+            factor: 0.8,
+        },
+    }])
+    .unwrap();
+    s.run(1.0, |_| {}).unwrap();
+    let st = s.stats();
+    assert_eq!(st.factorizations, 1, "shedding must not refactorize");
+    assert!(st.extra_network_iterations > 0);
+    assert!(
+        vm(&s, &net, 5) > v_before + 1e-3,
+        "shedding 20 % at bus 5 raises its voltage"
+    );
+    // Restoring the load brings the system back towards the initial state.
+    let mut r = sim(DynamicOptions::default()).0;
+    r.schedule(&[
+        Event {
+            t: 0.5,
+            kind: EventKind::ScaleLoad {
+                bus: 5,
+                factor: 0.8,
+            },
+        },
+        Event {
+            t: 0.5,
+            kind: EventKind::ScaleLoad {
+                bus: 5,
+                factor: 1.0,
+            },
+        },
+    ])
+    .unwrap();
+    r.run(1.0, |_| {}).unwrap();
+    assert!((vm(&r, &net, 5) - v_before).abs() < 1e-9);
+}
+
+#[test]
+fn tripping_a_generator_lowers_the_frequency() {
+    let (mut s, _) = sim(DynamicOptions::default());
+    s.schedule(&[Event {
+        t: 0.5,
+        kind: EventKind::TripGenerator {
+            bus: 10010,
+            id: "1".into(),
+        },
+    }])
+    .unwrap();
+    s.run(3.0, |_| {}).unwrap();
+    assert_eq!(s.stats().factorizations, 2);
+    let k = s.machine_index(10055, "1").unwrap();
+    let (w, _) = s.machine_speed_angle(k);
+    // Losing 1930 MW of 23000 MW: the system decelerates.
+    assert!(w < 1.0 - 1e-4, "swing unit speed {w}");
+}
+
+#[test]
+fn tripping_a_branch_changes_the_flows_and_can_be_checked() {
+    let (mut s, net) = sim(DynamicOptions::default());
+    let v0 = vm(&s, &net, 2);
+    s.schedule(&[Event {
+        t: 0.5,
+        kind: EventKind::TripBranch {
+            from: 2,
+            to: 6,
+            ckt: "1".into(),
+        },
+    }])
+    .unwrap();
+    s.run(1.0, |_| {}).unwrap();
+    assert_eq!(s.stats().factorizations, 2);
+    assert!((vm(&s, &net, 2) - v0).abs() > 1e-4);
+    let err = s
+        .schedule(&[Event {
+            t: 2.0,
+            kind: EventKind::TripBranch {
+                from: 2,
+                to: 3,
+                ckt: "9".into(),
+            },
+        }])
+        .unwrap_err();
+    assert!(err.to_string().contains("no branch 2-3 ckt 9"), "{err}");
+}
+
+#[test]
+fn zip_loads_start_in_equilibrium_and_ride_through_a_fault() {
+    let zip = StaticLoadModel {
+        p: [0.2, 0.3, 0.5],
+        q: [0.5, 0.0, 0.5],
+        breakpoint_pu: 0.7,
+    };
+    let (mut s, net) = sim(DynamicOptions {
+        static_load: zip,
+        ..Default::default()
+    });
+    assert!(s.init_mismatch() < 1e-8, "{}", s.init_mismatch());
+    let (d, unit) = s.max_derivative();
+    assert!(d < 1e-5, "{d} at {unit}");
+    let v0 = vm(&s, &net, 23);
+    s.run(0.5, |_| {}).unwrap();
+    assert!((vm(&s, &net, 23) - v0).abs() < 1e-7);
+    s.schedule(&Event::fault(3, 1.0, 0.1, 0.0, 1e-4)).unwrap();
+    s.run(4.0, |_| {}).unwrap();
+    assert!(vm(&s, &net, 23) > 0.9);
+    assert!(s.stats().extra_network_iterations > 0);
+    let bad = StaticLoadModel {
+        p: [0.5, 0.6, 0.0],
+        ..zip
+    };
+    let case = case(IEEE300);
+    let (net, pf) = solve(&case, true);
+    let dyr = read_dyr_file(&data("ieee300/IEEE300_dyn_v2.dyr"), DyrOptions::default()).unwrap();
+    assert!(Simulator::new(
+        &net,
+        &pf,
+        &dyr,
+        DynamicOptions {
+            static_load: bad,
+            ..Default::default()
+        }
+    )
+    .is_err());
+}
+
+#[test]
+fn reset_reproduces_a_run_bit_for_bit() {
+    let (mut s, _) = sim(DynamicOptions::default());
+    let trace = |s: &mut Simulator| {
+        s.schedule(&Event::fault(3, 1.0, 0.1, 0.0, 1e-4)).unwrap();
+        let mut out = Vec::new();
+        s.run(2.0, |s| {
+            out.extend(s.voltages().iter().map(|v| v.re.to_bits()))
+        })
+        .unwrap();
+        out
+    };
+    let a = trace(&mut s);
+    s.reset().unwrap();
+    let b = trace(&mut s);
+    assert!(a == b, "a reset episode must repeat the same bits");
+}
