@@ -47,6 +47,14 @@ fn episode(c: &mut Criterion) {
     g.bench_function("ieee300_fault_bus3_10s", |b| {
         b.iter(|| fault_run(&mut sim300, 3))
     });
+    g.bench_function("ieee300_reset", |b| b.iter(|| sim300.reset().unwrap()));
+    let mut sim39 = prepared(
+        include_str!("../../data/ieee39/IEEE39bus_v30.raw"),
+        include_str!("../../data/ieee39/IEEE39bus.dyr"),
+    );
+    g.bench_function("ieee39_fault_bus4_10s", |b| {
+        b.iter(|| fault_run(&mut sim39, 4))
+    });
     g.finish();
 }
 

@@ -176,3 +176,31 @@ fn reset_reproduces_a_run_bit_for_bit() {
     let b = trace(&mut s);
     assert!(a == b, "a reset episode must repeat the same bits");
 }
+
+#[test]
+fn bus_frequency_follows_the_machines() {
+    let (mut s, _) = sim(DynamicOptions::default());
+    s.track_bus_frequency(&[5, 10055]).unwrap();
+    s.run(0.5, |_| {}).unwrap();
+    assert!(
+        (s.bus_frequency(0) - 1.0).abs() < 1e-9,
+        "flat: {}",
+        s.bus_frequency(0)
+    );
+    s.schedule(&[Event {
+        t: 0.5,
+        kind: EventKind::TripGenerator {
+            bus: 10010,
+            id: "1".into(),
+        },
+    }])
+    .unwrap();
+    s.run(3.0, |_| {}).unwrap();
+    let k = s.machine_index(10055, "1").unwrap();
+    let (w, _) = s.machine_speed_angle(k);
+    let f = s.bus_frequency(1);
+    assert!(f < 1.0 - 1e-4, "{f}");
+    // The swing unit's terminal follows its rotor closely.
+    assert!((f - w).abs() < 2e-4, "bus {f} vs rotor {w}");
+    assert!(s.track_bus_frequency(&[424242]).is_err());
+}

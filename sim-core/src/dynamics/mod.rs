@@ -25,6 +25,9 @@ use crate::powerflow::PowerFlowSolution;
 use crate::sparse_lu::SparseLu;
 use units::{Exciter, Governor, MachineModel};
 
+/// Time constant of the bus-frequency measurement filter, s.
+pub const BUS_FREQUENCY_FILTER_S: f64 = 0.02;
+
 /// Simulation settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DynamicOptions {
@@ -296,6 +299,10 @@ pub struct Simulator {
     stats: RunStats,
     warnings: Vec<InitWarning>,
     init_mismatch: f64,
+    /// Bus-frequency estimates: tracked bus indices, last angle, filtered frequency (pu).
+    freq_buses: Vec<usize>,
+    freq_angle: Vec<f64>,
+    freq: Vec<f64>,
 }
 
 fn ids_match(a: &str, b: &str) -> bool {
@@ -536,6 +543,9 @@ impl Simulator {
             stats: RunStats::default(),
             warnings,
             init_mismatch: 0.0,
+            freq_buses: Vec::new(),
+            freq_angle: Vec::new(),
+            freq: Vec::new(),
         };
         sim.factor_initial()?;
         let x0 = std::mem::take(&mut sim.x);
@@ -903,10 +913,13 @@ impl Simulator {
         for m in &self.machines {
             if let Some(e) = &m.exciter {
                 let v = self.v[m.bus];
-                let ifd = m
-                    .model
-                    .electrical(&x[m.x_gen..m.x_gen + m.model.n_states()], v)
-                    .xadifd;
+                let ifd = if e.uses_field_current() {
+                    m.model
+                        .electrical(&x[m.x_gen..m.x_gen + m.model.n_states()], v)
+                        .xadifd
+                } else {
+                    0.0
+                };
                 e.enforce_limits(&mut x[m.x_exc..m.x_gov], v.norm_sqr().sqrt(), ifd);
             }
             if let Some(g) = &m.governor {
@@ -916,12 +929,60 @@ impl Simulator {
         }
     }
 
+    /// Starts estimating the frequency at these buses (replacing any earlier list).
+    ///
+    /// The estimate is the derivative of the bus voltage angle, `f = 1 + (dθ/dt) / ω_s` (pu),
+    /// taken over each step and passed through a first-order filter with time constant
+    /// [`BUS_FREQUENCY_FILTER_S`] (the usual measurement lag; the unfiltered difference of a
+    /// phasor angle is noisy). Steps that begin with an event hold the previous estimate, so the
+    /// angle jump of a switching event is not read as a frequency.
+    ///
+    /// # Errors
+    /// A bus that is not in the network.
+    pub fn track_bus_frequency(&mut self, buses: &[u32]) -> Result<(), DynamicError> {
+        let idx: Result<Vec<usize>, DynamicError> = buses
+            .iter()
+            .map(|b| {
+                self.net.bus_index(*b).ok_or_else(|| DynamicError::Event {
+                    t: self.time(),
+                    message: format!("bus {b} is not in the network"),
+                })
+            })
+            .collect();
+        self.freq_buses = idx?;
+        self.freq_angle = self.freq_buses.iter().map(|&i| self.v[i].arg()).collect();
+        self.freq = vec![1.0; self.freq_buses.len()];
+        Ok(())
+    }
+
+    /// Frequency estimate (pu) of the `k`-th tracked bus.
+    pub fn bus_frequency(&self, k: usize) -> f64 {
+        self.freq[k]
+    }
+
+    fn update_bus_frequency(&mut self, event: bool) {
+        let h = self.options.dt;
+        let omega_s = 2.0 * std::f64::consts::PI * self.net.base_frequency_hz;
+        let a = h / (BUS_FREQUENCY_FILTER_S + h);
+        for (k, &i) in self.freq_buses.iter().enumerate() {
+            let theta = self.v[i].arg();
+            let mut d = theta - self.freq_angle[k];
+            d -= (d / std::f64::consts::TAU).round() * std::f64::consts::TAU;
+            self.freq_angle[k] = theta;
+            if !event {
+                let raw = 1.0 + d / (omega_s * h);
+                self.freq[k] += a * (raw - self.freq[k]);
+            }
+        }
+    }
+
     /// Applies events due now (at the start) and advances one step.
     ///
     /// # Errors
     /// Divergence, or a network matrix that cannot be factorized after an event.
     pub fn step(&mut self) -> Result<(), DynamicError> {
-        if self.apply_due_events()? {
+        let event = self.apply_due_events()?;
+        if event {
             let x = std::mem::take(&mut self.x);
             self.solve_network(&x);
             self.x = x;
@@ -949,6 +1010,9 @@ impl Simulator {
         self.x1 = x1;
         self.step += 1;
         self.stats.steps += 1;
+        if !self.freq_buses.is_empty() {
+            self.update_bus_frequency(event);
+        }
         // Divergence check: states and voltages finite and bounded.
         if let Some(i) = self.v.iter().position(|v| !(v.norm_sqr() < 100.0)) {
             return Err(DynamicError::Diverged {
@@ -1008,6 +1072,10 @@ impl Simulator {
         let x = std::mem::take(&mut self.x);
         self.solve_network(&x);
         self.x = x;
+        for (k, &b) in self.freq_buses.iter().enumerate() {
+            self.freq_angle[k] = self.v[b].arg();
+            self.freq[k] = 1.0;
+        }
         Ok(())
     }
 }

@@ -151,6 +151,11 @@ impl Exciter {
         })
     }
 
+    /// Whether the output limits depend on the machine's field current.
+    pub(crate) fn uses_field_current(&self) -> bool {
+        matches!(self, Exciter::Exst1(_) | Exciter::Esst1a(_))
+    }
+
     pub(crate) fn n_states(&self) -> usize {
         match self {
             Exciter::Ieeet1(_) => ieeet1::N_STATES,
