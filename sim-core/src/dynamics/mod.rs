@@ -234,6 +234,8 @@ pub struct InitWarning {
 
 #[derive(Debug, Clone)]
 struct Machine {
+    /// Position in `Simulator::machines`.
+    index: usize,
     name: String,
     bus: usize,
     number: u32,
@@ -303,6 +305,9 @@ pub struct Simulator {
     freq_buses: Vec<usize>,
     freq_angle: Vec<f64>,
     freq: Vec<f64>,
+    /// Per machine: internal source voltage and rotation for the states of the last network
+    /// solve (every derivative evaluation follows a network solve at the same states).
+    sources: Vec<(C64, C64)>,
 }
 
 fn ids_match(a: &str, b: &str) -> bool {
@@ -465,6 +470,7 @@ impl Simulator {
                 governor = Some(gv);
             }
             machines.push(Machine {
+                index: machines.len(),
                 name,
                 bus: g.bus,
                 number,
@@ -546,7 +552,9 @@ impl Simulator {
             freq_buses: Vec::new(),
             freq_angle: Vec::new(),
             freq: Vec::new(),
+            sources: Vec::new(),
         };
+        sim.sources = vec![(C64::new(0.0, 0.0), C64::new(0.0, 0.0)); sim.machines.len()];
         sim.factor_initial()?;
         let x0 = std::mem::take(&mut sim.x);
         sim.solve_network(&x0);
@@ -656,7 +664,8 @@ impl Simulator {
     fn controls(&self, m: &Machine, x: &[f64]) -> (f64, f64, Electrical) {
         let v = self.v[m.bus];
         let xg = &x[m.x_gen..m.x_gen + m.model.n_states()];
-        let el = m.model.electrical(xg, v);
+        let (e, rot) = self.sources[m.index];
+        let el = m.model.electrical_with(xg, v, e, rot);
         let (dw, _) = m.model.speed_angle(xg);
         let efd = match &m.exciter {
             Some(e) => e.efd(&x[m.x_exc..m.x_gov], v.norm_sqr().sqrt(), el.xadifd),
@@ -824,14 +833,16 @@ impl Simulator {
         let scaled = self.load_factor.iter().any(|f| *f != 1.0);
         let iterate = scaled || !self.rhs_loads.is_empty();
         let vb = self.options.static_load.breakpoint_pu;
+        // Machine sources for these states, kept for the derivative evaluation that follows.
+        for (m, src) in self.machines.iter().zip(self.sources.iter_mut()) {
+            *src = m.model.source(&x[m.x_gen..m.x_gen + m.model.n_states()]);
+        }
         for iteration in 0..50 {
             self.rhs.iter_mut().for_each(|r| *r = C64::new(0.0, 0.0));
-            for m in &self.machines {
-                if !m.in_service {
-                    continue;
+            for (m, &(e, _)) in self.machines.iter().zip(&self.sources) {
+                if m.in_service {
+                    self.rhs[m.bus] += e * m.y_norton;
                 }
-                let e = m.model.source(&x[m.x_gen..m.x_gen + m.model.n_states()]);
-                self.rhs[m.bus] += e * m.y_norton;
             }
             if scaled {
                 // The matrix holds the full impedance load; give back the shed share.

@@ -81,11 +81,11 @@ impl MachineModel {
 
     /// Internal source voltage (network phasor).
     #[inline]
-    pub(crate) fn source(&self, x: &[f64]) -> C64 {
+    pub(crate) fn source(&self, x: &[f64]) -> (C64, C64) {
         match self {
-            MachineModel::Genrou(m) => m.e_pp(x),
-            MachineModel::Gensal(m) => m.e_pp(x),
-            MachineModel::Gencls(m) => m.e(x),
+            MachineModel::Genrou(m) => m.source_and_rotation(x),
+            MachineModel::Gensal(m) => m.source_and_rotation(x),
+            MachineModel::Gencls(m) => (m.e(x), C64::new(0.0, 0.0)),
         }
     }
 
@@ -102,9 +102,16 @@ impl MachineModel {
     /// Electrical quantities (GENCLS reports only its power as torque).
     #[inline]
     pub(crate) fn electrical(&self, x: &[f64], v: C64) -> Electrical {
+        let (e, rot) = self.source(x);
+        self.electrical_with(x, v, e, rot)
+    }
+
+    /// Electrical quantities with the source and rotation of [`MachineModel::source`].
+    #[inline]
+    pub(crate) fn electrical_with(&self, x: &[f64], v: C64, e: C64, rot: C64) -> Electrical {
         match self {
-            MachineModel::Genrou(m) => m.electrical(x, v),
-            MachineModel::Gensal(m) => m.electrical(x, v),
+            MachineModel::Genrou(m) => m.electrical_with(x, v, e, rot),
+            MachineModel::Gensal(m) => m.electrical_with(x, v, e, rot),
             MachineModel::Gencls(_) => Electrical::default(),
         }
     }

@@ -25,7 +25,7 @@
 use num_complex::Complex64 as C64;
 
 use super::saturation::QuadraticSaturation;
-use super::{from_dq, to_dq};
+use super::to_dq;
 use crate::case::dyr::Genrou as GenrouData;
 
 /// State indices.
@@ -80,6 +80,7 @@ pub struct Genrou {
     pub ra: f64,
     /// Source impedance `R_a + j X''d`, pu on MBASE.
     pub z_pp: C64,
+    y_pp: C64,
     sat: QuadraticSaturation,
     gd1: f64,
     gq1: f64,
@@ -134,6 +135,7 @@ impl Genrou {
             data: p.clone(),
             ra,
             z_pp: C64::new(ra, x_pp),
+            y_pp: C64::new(1.0, 0.0) / C64::new(ra, x_pp),
             sat,
             gd1: (x_pp - p.xl) / (p.xd_p - p.xl),
             gq1: (x_pp - p.xl) / (p.xq_p - p.xl),
@@ -154,13 +156,22 @@ impl Genrou {
     /// The internal voltage `E''` as a network phasor, pu.
     #[inline]
     pub fn e_pp(&self, x: &[f64]) -> C64 {
+        self.source_and_rotation(x).0
+    }
+
+    /// `E''` and the rotation `j e^{-j delta}` (network to dq), computed together so a step
+    /// needs one `sin_cos` per machine and stage.
+    #[inline]
+    pub fn source_and_rotation(&self, x: &[f64]) -> (C64, C64) {
         let (psi_d, psi_q) = self.fluxes(x);
         let speed = if self.form.speed_voltage {
             1.0 + x[DW]
         } else {
             1.0
         };
-        from_dq(C64::new(-psi_q, psi_d) * speed, x[DELTA])
+        let (s, c) = x[DELTA].sin_cos();
+        let rot = C64::new(s, c);
+        (C64::new(-psi_q, psi_d) * speed * rot.conj(), rot)
     }
 
     /// Initializes the states from the terminal voltage and the machine-base current
@@ -192,9 +203,15 @@ impl Genrou {
     /// Stator current, fluxes, saturation and field current for terminal voltage `v`.
     #[inline]
     pub fn electrical(&self, x: &[f64], v: C64) -> Electrical {
+        let (e, rot) = self.source_and_rotation(x);
+        self.electrical_with(x, v, e, rot)
+    }
+
+    /// [`Genrou::electrical`] with `E''` and the rotation already known.
+    #[inline]
+    pub fn electrical_with(&self, x: &[f64], v: C64, e_pp: C64, rot: C64) -> Electrical {
         let p = &self.data;
-        let i = (self.e_pp(x) - v) / self.z_pp;
-        let i_dq = to_dq(i, x[DELTA]);
+        let i_dq = (e_pp - v) * self.y_pp * rot;
         let (id, iq) = (i_dq.re, i_dq.im);
         let (psi_d, psi_q) = self.fluxes(x);
         let sat = self.sat.factor((psi_d * psi_d + psi_q * psi_q).sqrt());

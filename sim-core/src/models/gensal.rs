@@ -17,7 +17,7 @@ use num_complex::Complex64 as C64;
 
 use super::genrou::{Electrical, GenrouForm};
 use super::saturation::QuadraticSaturation;
-use super::{from_dq, to_dq};
+use super::to_dq;
 use crate::case::dyr::Gensal as GensalData;
 
 /// `E'q`.
@@ -92,13 +92,22 @@ impl Gensal {
     /// Internal voltage `E''` as a network phasor.
     #[inline]
     pub fn e_pp(&self, x: &[f64]) -> C64 {
+        self.source_and_rotation(x).0
+    }
+
+    /// `E''` and the rotation `j e^{-j delta}` (network to dq), computed together so a step
+    /// needs one `sin_cos` per machine and stage.
+    #[inline]
+    pub fn source_and_rotation(&self, x: &[f64]) -> (C64, C64) {
         let psi_d = self.gd1 * x[EQP] + (1.0 - self.gd1) * x[PSIKD];
         let speed = if self.form.speed_voltage {
             1.0 + x[DW]
         } else {
             1.0
         };
-        from_dq(C64::new(-x[PSIQPP], psi_d) * speed, x[DELTA])
+        let (s, c) = x[DELTA].sin_cos();
+        let rot = C64::new(s, c);
+        (C64::new(-x[PSIQPP], psi_d) * speed * rot.conj(), rot)
     }
 
     /// Initializes from terminal voltage and machine-base current; returns states, `Efd`, `Pm`.
@@ -120,8 +129,15 @@ impl Gensal {
     /// Electrical quantities for terminal voltage `v`.
     #[inline]
     pub fn electrical(&self, x: &[f64], v: C64) -> Electrical {
+        let (e, rot) = self.source_and_rotation(x);
+        self.electrical_with(x, v, e, rot)
+    }
+
+    /// [`Gensal::electrical`] with `E''` and the rotation already known.
+    #[inline]
+    pub fn electrical_with(&self, x: &[f64], v: C64, e_pp: C64, rot: C64) -> Electrical {
         let p = &self.data;
-        let i_dq = to_dq((self.e_pp(x) - v) / self.z_pp, x[DELTA]);
+        let i_dq = (e_pp - v) / self.z_pp * rot;
         let (id, iq) = (i_dq.re, i_dq.im);
         let psi_d = self.gd1 * x[EQP] + (1.0 - self.gd1) * x[PSIKD];
         let psi_q = x[PSIQPP];
