@@ -30,15 +30,6 @@ pub struct Esst1a {
     pub vref: f64,
 }
 
-fn lead_lag(u: f64, x: f64, tc: f64, tb: f64) -> (f64, f64) {
-    // Returns (output, dx/dt).
-    if tb > 0.0 {
-        (x + tc / tb * (u - x), (u - x) / tb)
-    } else {
-        (u, 0.0)
-    }
-}
-
 impl Esst1a {
     /// Validates the data.
     ///
@@ -147,8 +138,8 @@ impl Esst1a {
             0.0
         };
         let vi = (self.vref - vm - vf).clamp(d.vimin, d.vimax);
-        let (y1, dx1) = lead_lag(vi, x[X1], d.tc, d.tb);
-        let (y2, dx2) = lead_lag(y1, x[X2], d.tc1, d.tb1);
+        let (y1, dx1) = super::lead_lag(vi, x[X1], d.tc, d.tb);
+        let (y2, dx2) = super::lead_lag(y1, x[X2], d.tc1, d.tb1);
         (
             y2,
             [if d.tr > 0.0 { (ec - x[VM]) / d.tr } else { 0.0 }, dx1, dx2],
@@ -176,11 +167,7 @@ impl Esst1a {
         dx[X2] = dx2;
         dx[VA] = if d.ta > 0.0 {
             let dva = (d.ka * y2 - x[VA]) / d.ta;
-            if (x[VA] >= d.vamax && dva > 0.0) || (x[VA] <= d.vamin && dva < 0.0) {
-                0.0
-            } else {
-                dva
-            }
+            super::non_windup(x[VA], dva, d.vamin, d.vamax)
         } else {
             0.0
         };

@@ -123,19 +123,10 @@ impl Exdc1 {
             0.0
         };
         let u = self.vref - vm - vf;
-        let y = if d.tb > 0.0 {
-            dx[XL] = (u - x[XL]) / d.tb;
-            x[XL] + d.tc / d.tb * (u - x[XL])
-        } else {
-            dx[XL] = 0.0;
-            u
-        };
+        let (y, dxl) = super::lead_lag(u, x[XL], d.tc, d.tb);
+        dx[XL] = dxl;
         let dvr = (d.ka * y - x[VR]) / d.ta;
-        dx[VR] = if (x[VR] >= d.vrmax && dvr > 0.0) || (x[VR] <= d.vrmin && dvr < 0.0) {
-            0.0
-        } else {
-            dvr
-        };
+        dx[VR] = super::non_windup(x[VR], dvr, d.vrmin, d.vrmax);
         dx[EFD] = (x[VR] - (d.ke + self.sat.factor(x[EFD])) * x[EFD]) / d.te;
     }
 

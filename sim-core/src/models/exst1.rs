@@ -131,24 +131,15 @@ impl Exst1 {
             0.0
         };
         let vi = (self.vref - vm - vf).clamp(d.vimin, d.vimax);
-        let y = if d.tb > 0.0 {
-            dx[XL] = (vi - x[XL]) / d.tb;
-            x[XL] + d.tc / d.tb * (vi - x[XL])
-        } else {
-            dx[XL] = 0.0;
-            vi
-        };
+        let (y, dxl) = super::lead_lag(vi, x[XL], d.tc, d.tb);
+        dx[XL] = dxl;
         let (lo, hi) = self.bounds(ec, ifd);
         let dvr = if d.ta > 0.0 {
             (d.ka * y - x[VR]) / d.ta
         } else {
             0.0
         };
-        dx[VR] = if (x[VR] >= hi && dvr > 0.0) || (x[VR] <= lo && dvr < 0.0) {
-            0.0
-        } else {
-            dvr
-        };
+        dx[VR] = super::non_windup(x[VR], dvr, lo, hi);
     }
 
     /// Keeps `VR` within its (voltage-dependent) limits; with `TA = 0` sets it algebraically.

@@ -74,11 +74,7 @@ impl Gast {
         let d = &self.data;
         let u = (self.pref - dw / d.r).min(d.at + d.kt * (d.at - x[X3]));
         let d1 = (u - x[X1]) / d.t1;
-        dx[X1] = if (x[X1] >= d.vmax && d1 > 0.0) || (x[X1] <= d.vmin && d1 < 0.0) {
-            0.0
-        } else {
-            d1
-        };
+        dx[X1] = super::non_windup(x[X1], d1, d.vmin, d.vmax);
         dx[X2] = (x[X1] - x[X2]) / d.t2;
         dx[X3] = (x[X2] - x[X3]) / d.t3;
     }

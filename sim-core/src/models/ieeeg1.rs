@@ -100,11 +100,7 @@ impl Ieeeg1 {
             d.k * dw
         };
         let rate = ((self.p0 - signal - x[XV]) / d.t3).clamp(d.uc, d.uo);
-        dx[XV] = if (x[XV] >= d.pmax && rate > 0.0) || (x[XV] <= d.pmin && rate < 0.0) {
-            0.0
-        } else {
-            rate
-        };
+        dx[XV] = super::non_windup(x[XV], rate, d.pmin, d.pmax);
         let s = self.stages(x);
         let mut input = x[XV];
         for (k, t) in [d.t4, d.t5, d.t6, d.t7].into_iter().enumerate() {

@@ -147,11 +147,7 @@ impl Ieeet1 {
         };
         let dvr = (d.ka * (self.vref - vm - vf) - x[VR]) / d.ta;
         // Non-windup limit: at a limit, VR only moves back inside.
-        dx[VR] = if (x[VR] >= d.vrmax && dvr > 0.0) || (x[VR] <= d.vrmin && dvr < 0.0) {
-            0.0
-        } else {
-            dvr
-        };
+        dx[VR] = super::non_windup(x[VR], dvr, d.vrmin, d.vrmax);
         dx[EFD] = (x[VR] - (d.ke + self.sat.factor(x[EFD])) * x[EFD]) / d.te;
     }
 

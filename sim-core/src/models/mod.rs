@@ -43,6 +43,28 @@ pub fn from_dq(x: C64, delta: f64) -> C64 {
     x * C64::new(s, -c)
 }
 
+/// The derivative of a state with a non-windup limit `[min, max]`: zero while the state sits at
+/// a limit and the derivative would push it further out (IEEE 421.5's non-windup lag).
+#[inline]
+pub fn non_windup(value: f64, derivative: f64, min: f64, max: f64) -> f64 {
+    if (value >= max && derivative > 0.0) || (value <= min && derivative < 0.0) {
+        0.0
+    } else {
+        derivative
+    }
+}
+
+/// A lead-lag `(1 + s tc)/(1 + s tb)` with state `x` and input `u`: its output and `dx/dt`
+/// (`tb = 0` passes the input through).
+#[inline]
+pub fn lead_lag(u: f64, x: f64, tc: f64, tb: f64) -> (f64, f64) {
+    if tb > 0.0 {
+        (x + tc / tb * (u - x), (u - x) / tb)
+    } else {
+        (u, 0.0)
+    }
+}
+
 /// A problem found while initializing a model from the power flow.
 #[derive(Debug, Clone, PartialEq)]
 pub struct InitIssue {
@@ -57,6 +79,14 @@ pub struct InitIssue {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn non_windup_holds_only_outward_motion() {
+        assert_eq!(non_windup(1.0, 0.5, -1.0, 1.0), 0.0);
+        assert_eq!(non_windup(1.0, -0.5, -1.0, 1.0), -0.5);
+        assert_eq!(non_windup(-1.0, -0.5, -1.0, 1.0), 0.0);
+        assert_eq!(non_windup(0.2, 0.5, -1.0, 1.0), 0.5);
+    }
 
     #[test]
     fn dq_round_trip() {

@@ -97,11 +97,7 @@ impl Sexs {
         dx[XL] = (self.vref - ec - x[XL]) / d.tb;
         dx[EFD] = if d.te > 0.0 {
             let de = (d.k * self.lead_lag(x, ec) - x[EFD]) / d.te;
-            if (x[EFD] >= d.emax && de > 0.0) || (x[EFD] <= d.emin && de < 0.0) {
-                0.0
-            } else {
-                de
-            }
+            super::non_windup(x[EFD], de, d.emin, d.emax)
         } else {
             0.0
         };

@@ -77,11 +77,7 @@ impl Tgov1 {
     pub fn derivatives(&self, x: &[f64], dw: f64, dx: &mut [f64]) {
         let d = &self.data;
         let dx1 = (self.pref - dw / d.r - x[X1]) / d.t1;
-        dx[X1] = if (x[X1] >= d.vmax && dx1 > 0.0) || (x[X1] <= d.vmin && dx1 < 0.0) {
-            0.0
-        } else {
-            dx1
-        };
+        dx[X1] = super::non_windup(x[X1], dx1, d.vmin, d.vmax);
         dx[X2] = (x[X1] - x[X2]) / d.t3;
     }
 
