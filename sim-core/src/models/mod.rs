@@ -11,6 +11,7 @@
 //!   leads the d axis, Sauer and Pai's convention); currents are generator currents (out of the
 //!   machine).
 
+pub mod ac_motor;
 pub mod esst1a;
 pub mod exdc1;
 pub mod exst1;
