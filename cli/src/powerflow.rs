@@ -147,10 +147,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
                     b.area,
                     sol.vm_pu[i],
                     sol.va_rad[i].to_degrees(),
-                    serde_json::to_value(sol.control[i])
-                        .ok()
-                        .and_then(|v| v.as_str().map(String::from))
-                        .unwrap_or_default()
+                    sol.control[i].as_str()
                 )?;
             }
             f.flush()

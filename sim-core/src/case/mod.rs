@@ -205,7 +205,8 @@ pub struct Branch {
 /// The winding data of a transformer (line 3, 4 or 5 of the record).
 #[derive(Debug, Clone, Serialize)]
 pub struct Winding {
-    /// `WINDV`: ratio or voltage, per `CW`.
+    /// `WINDV`: ratio or voltage, per `CW`; 0 when a `CW = 2` record leaves it out (meaning the
+    /// bus base voltage).
     pub windv: f64,
     /// `NOMV`: nominal winding voltage, kV (0: the bus base voltage).
     pub nomv_kv: f64,

@@ -195,9 +195,6 @@ impl<'a> RawReader<'a> {
             let class = match fields.first() {
                 None => None,
                 Some(f) if !f.quoted && f.text.eq_ignore_ascii_case("q") => Some(Next::EndOfData),
-                Some(f) if !f.quoted && f.text.trim() == "0" && fields.len() == 1 => {
-                    Some(Next::EndOfBlock)
-                }
                 Some(f) if !f.quoted && super::tokens::parse_int(f.text) == Some(0) => {
                     Some(Next::EndOfBlock)
                 }
@@ -671,14 +668,25 @@ impl<'a> RawReader<'a> {
             let rec = self.record(l, record_name);
             // For a two-winding transformer line 4 holds only WINDV2 and NOMV2.
             let full = three || w == 0;
-            let windv_default = 1.0; // CW=2 defaults to the bus base kV; resolved in the network.
-            let windv = if rec.text(0).is_empty() {
-                f64::NAN
+            // An absent WINDV is ratio 1.0 (CW = 1, 3) or the bus base voltage (CW = 2), which
+            // is stored as 0 and resolved in the network, where the bus base is known.
+            let windv = if !rec.text(0).is_empty() {
+                let v = rec.float(0, n[0])?;
+                if v <= 0.0 {
+                    return Err(rec.error(
+                        n[0],
+                        "a positive ratio or winding voltage",
+                        rec.text(0),
+                    ));
+                }
+                v
+            } else if cw == WindingCode::Kilovolts {
+                0.0
             } else {
-                rec.float(0, n[0])?
+                1.0
             };
             let wd = Winding {
-                windv: if windv.is_nan() { windv_default } else { windv },
+                windv,
                 nomv_kv: rec.float_or(1, n[1], 0.0)?,
                 angle_deg: if full {
                     rec.float_or(2, n[2], 0.0)?
@@ -717,19 +725,7 @@ impl<'a> RawReader<'a> {
             if wd.nomv_kv < 0.0 {
                 return Err(rec.error(n[1], "a non-negative voltage in kV", rec.text(1)));
             }
-            if windv.is_nan() && cw == WindingCode::Kilovolts {
-                // Mark "bus base kV" with NaN-free sentinel: 0 kV means "bus base" below.
-                windings.push(Winding { windv: 0.0, ..wd });
-            } else {
-                if wd.windv <= 0.0 {
-                    return Err(rec.error(
-                        n[0],
-                        "a positive ratio or winding voltage",
-                        rec.text(0),
-                    ));
-                }
-                windings.push(wd);
-            }
+            windings.push(wd);
         }
         let _ = v33; // v33 adds VECGRP and CNXA fields, which are not needed.
         Ok(Transformer {

@@ -62,6 +62,18 @@ pub enum BusControl {
 }
 
 impl BusControl {
+    /// The snake-case name (as in JSON output).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            BusControl::Swing => "swing",
+            BusControl::Pv => "pv",
+            BusControl::Pq => "pq",
+            BusControl::PqAtQmax => "pq_at_qmax",
+            BusControl::PqAtQmin => "pq_at_qmin",
+            BusControl::Dead => "dead",
+        }
+    }
+
     fn holds_angle(self) -> bool {
         matches!(self, BusControl::Swing | BusControl::Dead)
     }
