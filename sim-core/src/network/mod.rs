@@ -819,6 +819,19 @@ t
     }
 
     #[test]
+    fn absent_winding_voltage_means_the_bus_base() {
+        // CW=2 with WINDV left out on both windings: ratios of 1, so Y is that of Z = j0.1.
+        let net = two_bus(
+            " 1, 2, 0, '1', 2, 1, 1, 0, 0, 2, '', 1",
+            " 0.0, 0.1, 100.0",
+            " , 230.0, 0.0",
+            " , 115.0",
+        );
+        let ys = C64::new(0.0, -10.0);
+        assert!(close(net.branches[0].y[0], ys) && close(net.branches[0].y[3], ys));
+    }
+
+    #[test]
     fn magnetizing_split_half_behind_ratio() {
         let net = two_bus(
             " 1, 2, 0, '1', 1, 1, 1, 0.0, -0.04, 2, '', 1",
