@@ -204,3 +204,23 @@ fn bus_frequency_follows_the_machines() {
     assert!((f - w).abs() < 2e-4, "bus {f} vs rotor {w}");
     assert!(s.track_bus_frequency(&[424242]).is_err());
 }
+
+#[test]
+fn an_unstable_integration_is_reported_not_a_panic() {
+    // A 0.1 s step is far beyond the explicit scheme's stability limit for these models (T''do
+    // of 0.03 s): the run must end in a Diverged error naming the time, not in NaNs or a panic.
+    let (mut s, _) = sim(DynamicOptions {
+        dt: 0.1,
+        ..Default::default()
+    });
+    s.schedule(&Event::fault(3, 1.0, 0.1, 0.0, 1e-4)).unwrap();
+    let err = s.run(10.0, |_| {}).unwrap_err();
+    assert!(
+        matches!(err, sim_core::dynamics::DynamicError::Diverged { .. }),
+        "{err}"
+    );
+    assert!(
+        err.to_string().starts_with("simulation diverged at t = "),
+        "{err}"
+    );
+}
