@@ -534,8 +534,9 @@ impl Simulator {
             load_p,
             rhs_loads,
             load_factor: vec![1.0; n],
-            faults: Vec::new(),
-            tripped_branches: Vec::new(),
+            // Room for simultaneous faults and trips, so applying an event does not allocate.
+            faults: Vec::with_capacity(8),
+            tripped_branches: Vec::with_capacity(8),
             x_start: x.clone(),
             x,
             f0: vec![0.0; n_x],
