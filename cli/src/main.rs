@@ -6,6 +6,7 @@
 
 mod plot;
 mod powerflow;
+mod scenarios;
 mod simulate;
 
 use std::process::ExitCode;
@@ -29,6 +30,8 @@ enum Command {
     Powerflow(powerflow::Args),
     /// Run a dynamic simulation (fault, events) and write voltages, machines, summary and plot.
     Simulate(simulate::Args),
+    /// List the paper's training or test scenarios.
+    Scenarios(scenarios::Args),
 }
 
 /// An error that maps to an exit code.
@@ -56,6 +59,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Powerflow(args) => powerflow::run(args),
         Command::Simulate(args) => simulate::run(args),
+        Command::Scenarios(args) => scenarios::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

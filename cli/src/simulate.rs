@@ -13,7 +13,7 @@ use sim_core::dynamics::{DynamicOptions, Event, InitWarning, RunStats, Simulator
 use sim_core::models::genrou::GenrouForm;
 use sim_core::network::{Network, NetworkOptions};
 use sim_core::powerflow::{PowerFlow, PowerFlowOptions};
-use sim_core::scenario::OperatingPoint;
+use sim_core::scenario::{FaultScenario, OperatingPoint};
 
 use crate::plot::{plot_voltages, Envelope};
 use crate::Failure;
@@ -27,7 +27,8 @@ pub struct Args {
     /// The PSS/E DYR file.
     #[arg(long, value_name = "DYR")]
     dyr: PathBuf,
-    /// Scale the case to one of the paper's operating points first (pf1 ... pf4).
+    /// A scenario: an operating point (pf1 ... pf4, by scaling the case) or a fault scenario of
+    /// the paper's sets (`train/pf2/bus23`, see `fidvr scenarios`), which also sets the fault.
     #[arg(long, value_name = "NAME")]
     scenario: Option<String>,
     /// Bus of a three-phase fault (none: a flat run).
@@ -126,11 +127,28 @@ struct Summary<'a> {
 }
 
 /// Runs `fidvr simulate`.
-pub fn run(args: Args) -> Result<(), Failure> {
+pub fn run(mut args: Args) -> Result<(), Failure> {
     let mut case = read_raw_file(&args.case).map_err(|e| anyhow!(e))?;
-    if let Some(name) = &args.scenario {
-        let op =
-            OperatingPoint::by_name(name).ok_or_else(|| anyhow!("unknown scenario {name:?}"))?;
+    if let Some(name) = args.scenario.clone() {
+        let op_name = if name.contains('/') {
+            let s = FaultScenario::by_id(&name).ok_or_else(|| {
+                anyhow!("unknown scenario {name:?}; `fidvr scenarios --set train|test` lists them")
+            })?;
+            if args.fault_bus.is_some() {
+                return Err(Failure::Input(anyhow!(
+                    "--scenario {name} sets the fault; do not also give --fault-bus"
+                )));
+            }
+            args.fault_bus = Some(s.fault_bus);
+            args.fault_start = s.fault_start_s;
+            args.fault_duration = s.fault_duration_s;
+            s.operating_point
+        } else {
+            name.clone()
+        };
+        let op = OperatingPoint::by_name(&op_name).ok_or_else(|| {
+            anyhow!("unknown scenario {name:?}; expected pf1 ... pf4 or a scenario id")
+        })?;
         case = op.build(&case).map_err(|e| anyhow!(e))?;
     }
     let dyr = read_dyr_file(

@@ -104,3 +104,46 @@ fn bad_event_is_an_input_error() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("step grid"));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn scenario_sets_list_and_run() {
+    let out = fidvr(&["scenarios", "--set", "test"]);
+    assert!(out.status.success());
+    let ids: Vec<String> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(String::from)
+        .collect();
+    assert_eq!(ids.len(), 136);
+    assert_eq!(ids[0], "test/pf1/bus3");
+    let out = fidvr(&["scenarios", "--set", "train", "--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v.as_array().unwrap().len(), 36);
+    assert_eq!(v[7]["id"], "train/pf1/bus23");
+    assert_eq!(v[7]["fault_start_s"], 1.0);
+
+    let dir = std::env::temp_dir().join(format!("fidvr-sim-scn-{}", std::process::id()));
+    let out = fidvr(&[
+        "simulate",
+        "--case",
+        RAW,
+        "--dyr",
+        DYR,
+        "--scenario",
+        "train/pf2/bus23",
+        "--t-end",
+        "1.5",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["events"][0]["kind"]["fault_on"]["bus"], 23);
+    assert_eq!(summary["events"][0]["t"], 1.0);
+    assert_eq!(summary["scenario"], "train/pf2/bus23");
+    std::fs::remove_dir_all(&dir).ok();
+}

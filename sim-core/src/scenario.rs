@@ -281,3 +281,119 @@ impl OperatingPoint {
         }
     }
 }
+
+/// A fault scenario of the paper's training or test set: an operating point and a three-phase
+/// fault. Its identifier, e.g. `train/pf2/bus23`, is stable and usable on the command line and
+/// in configuration files.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FaultScenario {
+    /// `train/pf2/bus23`.
+    pub id: String,
+    /// Operating point name (`pf1` ... `pf4`).
+    pub operating_point: String,
+    /// Faulted bus.
+    pub fault_bus: u32,
+    /// Fault start, s.
+    pub fault_start_s: f64,
+    /// Fault duration, s.
+    pub fault_duration_s: f64,
+}
+
+/// The paper's training fault buses (its table "Bus indices of fault locations").
+pub const TRAINING_FAULT_BUSES: [u32; 9] = [3, 5, 12, 2, 8, 15, 17, 23, 26];
+
+/// The paper's test fault buses: the nine training buses and 25 more.
+pub const TEST_FAULT_BUSES: [u32; 34] = [
+    3, 5, 12, 2, 8, 15, 17, 23, 26, 1, 4, 6, 7, 9, 10, 11, 13, 14, 16, 19, 20, 21, 22, 25, 87, 102,
+    89, 125, 160, 320, 150, 123, 131, 130,
+];
+
+/// Which of the paper's scenario sets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ScenarioSet {
+    /// 4 operating points x 9 buses, faults at 1.0 s for 0.1 s: 36 scenarios.
+    Train,
+    /// 4 operating points x 34 buses, faults at 0.5 s for 0.08 s: 136 scenarios. The fault
+    /// clears at 0.58 s, which a 1/240 s step does not hit: simulate these with a step that
+    /// divides 0.02 s (0.005 s, as the reference environment used).
+    Test,
+}
+
+impl ScenarioSet {
+    /// The set's name as used in identifiers.
+    pub fn name(self) -> &'static str {
+        match self {
+            ScenarioSet::Train => "train",
+            ScenarioSet::Test => "test",
+        }
+    }
+
+    /// Parses `train` or `test`.
+    pub fn from_name(name: &str) -> Option<ScenarioSet> {
+        match name {
+            "train" => Some(ScenarioSet::Train),
+            "test" => Some(ScenarioSet::Test),
+            _ => None,
+        }
+    }
+
+    /// The scenarios, operating point by operating point, buses in the paper's order.
+    pub fn scenarios(self) -> Vec<FaultScenario> {
+        let (buses, start, duration): (&[u32], f64, f64) = match self {
+            ScenarioSet::Train => (&TRAINING_FAULT_BUSES, 1.0, 0.1),
+            ScenarioSet::Test => (&TEST_FAULT_BUSES, 0.5, 0.08),
+        };
+        PAPER_NAMES
+            .iter()
+            .flat_map(|op| {
+                buses.iter().map(move |&bus| FaultScenario {
+                    id: format!("{}/{op}/bus{bus}", self.name()),
+                    operating_point: op.to_string(),
+                    fault_bus: bus,
+                    fault_start_s: start,
+                    fault_duration_s: duration,
+                })
+            })
+            .collect()
+    }
+}
+
+impl FaultScenario {
+    /// Looks a scenario up by identifier (`train/pf2/bus23`).
+    pub fn by_id(id: &str) -> Option<FaultScenario> {
+        let set = ScenarioSet::from_name(id.split('/').next()?)?;
+        set.scenarios().into_iter().find(|s| s.id == id)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_paper_has_36_training_and_136_test_scenarios() {
+        let train = ScenarioSet::Train.scenarios();
+        let test = ScenarioSet::Test.scenarios();
+        assert_eq!((train.len(), test.len()), (36, 136));
+        let ids: std::collections::HashSet<&str> = test.iter().map(|s| s.id.as_str()).collect();
+        assert_eq!(ids.len(), 136, "identifiers are unique");
+        let s = FaultScenario::by_id("train/pf2/bus23").unwrap();
+        assert_eq!(
+            (
+                s.operating_point.as_str(),
+                s.fault_bus,
+                s.fault_start_s,
+                s.fault_duration_s
+            ),
+            ("pf2", 23, 1.0, 0.1)
+        );
+        let t = FaultScenario::by_id("test/pf4/bus130").unwrap();
+        assert_eq!((t.fault_start_s, t.fault_duration_s), (0.5, 0.08));
+        assert!(
+            FaultScenario::by_id("train/pf2/bus87").is_none(),
+            "bus 87 is a test-only bus"
+        );
+        assert!(FaultScenario::by_id("val/pf1/bus3").is_none());
+    }
+}

@@ -154,3 +154,20 @@ fn scaling_reproduces_the_shipped_files_given_their_generation_factors() {
         );
     }
 }
+
+#[test]
+fn every_scenario_fault_bus_is_in_the_300_bus_network() {
+    use sim_core::scenario::ScenarioSet;
+    let case = case(IEEE300);
+    for set in [ScenarioSet::Train, ScenarioSet::Test] {
+        for s in set.scenarios() {
+            assert!(
+                case.bus(s.fault_bus).is_some(),
+                "{}: bus {} missing",
+                s.id,
+                s.fault_bus
+            );
+            assert!(OperatingPoint::by_name(&s.operating_point).is_some());
+        }
+    }
+}
