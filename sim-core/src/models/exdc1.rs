@@ -69,27 +69,14 @@ impl Exdc1 {
     ) -> ([f64; N_STATES], Option<InitIssue>) {
         let d = &mut self.data;
         let vr = (d.ke + self.sat.factor(efd)) * efd;
-        let mut issue = None;
-        if vr < d.vrmin || vr > d.vrmax {
-            let name = if vr < d.vrmin { "VRMIN" } else { "VRMAX" };
-            let action = if relax {
-                "relaxed to the initial value"
-            } else {
-                "kept as given"
-            };
-            issue = Some(InitIssue {
-                model: "EXDC1",
-                parameter: name,
-                message: format!("initial VR = {vr:.4} violates {name} ({action})"),
-            });
-            if relax {
-                if vr < d.vrmin {
-                    d.vrmin = vr;
-                } else {
-                    d.vrmax = vr;
-                }
-            }
-        }
+        let issue = super::check_initial_limit(
+            "EXDC1",
+            "VR",
+            vr,
+            ("VRMIN", &mut d.vrmin),
+            ("VRMAX", &mut d.vrmax),
+            relax,
+        );
         let y = vr / d.ka;
         self.vref = ec + y;
         ([ec, y, vr.clamp(d.vrmin, d.vrmax), efd, efd], issue)

@@ -88,33 +88,14 @@ impl Ieeet1 {
         let d = &mut self.data;
         let vr = (d.ke + self.sat.factor(efd)) * efd;
         self.vref = ec + vr / d.ka;
-        let mut issue = None;
-        let violated = if vr < d.vrmin {
-            Some(("VRMIN", d.vrmin))
-        } else if vr > d.vrmax {
-            Some(("VRMAX", d.vrmax))
-        } else {
-            None
-        };
-        if let Some((name, limit)) = violated {
-            let action = if relax_limits {
-                "relaxed to the initial value"
-            } else {
-                "kept as given"
-            };
-            issue = Some(InitIssue {
-                model: "IEEET1",
-                parameter: name,
-                message: format!("initial VR = {vr:.4} violates {name} = {limit} ({action})"),
-            });
-            if relax_limits {
-                if name == "VRMIN" {
-                    d.vrmin = vr;
-                } else {
-                    d.vrmax = vr;
-                }
-            }
-        }
+        let issue = super::check_initial_limit(
+            "IEEET1",
+            "VR",
+            vr,
+            ("VRMIN", &mut d.vrmin),
+            ("VRMAX", &mut d.vrmax),
+            relax_limits,
+        );
         ([ec, vr.clamp(d.vrmin, d.vrmax), efd, efd], issue)
     }
 

@@ -66,6 +66,43 @@ pub fn lead_lag(u: f64, x: f64, tc: f64, tb: f64) -> (f64, f64) {
     }
 }
 
+/// Checks an initial value against a limit pair `[min, max]`. A violation is reported by model
+/// and parameter; with `relax` the violated limit moves to the initial value, otherwise the data
+/// stay as given.
+pub fn check_initial_limit(
+    model: &'static str,
+    signal: &str,
+    value: f64,
+    (min_name, min): (&'static str, &mut f64),
+    (max_name, max): (&'static str, &mut f64),
+    relax: bool,
+) -> Option<InitIssue> {
+    let (name, limit) = if value < *min {
+        (min_name, min)
+    } else if value > *max {
+        (max_name, max)
+    } else {
+        return None;
+    };
+    let action = if relax {
+        "relaxed to the initial value"
+    } else {
+        "kept as given"
+    };
+    let message = format!(
+        "initial {signal} = {value:.4} violates {name} = {} ({action})",
+        *limit
+    );
+    if relax {
+        *limit = value;
+    }
+    Some(InitIssue {
+        model,
+        parameter: name,
+        message,
+    })
+}
+
 /// A problem found while initializing a model from the power flow.
 #[derive(Debug, Clone, PartialEq)]
 pub struct InitIssue {

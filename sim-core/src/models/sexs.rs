@@ -48,27 +48,14 @@ impl Sexs {
         relax: bool,
     ) -> ([f64; N_STATES], Option<InitIssue>) {
         let d = &mut self.data;
-        let mut issue = None;
-        if efd > d.emax || efd < d.emin {
-            let name = if efd > d.emax { "EMAX" } else { "EMIN" };
-            let action = if relax {
-                "relaxed to the initial value"
-            } else {
-                "kept as given"
-            };
-            issue = Some(InitIssue {
-                model: "SEXS",
-                parameter: name,
-                message: format!("initial Efd = {efd:.4} violates {name} ({action})"),
-            });
-            if relax {
-                if efd > d.emax {
-                    d.emax = efd;
-                } else {
-                    d.emin = efd;
-                }
-            }
-        }
+        let issue = super::check_initial_limit(
+            "SEXS",
+            "Efd",
+            efd,
+            ("EMIN", &mut d.emin),
+            ("EMAX", &mut d.emax),
+            relax,
+        );
         let y = efd / d.k;
         self.vref = ec + y;
         ([y, efd.clamp(d.emin, d.emax)], issue)
