@@ -296,6 +296,14 @@ impl<T: LuScalar> SparseLu<T> {
         for (p, &r) in self.row_idx.iter().enumerate() {
             self.a_rows[p] = self.row_perm_inv[r];
         }
+        // The unchecked solves rely on this.
+        assert!(
+            f.l.iter().chain(&f.u).all(|(r, _)| *r < n)
+                && f.l_ptr.len() == n + 1
+                && f.u_ptr.len() == n + 1
+                && f.diag.len() == n,
+            "factor indices out of range"
+        );
         f.diag_inv.clear();
         f.diag_inv.extend(f.diag.iter().map(|d| T::ONE / *d));
     }
@@ -362,23 +370,30 @@ impl<T: LuScalar> SparseLu<T> {
         for (zj, &r) in z.iter_mut().zip(&self.row_perm) {
             *zj = rhs[r];
         }
-        for j in 0..n {
-            let zj = z[j];
-            // Right-hand sides are often sparse (network injections at generator buses only).
-            if zj == T::ZERO {
-                continue;
+        // SAFETY: every row index stored in `f.l` and `f.u` is below `n` (they come from faer's
+        // factors of an n x n matrix, see `extract_factors`), `z.len() == n`, and the pointer
+        // arrays have n + 1 entries bounding `f.l` / `f.u`. This loop is the simulator's hot
+        // path, where the bounds checks cost about a third of the time.
+        #[allow(unsafe_code)]
+        unsafe {
+            for j in 0..n {
+                let zj = *z.get_unchecked(j);
+                // Right-hand sides are often sparse (network injections at generator buses only).
+                if zj == T::ZERO {
+                    continue;
+                }
+                let (a, b) = (*f.l_ptr.get_unchecked(j), *f.l_ptr.get_unchecked(j + 1));
+                for &(r, l) in f.l.get_unchecked(a..b) {
+                    *z.get_unchecked_mut(r) -= l * zj;
+                }
             }
-            let (a, b) = (f.l_ptr[j], f.l_ptr[j + 1]);
-            for &(r, l) in &f.l[a..b] {
-                z[r] -= l * zj;
-            }
-        }
-        for j in (0..n).rev() {
-            let zj = z[j] * f.diag_inv[j];
-            z[j] = zj;
-            let (a, b) = (f.u_ptr[j], f.u_ptr[j + 1]);
-            for &(r, u) in &f.u[a..b] {
-                z[r] -= u * zj;
+            for j in (0..n).rev() {
+                let zj = *z.get_unchecked(j) * *f.diag_inv.get_unchecked(j);
+                *z.get_unchecked_mut(j) = zj;
+                let (a, b) = (*f.u_ptr.get_unchecked(j), *f.u_ptr.get_unchecked(j + 1));
+                for &(r, u) in f.u.get_unchecked(a..b) {
+                    *z.get_unchecked_mut(r) -= u * zj;
+                }
             }
         }
         for (zj, &c) in z.iter_mut().zip(&self.col_perm) {

@@ -829,6 +829,11 @@ impl Simulator {
         Ok(())
     }
 
+    /// Nonzeros of the network factors (strictly lower L, strictly upper U).
+    pub fn network_factor_nnz(&self) -> (usize, usize) {
+        self.lu.factor_nnz()
+    }
+
     /// Solves the network for states `x` into `self.v`.
     fn solve_network(&mut self, x: &[f64]) {
         let scaled = self.load_factor.iter().any(|f| *f != 1.0);
@@ -871,7 +876,8 @@ impl Simulator {
             self.lu.solve_in_place(&mut self.rhs);
             self.stats.network_solves += 1;
             if !iterate {
-                self.v.copy_from_slice(&self.rhs);
+                // The old voltages are not needed: the right-hand side is rebuilt from zero.
+                std::mem::swap(&mut self.v, &mut self.rhs);
                 break;
             }
             let mut change = 0.0f64;
