@@ -49,7 +49,7 @@ pub struct Args {
     /// End time, s.
     #[arg(long, value_name = "S", default_value_t = 10.0)]
     t_end: f64,
-    /// Integration step, s (a fraction such as 1/240 or a decimal); must divide the event times.
+    /// Integration step, s (a fraction such as 1/240 or a decimal); events between grid points get a partial step.
     #[arg(long, value_name = "S", default_value = "1/240", value_parser = parse_time)]
     dt: f64,
     /// Solve the initial power flow without generator reactive limits.

@@ -95,13 +95,16 @@ fn bad_event_is_an_input_error() {
         DYR,
         "--fault-bus",
         "3",
-        "--fault-start",
-        "1.001",
+        "--fault-start=-1",
         "--out",
         dir.to_str().unwrap(),
     ]);
     assert_eq!(out.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("step grid"));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("at or after t = 0"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
 

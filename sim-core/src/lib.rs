@@ -35,6 +35,7 @@
 #![warn(missing_docs)]
 
 pub mod case;
+pub mod composite_load;
 pub mod dynamics;
 pub mod error;
 pub mod models;

@@ -18,12 +18,16 @@ use serde::Serialize;
 
 mod units;
 
-use crate::case::dyr::DynamicData;
+use crate::case::dyr::{AcMotor as AcMotorData, DynamicData};
+use crate::models::ac_motor::{AcMotor, AcMotorState, LagFactors};
 use crate::models::genrou::{Electrical, GenrouForm};
 use crate::network::{BranchKind, Network, YBus};
 use crate::powerflow::PowerFlowSolution;
 use crate::sparse_lu::SparseLu;
 use units::{Exciter, Governor, MachineModel};
+
+/// Most right-hand-side iterations of one network solution.
+const MAX_NETWORK_ITERATIONS: usize = 50;
 
 /// Time constant of the bus-frequency measurement filter, s.
 pub const BUS_FREQUENCY_FILTER_S: f64 = 0.02;
@@ -254,6 +258,34 @@ struct Machine {
     in_service: bool,
 }
 
+/// A single-phase A/C motor (motor D) that takes over one load of the network: the load's
+/// power-flow `P + jQ` is the motor's initial demand (its `Q` must match the motor's power
+/// factor, as the composite-load builder arranges).
+#[derive(Debug, Clone, PartialEq)]
+pub struct MotorSpec {
+    /// Index in `Case::loads` of the load the motor replaces.
+    pub load: usize,
+    /// Motor parameters.
+    pub data: AcMotorData,
+}
+
+#[derive(Debug, Clone)]
+struct MotorUnit {
+    bus: usize,
+    model: AcMotor,
+    /// Motor base over system base.
+    ratio: f64,
+    /// Stall admittance on the system base: the part that lives in the matrix.
+    y_stall: C64,
+    state: AcMotorState,
+    state0: AcMotorState,
+    /// Lag factors for a full step.
+    lags: LagFactors,
+    /// Bus-frequency estimate: last angle and filtered frequency, pu.
+    freq_angle: f64,
+    freq: f64,
+}
+
 /// Counters reported after a run.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct RunStats {
@@ -263,8 +295,11 @@ pub struct RunStats {
     pub network_solves: usize,
     /// Numeric factorizations of the network matrix (the first one included).
     pub factorizations: usize,
-    /// Right-hand-side iterations beyond the first solve (load scaling).
+    /// Right-hand-side iterations beyond the first solve (load scaling, motors).
     pub extra_network_iterations: usize,
+    /// Network solutions whose iteration did not reach the tolerance in the allowed number
+    /// of iterations (the last iterate is used).
+    pub unconverged_network_solutions: usize,
 }
 
 /// A prepared dynamic simulation.
@@ -308,6 +343,12 @@ pub struct Simulator {
     /// Per machine: internal source voltage and rotation for the states of the last network
     /// solve (every derivative evaluation follows a network solve at the same states).
     sources: Vec<(C64, C64)>,
+    motors: Vec<MotorUnit>,
+    /// Time past the last step-grid point, s: non-zero only after a partial step that ended on
+    /// an event between grid points.
+    offset: f64,
+    /// The load fractions changed since the last network solution.
+    resolve_pending: bool,
 }
 
 fn ids_match(a: &str, b: &str) -> bool {
@@ -327,6 +368,23 @@ impl Simulator {
         pf: &PowerFlowSolution,
         dyr: &DynamicData,
         options: DynamicOptions,
+    ) -> Result<Simulator, DynamicError> {
+        Simulator::with_motors(net, pf, dyr, options, &[])
+    }
+
+    /// As [`Simulator::new`], with A/C motors taking over some of the loads (the composite
+    /// loads of the FIDVR environment, or ACMTBLU1 records). Each motor's stall admittance
+    /// joins the matrix; the difference between it and the motor's actual current is injected,
+    /// so stalls, restarts, trips and shedding never refactorize.
+    ///
+    /// # Errors
+    /// As [`Simulator::new`]; a motor whose load does not exist or whose data are unusable.
+    pub fn with_motors(
+        net: &Network,
+        pf: &PowerFlowSolution,
+        dyr: &DynamicData,
+        options: DynamicOptions,
+        motor_specs: &[MotorSpec],
     ) -> Result<Simulator, DynamicError> {
         if !pf.converged {
             return Err(DynamicError::PowerFlowNotConverged);
@@ -350,7 +408,59 @@ impl Simulator {
         let mut load_y = vec![C64::new(0.0, 0.0); n];
         let mut load_i = vec![C64::new(0.0, 0.0); n];
         let mut load_p = vec![C64::new(0.0, 0.0); n];
+        let mut motors = Vec::with_capacity(motor_specs.len());
+        for spec in motor_specs {
+            let err = |message: String| DynamicError::Model {
+                file: dyr.source.clone(),
+                line: 0,
+                model: "motor D".into(),
+                bus: net
+                    .loads
+                    .iter()
+                    .find(|l| l.case_index == spec.load)
+                    .map_or(0, |l| net.buses[l.bus].number),
+                id: String::new(),
+                message,
+            };
+            let l = net
+                .loads
+                .iter()
+                .find(|l| l.case_index == spec.load)
+                .ok_or_else(|| err(format!("no in-service load {} in the case", spec.load)))?;
+            let v = v0[l.bus].norm();
+            let s = (l.s_pu + l.i_pu * v + l.y_pu * (v * v)) * sbase;
+            let model = AcMotor::new(&spec.data, v).map_err(err)?;
+            let mva = model.mva_base(s.re);
+            if !(mva > 0.0) {
+                return Err(err(format!("the motor load must draw power, got {} MW", s.re)));
+            }
+            let q_motor = s.re * spec.data.comp_pf.acos().tan();
+            if (q_motor - s.im).abs() > 1e-6 * mva.max(1.0) {
+                return Err(err(format!(
+                    "the load's Q ({:.4} Mvar) does not match the motor's power factor {} ({q_motor:.4} Mvar)",
+                    s.im, spec.data.comp_pf
+                )));
+            }
+            let ratio = mva / sbase;
+            let y_stall = model.stall_admittance() * ratio;
+            extra[l.bus] += y_stall;
+            let state = model.initial_state(v);
+            motors.push(MotorUnit {
+                bus: l.bus,
+                lags: model.lag_factors(options.dt),
+                model,
+                ratio,
+                y_stall,
+                state0: state.clone(),
+                state,
+                freq_angle: v0[l.bus].arg(),
+                freq: 1.0,
+            });
+        }
         for l in &net.loads {
+            if motor_specs.iter().any(|m| m.load == l.case_index) {
+                continue;
+            }
             let vm = v0[l.bus].norm();
             let s = l.s_pu + l.i_pu * vm;
             let part = |k: usize| C64::new(s.re * zip.p[k], s.im * zip.q[k]);
@@ -554,6 +664,9 @@ impl Simulator {
             freq_angle: Vec::new(),
             freq: Vec::new(),
             sources: Vec::new(),
+            motors,
+            offset: 0.0,
+            resolve_pending: false,
         };
         sim.sources = vec![(C64::new(0.0, 0.0), C64::new(0.0, 0.0)); sim.machines.len()];
         sim.factor_initial()?;
@@ -616,7 +729,7 @@ impl Simulator {
 
     /// Simulated time, s.
     pub fn time(&self) -> f64 {
-        self.step as f64 * self.options.dt
+        self.step as f64 * self.options.dt + self.offset
     }
 
     /// Counters.
@@ -684,16 +797,11 @@ impl Simulator {
     /// # Errors
     /// An event before the current time, off the step grid, or naming something absent.
     pub fn schedule(&mut self, events: &[Event]) -> Result<(), DynamicError> {
-        let dt = self.options.dt;
         for e in events {
-            let k = (e.t / dt).round();
-            if (k * dt - e.t).abs() > 1e-9 || e.t < self.time() - 1e-12 {
+            if !(e.t.is_finite() && e.t >= self.time() - 1e-12) {
                 return Err(DynamicError::Event {
                     t: e.t,
-                    message: format!(
-                        "events must fall on the step grid (dt = {dt} s) at or after t = {}",
-                        self.time()
-                    ),
+                    message: format!("events must come at or after t = {}", self.time()),
                 });
             }
             self.check_event(e)?;
@@ -779,7 +887,7 @@ impl Simulator {
                 }
                 EventKind::ScaleLoad { bus, factor } => {
                     let i = self.net.bus_index(bus).expect("checked");
-                    self.load_factor[i] = factor.max(0.0);
+                    self.set_load_fraction(i, factor);
                 }
             }
         }
@@ -837,13 +945,13 @@ impl Simulator {
     /// Solves the network for states `x` into `self.v`.
     fn solve_network(&mut self, x: &[f64]) {
         let scaled = self.load_factor.iter().any(|f| *f != 1.0);
-        let iterate = scaled || !self.rhs_loads.is_empty();
+        let iterate = scaled || !self.rhs_loads.is_empty() || !self.motors.is_empty();
         let vb = self.options.static_load.breakpoint_pu;
         // Machine sources for these states, kept for the derivative evaluation that follows.
         for (m, src) in self.machines.iter().zip(self.sources.iter_mut()) {
             *src = m.model.source(&x[m.x_gen..m.x_gen + m.model.n_states()]);
         }
-        for iteration in 0..50 {
+        for iteration in 0..MAX_NETWORK_ITERATIONS {
             self.rhs.iter_mut().for_each(|r| *r = C64::new(0.0, 0.0));
             for (m, &(e, _)) in self.machines.iter().zip(&self.sources) {
                 if m.in_service {
@@ -873,6 +981,18 @@ impl Simulator {
                     self.rhs[i] -= (s * self.load_factor[i] / v).conj();
                 }
             }
+            for m in &self.motors {
+                let v = self.v[m.bus];
+                let vm = v.norm_sqr().sqrt();
+                // The matrix draws the stall current of the whole motor; give back the
+                // difference to what the motor draws in its present state.
+                let s = m.model.power(&m.state, vm, m.freq - 1.0) * m.ratio;
+                let mut i = m.y_stall * v;
+                if vm > 0.0 {
+                    i -= (s / v).conj();
+                }
+                self.rhs[m.bus] += i;
+            }
             self.lu.solve_in_place(&mut self.rhs);
             self.stats.network_solves += 1;
             if !iterate {
@@ -887,6 +1007,9 @@ impl Simulator {
             }
             if change.sqrt() < self.options.network_tolerance {
                 break;
+            }
+            if iteration == MAX_NETWORK_ITERATIONS - 1 {
+                self.stats.unconverged_network_solutions += 1;
             }
             if iteration > 0 {
                 self.stats.extra_network_iterations += 1;
@@ -978,20 +1101,67 @@ impl Simulator {
         self.freq[k]
     }
 
-    fn update_bus_frequency(&mut self, event: bool) {
-        let h = self.options.dt;
+    fn update_bus_frequency(&mut self, event: bool, h: f64) {
         let omega_s = 2.0 * std::f64::consts::PI * self.net.base_frequency_hz;
-        let a = h / (BUS_FREQUENCY_FILTER_S + h);
         for (k, &i) in self.freq_buses.iter().enumerate() {
-            let theta = self.v[i].arg();
-            let mut d = theta - self.freq_angle[k];
-            d -= (d / std::f64::consts::TAU).round() * std::f64::consts::TAU;
-            self.freq_angle[k] = theta;
-            if !event {
-                let raw = 1.0 + d / (omega_s * h);
-                self.freq[k] += a * (raw - self.freq[k]);
+            filter_frequency(
+                self.v[i],
+                &mut self.freq_angle[k],
+                &mut self.freq[k],
+                omega_s,
+                h,
+                event,
+            );
+        }
+    }
+
+    /// The motors' frequency estimates and discrete logic after an accepted step of `h` s.
+    fn update_motors(&mut self, event: bool, h: f64) {
+        let omega_s = 2.0 * std::f64::consts::PI * self.net.base_frequency_hz;
+        let full = h == self.options.dt;
+        for m in &mut self.motors {
+            let v = self.v[m.bus];
+            filter_frequency(v, &mut m.freq_angle, &mut m.freq, omega_s, h, event);
+            let lags = if full { m.lags } else { m.model.lag_factors(h) };
+            m.model
+                .update_with(&mut m.state, v.norm(), &lags, m.freq - 1.0);
+        }
+    }
+
+    /// Sets the remaining fraction of the initial load at bus index `i` (1 = all of it; 0.8
+    /// after shedding 20 %): static part and motors alike. Takes effect at once: the next step
+    /// starts by re-solving the network with the states frozen.
+    pub fn set_load_fraction(&mut self, i: usize, fraction: f64) {
+        let f = fraction.max(0.0);
+        self.load_factor[i] = f;
+        for m in &mut self.motors {
+            if m.bus == i {
+                m.state.fon = f;
             }
         }
+        self.resolve_pending = true;
+    }
+
+    /// Remaining load fraction at bus index `i`.
+    pub fn load_fraction(&self, i: usize) -> f64 {
+        self.load_factor[i]
+    }
+
+    /// Number of A/C motors.
+    pub fn n_motors(&self) -> usize {
+        self.motors.len()
+    }
+
+    /// Bus index and state of the `k`-th motor.
+    pub fn motor(&self, k: usize) -> (usize, &AcMotorState) {
+        (self.motors[k].bus, &self.motors[k].state)
+    }
+
+    /// Present demand of the `k`-th motor, MW + j Mvar.
+    pub fn motor_power_mva(&self, k: usize) -> C64 {
+        let m = &self.motors[k];
+        let v = self.v[m.bus].norm();
+        m.model.power(&m.state, v, m.freq - 1.0) * (m.ratio * self.net.sbase_mva)
     }
 
     /// Applies events due now (at the start) and advances one step.
@@ -1000,12 +1170,25 @@ impl Simulator {
     /// Divergence, or a network matrix that cannot be factorized after an event.
     pub fn step(&mut self) -> Result<(), DynamicError> {
         let event = self.apply_due_events()?;
-        if event {
+        if event || self.resolve_pending {
+            self.resolve_pending = false;
             let x = std::mem::take(&mut self.x);
             self.solve_network(&x);
             self.x = x;
         }
-        let h = self.options.dt;
+        // A step ends on the next grid point, or earlier on an event between grid points (the
+        // rest of the interval is the next step).
+        let dt = self.options.dt;
+        let t = self.time();
+        let grid_end = (self.step + 1) as f64 * dt;
+        let mut h = grid_end - t;
+        let mut partial = false;
+        if let Some(e) = self.events.get(self.next_event) {
+            if e.t > t + 1e-9 && e.t < grid_end - 1e-9 {
+                h = e.t - t;
+                partial = true;
+            }
+        }
         let mut f0 = std::mem::take(&mut self.f0);
         let mut f1 = std::mem::take(&mut self.f1);
         let mut x1 = std::mem::take(&mut self.x1);
@@ -1026,10 +1209,18 @@ impl Simulator {
         self.f0 = f0;
         self.f1 = f1;
         self.x1 = x1;
-        self.step += 1;
+        if partial {
+            self.offset += h;
+        } else {
+            self.step += 1;
+            self.offset = 0.0;
+        }
         self.stats.steps += 1;
         if !self.freq_buses.is_empty() {
-            self.update_bus_frequency(event);
+            self.update_bus_frequency(event, h);
+        }
+        if !self.motors.is_empty() {
+            self.update_motors(event, h);
         }
         // Divergence check: states and voltages finite and bounded.
         if let Some(i) = self.v.iter().position(|v| !(v.norm_sqr() < 100.0)) {
@@ -1065,8 +1256,7 @@ impl Simulator {
         // Events at the current time act before the first observation after them, but the
         // pre-event state is observed first (as the reference simulator's output does).
         observe(self);
-        let n_steps = ((t_end - self.time()) / self.options.dt).round().max(0.0) as usize;
-        for _ in 0..n_steps {
+        while self.time() < t_end - 1e-9 {
             self.step()?;
             observe(self);
         }
@@ -1076,6 +1266,12 @@ impl Simulator {
     /// Resets to the initial state (no events, no faults, all units in service).
     pub fn reset(&mut self) -> Result<(), DynamicError> {
         self.x.copy_from_slice(&self.x_start);
+        self.offset = 0.0;
+        self.resolve_pending = false;
+        for m in &mut self.motors {
+            m.state.clone_from(&m.state0);
+            m.freq = 1.0;
+        }
         self.faults.clear();
         self.tripped_branches.clear();
         self.load_factor.iter_mut().for_each(|f| *f = 1.0);
@@ -1094,6 +1290,24 @@ impl Simulator {
             self.freq_angle[k] = self.v[b].arg();
             self.freq[k] = 1.0;
         }
+        for m in &mut self.motors {
+            m.freq_angle = self.v[m.bus].arg();
+        }
         Ok(())
+    }
+}
+
+/// One step of a bus-frequency estimate: the angle difference over the step, filtered.
+/// A step that began with an event holds the estimate (the switching jump of the angle is not
+/// a frequency).
+fn filter_frequency(v: C64, angle: &mut f64, freq: &mut f64, omega_s: f64, h: f64, event: bool) {
+    let theta = v.arg();
+    let mut d = theta - *angle;
+    d -= (d / std::f64::consts::TAU).round() * std::f64::consts::TAU;
+    *angle = theta;
+    if !event {
+        let a = h / (BUS_FREQUENCY_FILTER_S + h);
+        let raw = 1.0 + d / (omega_s * h);
+        *freq += a * (raw - *freq);
     }
 }

@@ -92,19 +92,37 @@ pub struct AcMotorState {
 fn pow(base: f64, exp: f64) -> f64 {
     if base <= 0.0 {
         0.0
+    } else if exp == 1.0 {
+        base
+    } else if exp == 2.0 {
+        // The usual Nq1; `powf` costs ten times more and runs in every network iteration.
+        base * base
     } else {
         base.powf(exp)
     }
 }
 
-/// First-order lag over one step with the input held: exact for a constant input, stable for
-/// any step.
+/// The factors `1 - exp(-dt / T)` of the two lags of [`AcMotor::update`] (voltage filter
+/// `Tv`, thermal `Tth`) for one step length, computed once per step length instead of on
+/// every step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LagFactors {
+    /// Step, s.
+    pub dt: f64,
+    /// Voltage filter factor.
+    pub voltage: f64,
+    /// Thermal factor.
+    pub thermal: f64,
+}
+
+/// The factor of a first-order lag with time constant `t` over a step `dt` with the input
+/// held: exact for a constant input, stable for any step; 1 (no lag) for `t <= 0`.
 #[inline]
-fn lag(x: f64, input: f64, t: f64, dt: f64) -> f64 {
+fn lag_factor(t: f64, dt: f64) -> f64 {
     if t <= 0.0 {
-        input
+        1.0
     } else {
-        x + (1.0 - (-dt / t).exp()) * (input - x)
+        1.0 - (-dt / t).exp()
     }
 }
 
@@ -134,9 +152,19 @@ impl AcMotor {
         let vbrk = d.vbrk * adj;
         let p_init = lf;
         let q_init = p_init * d.comp_pf.acos().tan();
-        let dv = (v0 - vbrk).max(0.0);
-        let p0 = p_init - d.kp1 * pow(dv, d.np1);
-        let q0 = q_init - d.kq1 * pow(dv, d.nq1);
+        // The run curve passes through the initial demand on whichever branch V0 lies (a
+        // load bus behind a long feeder can start below Vbrk).
+        let (p0, q0) = if v0 >= vbrk {
+            (
+                p_init - d.kp1 * pow(v0 - vbrk, d.np1),
+                q_init - d.kq1 * pow(v0 - vbrk, d.nq1),
+            )
+        } else {
+            (
+                p_init - d.kp2 * pow(vbrk - v0, d.np2),
+                q_init - d.kq2 * pow(vbrk - v0, d.nq2),
+            )
+        };
         let y_stall = C64::new(1.0, 0.0) / C64::new(d.rstall, d.xstall);
         let mut vstallbrk = vstall;
         let mut v = 0.4;
@@ -148,6 +176,12 @@ impl AcMotor {
             v += 0.001;
         }
         let vstallbrk = vstallbrk.min(vstall);
+        if v0 <= vstallbrk.max(vstall) {
+            return Err(format!(
+                "the initial voltage {v0:.4} pu is at or below the stall voltage {:.4} pu",
+                vstallbrk.max(vstall)
+            ));
+        }
         Ok(AcMotor {
             data: d.clone(),
             load_factor: lf,
@@ -231,11 +265,26 @@ impl AcMotor {
             * (st.kuv * st.kcon * st.fon)
     }
 
+    /// The lag factors for steps of `dt` seconds.
+    pub fn lag_factors(&self, dt: f64) -> LagFactors {
+        LagFactors {
+            dt,
+            voltage: lag_factor(self.data.tv, dt),
+            thermal: lag_factor(self.data.tth, dt),
+        }
+    }
+
     /// Advances the discrete logic and the slow states over an accepted step of `dt` seconds
     /// that ended at terminal voltage `v`.
     pub fn update(&self, st: &mut AcMotorState, v: f64, dt: f64, df: f64) {
+        self.update_with(st, v, &self.lag_factors(dt), df);
+    }
+
+    /// As [`AcMotor::update`], with the lag factors of the step precomputed.
+    pub fn update_with(&self, st: &mut AcMotorState, v: f64, lags: &LagFactors, df: f64) {
         let d = &self.data;
-        st.vm = lag(st.vm, v, d.tv, dt);
+        let dt = lags.dt;
+        st.vm += lags.voltage * (v - st.vm);
         // Stall of both parts.
         if v < self.vstall {
             st.stall_timer += dt;
@@ -264,7 +313,7 @@ impl AcMotor {
             } else {
                 self.run_power(v, df).norm() / v.max(1e-6)
             };
-            st.theta[k] = lag(st.theta[k], i * i * d.rstall, d.tth, dt);
+            st.theta[k] += lags.thermal * (i * i * d.rstall - st.theta[k]);
             if st.stalled[k] && d.th2t > d.th1t {
                 let f = ((d.th2t - st.theta[k]) / (d.th2t - d.th1t)).clamp(0.0, 1.0);
                 st.fth[k] = st.fth[k].min(f);
@@ -387,6 +436,20 @@ mod tests {
         // Frequency: +1 % raises P by CmpKpf % and lowers Q by 3.3 %.
         let s = m.run_power(1.0, 0.01);
         assert!((s.re - 0.808).abs() < 1e-9 && (s.im - 0.2 * (1.0 - 0.033) - 0.0).abs() < 1e-3);
+    }
+
+    #[test]
+    fn starts_on_the_lower_branch_below_vbrk() {
+        // V0 = 0.80 < Vbrk = 0.86: P0 = 0.8 - 12 * 0.06^3.2, by hand
+        // 0.06^3.2 = exp(3.2 ln 0.06) = exp(-9.00291) = 1.23051e-4, times 12 = 1.47661e-3,
+        // so P0 = 0.798523.
+        let m = AcMotor::new(&defaults(), 0.80).unwrap();
+        assert!((m.p0 - 0.798523).abs() < 1e-6, "{}", m.p0);
+        let s = m.run_power(0.80, 0.0);
+        assert!((s.re - 0.8).abs() < 1e-12, "{s}");
+        assert!((s.im - 0.8 * 0.97f64.acos().tan()).abs() < 1e-12, "{s}");
+        // Starting stalled is refused.
+        assert!(AcMotor::new(&defaults(), 0.55).is_err());
     }
 
     #[test]
