@@ -37,6 +37,7 @@
 pub mod case;
 pub mod composite_load;
 pub mod dynamics;
+pub mod env;
 pub mod error;
 pub mod models;
 pub mod network;

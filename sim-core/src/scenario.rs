@@ -315,8 +315,8 @@ pub enum ScenarioSet {
     /// 4 operating points x 9 buses, faults at 1.0 s for 0.1 s: 36 scenarios.
     Train,
     /// 4 operating points x 34 buses, faults at 0.5 s for 0.08 s: 136 scenarios. The fault
-    /// clears at 0.58 s, which a 1/240 s step does not hit: simulate these with a step that
-    /// divides 0.02 s (0.005 s, as the reference environment used).
+    /// clears at 0.58 s, between two 1/240 s grid points: the simulator takes a partial step
+    /// that ends on it.
     Test,
 }
 

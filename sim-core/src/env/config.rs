@@ -1,0 +1,371 @@
+//! The environment config: which case, which operating points, the composite-load overrides,
+//! the observation and action scopes and the reward. Two are built in: `rlgc` (the reference
+//! environment as it ran) and `paper` (the load model the paper states); both are the TOML
+//! files in `configs/env/`, embedded.
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+use crate::composite_load::CompositeOptions;
+
+/// Names of the built-in configs.
+pub const BUILTIN_CONFIGS: [&str; 2] = ["rlgc", "paper"];
+
+const RLGC_TOML: &str = include_str!("../../../configs/env/rlgc.toml");
+const PAPER_TOML: &str = include_str!("../../../configs/env/paper.toml");
+
+/// A FIDVR environment config.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnvConfig {
+    /// Name (reported with every result).
+    pub name: String,
+    /// RAW case file; `None`: the embedded IEEE 300-bus case
+    /// (`data/ieee300/IEEE300Bus_modified_noHVDC_v2.raw`).
+    #[serde(default)]
+    pub raw: Option<PathBuf>,
+    /// DYR file with the CMLDBLU2 records; `None`: the embedded
+    /// `data/ieee300/IEEE300_dyn_cmld_zone1.dyr`.
+    #[serde(default)]
+    pub dyr: Option<PathBuf>,
+    /// Operating points prepared (`pf1` to `pf4`, see [`crate::scenario::OperatingPoint`]).
+    pub operating_points: Vec<String>,
+    /// Integration steps per second (240: dt = 1/240 s).
+    pub steps_per_second: u32,
+    /// Control step: the time between two actions, s.
+    pub control_step_s: f64,
+    /// Episode length, s.
+    pub episode_s: f64,
+    /// Convergence of the network iteration with the motors, pu voltage (PSS/E's usual
+    /// network tolerance is 1e-4).
+    pub network_tolerance_pu: f64,
+    /// Fault impedance `[r, x]`, pu on the system base (essentially a bolted fault).
+    pub fault_impedance_pu: [f64; 2],
+    /// Composite-load overrides.
+    #[serde(default)]
+    pub composite: CompositeOptions,
+    /// Observed buses.
+    pub observation: ObservationScope,
+    /// Action buses.
+    pub action: ActionScope,
+    /// Reward.
+    pub reward: RewardConfig,
+}
+
+/// Which buses are observed: every bus of the listed zones at or above a base voltage, in
+/// case order (the new composite-load buses are 12.47 kV and never qualify).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObservationScope {
+    /// Zones.
+    pub zones: Vec<u32>,
+    /// Lowest base voltage, kV.
+    pub min_base_kv: f64,
+}
+
+/// Which composite loads can be shed: those of the listed zones drawing at least
+/// `min_load_mw` in the base case, in DYR record order.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActionScope {
+    /// Zones.
+    pub zones: Vec<u32>,
+    /// Smallest load (base case), MW.
+    pub min_load_mw: f64,
+    /// Shed fraction of the initial load for an action of -1 in one control step (+1 sheds
+    /// nothing, linear between).
+    pub max_shed_fraction: f64,
+}
+
+/// The reward of the reference environment (notes section 2.4), in its terms.
+///
+/// Per control step ending at `t`, with `Tc` the fault clearing time:
+/// `r = voltage_weight * sum_i dV_i - shed_weight * sum_j P0_j * shed_j - invalid_action_penalty * n_invalid`,
+/// where `dV_i = min(V_i - level(t - Tc), 0)` over the observed buses, `level` the envelope
+/// (`[[0.33, 0.70], [0.5, 0.80], [1.5, 0.90]]`: 0.70 pu until 0.33 s after clearing, ...;
+/// `final_level_pu` after the last entry; no deficit before clearing), `P0_j` the initial
+/// load of action bus `j` in system pu and `shed_j` the fraction of it shed this step. An
+/// action that asks to shed at a bus with nothing left is invalid. Before the fault every
+/// action is set to no shedding, and if any asked to shed, `pre_fault_penalty` replaces the
+/// shedding and invalid-action terms. `failure_delay_s` after clearing, any observed voltage
+/// below `failure_level_pu` ends the episode with `failure_reward` (a failed episode);
+/// `stop_delay_s` after clearing, any below `stop_level_pu` ends it without that penalty.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RewardConfig {
+    /// c1.
+    pub voltage_weight: f64,
+    /// c2, per system pu of shed load.
+    pub shed_weight: f64,
+    /// c3, per invalid action.
+    pub invalid_action_penalty: f64,
+    /// Penalty for asking to shed before the fault.
+    pub pre_fault_penalty: f64,
+    /// `[seconds after clearing, level pu]`, increasing.
+    pub envelope: Vec<[f64; 2]>,
+    /// Level after the envelope's last entry, pu.
+    pub final_level_pu: f64,
+    /// Failure: level, pu.
+    pub failure_level_pu: f64,
+    /// Failure: delay after clearing, s.
+    pub failure_delay_s: f64,
+    /// Reward of a failed step (replaces the step's reward).
+    pub failure_reward: f64,
+    /// Early stop: level, pu.
+    pub stop_level_pu: f64,
+    /// Early stop: delay after clearing, s.
+    pub stop_delay_s: f64,
+}
+
+impl RewardConfig {
+    /// The envelope level `dt` seconds after clearing (`None` before clearing).
+    pub fn level(&self, dt: f64) -> Option<f64> {
+        if dt <= 0.0 {
+            return None;
+        }
+        Some(
+            self.envelope
+                .iter()
+                .find(|e| dt < e[0])
+                .map_or(self.final_level_pu, |e| e[1]),
+        )
+    }
+}
+
+/// A config that cannot be used.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ConfigError {
+    /// Not valid TOML for this schema.
+    #[error("{source_name}: {message}")]
+    Parse {
+        /// Where the text came from.
+        source_name: String,
+        /// The parser's message (with line and column).
+        message: String,
+    },
+    /// A field with an unusable value.
+    #[error("environment config '{config}': field `{field}`: {message}")]
+    Field {
+        /// Config name.
+        config: String,
+        /// Field path.
+        field: &'static str,
+        /// What was expected.
+        message: String,
+    },
+    /// No built-in config of this name.
+    #[error("no built-in environment config '{0}' (built in: rlgc, paper; or give a .toml file)")]
+    Unknown(String),
+}
+
+impl EnvConfig {
+    /// A built-in config by name.
+    ///
+    /// # Errors
+    /// An unknown name.
+    pub fn builtin(name: &str) -> Result<EnvConfig, ConfigError> {
+        let text = match name {
+            "rlgc" => RLGC_TOML,
+            "paper" => PAPER_TOML,
+            _ => return Err(ConfigError::Unknown(name.into())),
+        };
+        EnvConfig::from_toml(text, &format!("configs/env/{name}.toml"))
+    }
+
+    /// Parses and validates a TOML config.
+    ///
+    /// # Errors
+    /// Bad TOML, unknown fields, or values out of range (named by field).
+    pub fn from_toml(text: &str, source_name: &str) -> Result<EnvConfig, ConfigError> {
+        let c: EnvConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            source_name: source_name.into(),
+            message: e.to_string(),
+        })?;
+        c.validate()?;
+        Ok(c)
+    }
+
+    /// Integration step, s.
+    pub fn dt(&self) -> f64 {
+        1.0 / f64::from(self.steps_per_second)
+    }
+
+    /// Number of control steps in an episode.
+    pub fn steps_per_episode(&self) -> usize {
+        (self.episode_s / self.control_step_s).round() as usize
+    }
+
+    /// Checks every value.
+    ///
+    /// # Errors
+    /// The first field out of range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |field: &'static str, message: String| {
+            Err(ConfigError::Field {
+                config: self.name.clone(),
+                field,
+                message,
+            })
+        };
+        if self.operating_points.is_empty() {
+            return bad("operating_points", "at least one operating point".into());
+        }
+        for op in &self.operating_points {
+            if crate::scenario::OperatingPoint::by_name(op).is_none() {
+                return bad(
+                    "operating_points",
+                    format!("unknown operating point '{op}' (pf1 to pf4)"),
+                );
+            }
+        }
+        if self.steps_per_second == 0 {
+            return bad("steps_per_second", "a positive integer".into());
+        }
+        let per_control = self.control_step_s * f64::from(self.steps_per_second);
+        if !(self.control_step_s > 0.0) || (per_control - per_control.round()).abs() > 1e-9 {
+            return bad(
+                "control_step_s",
+                format!(
+                    "a positive multiple of the step 1/{} s, got {}",
+                    self.steps_per_second, self.control_step_s
+                ),
+            );
+        }
+        let n = self.episode_s / self.control_step_s;
+        if !(self.episode_s > 0.0) || (n - n.round()).abs() > 1e-9 {
+            return bad(
+                "episode_s",
+                format!(
+                    "a positive multiple of control_step_s = {}, got {}",
+                    self.control_step_s, self.episode_s
+                ),
+            );
+        }
+        if !(self.network_tolerance_pu > 0.0 && self.network_tolerance_pu < 0.1) {
+            return bad(
+                "network_tolerance_pu",
+                format!("in (0, 0.1), got {}", self.network_tolerance_pu),
+            );
+        }
+        let [r, x] = self.fault_impedance_pu;
+        if !(r >= 0.0 && x >= 0.0 && r + x > 0.0) {
+            return bad(
+                "fault_impedance_pu",
+                format!("[r, x] >= 0, not both zero, got [{r}, {x}]"),
+            );
+        }
+        let c = &self.composite;
+        if let Some(f) = c.motor_fraction {
+            if !(0.0..=1.0).contains(&f) {
+                return bad("composite.motor_fraction", format!("in [0, 1], got {f}"));
+            }
+        }
+        if let Some(v) = c.vstall_pu {
+            if !(v > 0.0 && v < 1.0) {
+                return bad("composite.vstall_pu", format!("in (0, 1) pu, got {v}"));
+            }
+        }
+        if let Some(t) = c.tstall_s {
+            if !(t >= 0.0) {
+                return bad("composite.tstall_s", format!(">= 0 s, got {t}"));
+            }
+        }
+        if let Some(lf) = c.load_factor {
+            if !(lf > 0.0 && lf <= 1.5) {
+                return bad("composite.load_factor", format!("in (0, 1.5], got {lf}"));
+            }
+        }
+        if !(self.observation.min_base_kv >= 0.0) {
+            return bad("observation.min_base_kv", ">= 0".into());
+        }
+        let a = &self.action;
+        if !(a.max_shed_fraction > 0.0 && a.max_shed_fraction <= 1.0) {
+            return bad(
+                "action.max_shed_fraction",
+                format!("in (0, 1], got {}", a.max_shed_fraction),
+            );
+        }
+        if !(a.min_load_mw >= 0.0) {
+            return bad("action.min_load_mw", ">= 0 MW".into());
+        }
+        let rw = &self.reward;
+        if rw
+            .envelope
+            .windows(2)
+            .any(|w| !(w[0][0] < w[1][0]))
+            || rw.envelope.iter().any(|e| !(e[0] > 0.0 && e[1] > 0.0))
+        {
+            return bad(
+                "reward.envelope",
+                "[[seconds after clearing, level pu], ...] with increasing positive times".into(),
+            );
+        }
+        for (field, v) in [
+            ("reward.voltage_weight", rw.voltage_weight),
+            ("reward.shed_weight", rw.shed_weight),
+            ("reward.invalid_action_penalty", rw.invalid_action_penalty),
+            ("reward.pre_fault_penalty", rw.pre_fault_penalty),
+            ("reward.failure_delay_s", rw.failure_delay_s),
+            ("reward.stop_delay_s", rw.stop_delay_s),
+        ] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return bad(field, format!("a finite value >= 0, got {v}"));
+            }
+        }
+        if !rw.failure_reward.is_finite() {
+            return bad("reward.failure_reward", "a finite number".into());
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builtin_configs_parse_and_differ_in_the_load_model() {
+        let rlgc = EnvConfig::builtin("rlgc").unwrap();
+        let paper = EnvConfig::builtin("paper").unwrap();
+        assert_eq!(rlgc.composite.motor_fraction, None);
+        assert_eq!(paper.composite.motor_fraction, Some(0.33));
+        assert_eq!(paper.composite.vstall_pu, Some(0.5));
+        assert_eq!(paper.composite.tstall_s, Some(0.05));
+        assert_eq!(rlgc.reward, paper.reward);
+        assert_eq!(rlgc.steps_per_episode(), 100);
+        assert!(matches!(
+            EnvConfig::builtin("nope"),
+            Err(ConfigError::Unknown(_))
+        ));
+    }
+
+    #[test]
+    fn envelope_levels() {
+        let r = EnvConfig::builtin("rlgc").unwrap().reward;
+        assert_eq!(r.level(0.0), None);
+        assert_eq!(r.level(0.1), Some(0.70));
+        assert_eq!(r.level(0.33), Some(0.80));
+        assert_eq!(r.level(0.49), Some(0.80));
+        assert_eq!(r.level(1.0), Some(0.90));
+        assert_eq!(r.level(1.5), Some(0.95));
+        assert_eq!(r.level(8.0), Some(0.95));
+    }
+
+    #[test]
+    fn bad_fields_are_named() {
+        let text = EnvConfig::builtin("rlgc")
+            .map(|c| toml::to_string(&c).unwrap())
+            .unwrap();
+        let bad = text.replace("control_step_s = 0.1", "control_step_s = 0.0123");
+        let e = EnvConfig::from_toml(&bad, "x.toml").unwrap_err();
+        assert!(e.to_string().contains("control_step_s"), "{e}");
+        let bad = text.replace("max_shed_fraction = 0.2", "max_shed_fraction = 2.0");
+        let e = EnvConfig::from_toml(&bad, "x.toml").unwrap_err();
+        assert!(e.to_string().contains("action.max_shed_fraction"), "{e}");
+        let e = EnvConfig::from_toml("name = 1", "x.toml").unwrap_err();
+        assert!(e.to_string().starts_with("x.toml:"), "{e}");
+        let bad = format!("{text}\nsurprise = 1\n");
+        assert!(EnvConfig::from_toml(&bad, "x.toml").is_err());
+    }
+}

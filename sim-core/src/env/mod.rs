@@ -1,0 +1,621 @@
+//! The FIDVR load-shedding environment: the IEEE 300-bus case with its composite loads, the
+//! paper's operating points and faults, and the reference environment's observation, action
+//! and reward (notes section 2). A plain Rust interface ([`Environment`]); the learning code
+//! drives it through that trait and knows nothing else of the simulator.
+//!
+//! One episode: [`Environment::reset`] with a scenario (operating point, fault bus, fault
+//! time), then [`Environment::step`] every control step (0.1 s) with one action per action
+//! bus in `[-1, 1]` (-1 sheds `max_shed_fraction` of the bus's initial load this step, +1
+//! sheds nothing, linear between), until `done`. Every operating point is prepared once at
+//! construction (power flow, composite-load expansion, model initialization, symbolic
+//! factorization), so a reset only restores states and refactors numerically.
+
+pub mod config;
+pub mod policy;
+
+use serde::Serialize;
+
+pub use config::{ActionScope, ConfigError, EnvConfig, ObservationScope, RewardConfig};
+pub use policy::{NoControl, Policy, Uvls, UvlsStage};
+
+use crate::case::dyr::{read_dyr, DyrOptions};
+use crate::case::raw::read_raw;
+use crate::case::Case;
+use crate::composite_load::{expand, CompositeLoad};
+use crate::dynamics::{DynamicError, DynamicOptions, Event, Simulator};
+use crate::network::{Network, NetworkOptions};
+use crate::powerflow::{PowerFlow, PowerFlowOptions};
+use crate::scenario::{FaultScenario, OperatingPoint};
+
+/// The embedded default case (IEEE 300-bus, RLGC's modified RAW).
+pub const DEFAULT_RAW: &str = include_str!("../../../data/ieee300/IEEE300Bus_modified_noHVDC_v2.raw");
+/// The embedded default DYR (generators and the 47 zone-1 composite loads).
+pub const DEFAULT_DYR: &str = include_str!("../../../data/ieee300/IEEE300_dyn_cmld_zone1.dyr");
+
+/// The interface the learning code uses.
+pub trait Environment {
+    /// Length of an observation.
+    fn observation_size(&self) -> usize;
+    /// Length of an action.
+    fn action_size(&self) -> usize;
+    /// Starts an episode; returns the first observation.
+    ///
+    /// # Errors
+    /// A scenario this environment cannot run (unknown operating point, absent fault bus).
+    fn reset(&mut self, scenario: &FaultScenario) -> Result<Vec<f64>, EnvError>;
+    /// Applies an action for one control step. After `done`, call `reset` again.
+    fn step(&mut self, action: &[f64]) -> Step;
+}
+
+/// The result of one control step.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Step {
+    /// Observation at the end of the step.
+    pub obs: Vec<f64>,
+    /// Reward of the step.
+    pub reward: f64,
+    /// The episode has ended.
+    pub done: bool,
+    /// Details.
+    pub info: StepInfo,
+}
+
+/// Details of a step.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StepInfo {
+    /// Simulated time at the end of the step, s.
+    pub time_s: f64,
+    /// Load remaining at the action buses, MW (of their initial load).
+    pub remaining_load_mw: f64,
+    /// Load shed this step per action bus, MW.
+    pub shed_mw: Vec<f64>,
+    /// Invalid actions this step (asked to shed where nothing is left).
+    pub invalid_actions: usize,
+    /// The failure rule fired (or the simulation diverged): the step's reward is the failure
+    /// reward.
+    pub failed: bool,
+    /// The simulation diverged (reported, penalized as a failure, never a panic).
+    pub diverged: Option<String>,
+    /// Why the episode ended, if it did.
+    pub end: Option<EpisodeEnd>,
+}
+
+/// Why an episode ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EpisodeEnd {
+    /// The episode ran its full length.
+    TimeUp,
+    /// The failure rule fired.
+    Failed,
+    /// The early-stop rule fired (voltage below the stop level late after clearing).
+    Stopped,
+    /// The simulation diverged.
+    Diverged,
+}
+
+/// Why an environment could not be built or reset.
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    /// The config.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// A case file.
+    #[error("{0}")]
+    Case(String),
+    /// An operating point has no power-flow solution.
+    #[error("operating point {op}: {message}")]
+    OperatingPoint {
+        /// Operating point.
+        op: String,
+        /// What failed.
+        message: String,
+    },
+    /// The dynamic models.
+    #[error("operating point {op}: {source}")]
+    Dynamics {
+        /// Operating point.
+        op: String,
+        /// Cause.
+        source: DynamicError,
+    },
+    /// A scenario that cannot run here.
+    #[error("scenario {id}: {message}")]
+    Scenario {
+        /// Scenario id.
+        id: String,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+/// Names, sizes and reward parameters: what `fidvr env-info` prints.
+#[derive(Debug, Clone, Serialize)]
+pub struct EnvInfo {
+    /// Config name.
+    pub config: String,
+    /// Observation size.
+    pub observation_size: usize,
+    /// Action size.
+    pub action_size: usize,
+    /// Observation names: `v_<bus>` for the voltages, then `remaining_<load bus>`.
+    pub observation_names: Vec<String>,
+    /// Observed bus numbers (the voltages, in order).
+    pub observed_buses: Vec<u32>,
+    /// Action bus numbers (the composite loads' high-voltage buses, in action order).
+    pub action_buses: Vec<u32>,
+    /// Action load-bus names (`<bus>_loadBus`, the shedding targets).
+    pub action_load_buses: Vec<String>,
+    /// Initial load of each action bus at each operating point, MW.
+    pub action_initial_mw: Vec<(String, Vec<f64>)>,
+    /// Per action bus, the position of its high-voltage bus in the observation, if observed.
+    pub action_observation_index: Vec<Option<usize>>,
+    /// Control step, s.
+    pub control_step_s: f64,
+    /// Control steps per episode.
+    pub steps_per_episode: usize,
+    /// Shed fraction of an action of -1.
+    pub max_shed_fraction: f64,
+    /// Reward parameters.
+    pub reward: RewardConfig,
+    /// Composite loads (47 in the default case), with their split.
+    pub composite_loads: Vec<CompositeLoad>,
+}
+
+/// One prepared operating point.
+struct Prepared {
+    name: String,
+    sim: Simulator,
+    /// Network indices of the observed buses.
+    obs_index: Vec<usize>,
+    /// Network indices of the action load buses.
+    action_index: Vec<usize>,
+    /// Initial load of each action bus (at its high-voltage bus), system pu.
+    p0_pu: Vec<f64>,
+}
+
+/// The FIDVR environment.
+pub struct FidvrEnv {
+    config: EnvConfig,
+    info: EnvInfo,
+    points: Vec<Prepared>,
+    /// Episode state.
+    active: usize,
+    scenario: Option<FaultScenario>,
+    remaining: Vec<f64>,
+    obs: Vec<f64>,
+    steps_taken: usize,
+    finished: bool,
+}
+
+impl std::fmt::Debug for FidvrEnv {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FidvrEnv")
+            .field("config", &self.config.name)
+            .field("observation_size", &self.info.observation_size)
+            .field("action_size", &self.info.action_size)
+            .finish()
+    }
+}
+
+impl FidvrEnv {
+    /// Builds the environment from a config, reading its case files (or using the embedded
+    /// defaults).
+    ///
+    /// # Errors
+    /// Unreadable or invalid files, operating points without a power-flow solution, unusable
+    /// model data.
+    pub fn new(config: &EnvConfig) -> Result<FidvrEnv, EnvError> {
+        let read = |p: &Option<std::path::PathBuf>, default: &str| -> Result<(String, String), EnvError> {
+            match p {
+                None => Ok((default.to_string(), String::new())),
+                Some(path) => std::fs::read_to_string(path)
+                    .map(|t| (t, path.display().to_string()))
+                    .map_err(|e| EnvError::Case(format!("{}: {e}", path.display()))),
+            }
+        };
+        let (raw, raw_name) = read(&config.raw, DEFAULT_RAW)?;
+        let (dyr, dyr_name) = read(&config.dyr, DEFAULT_DYR)?;
+        let raw_name = if raw_name.is_empty() {
+            "data/ieee300/IEEE300Bus_modified_noHVDC_v2.raw".to_string()
+        } else {
+            raw_name
+        };
+        let dyr_name = if dyr_name.is_empty() {
+            "data/ieee300/IEEE300_dyn_cmld_zone1.dyr".to_string()
+        } else {
+            dyr_name
+        };
+        FidvrEnv::from_texts(config, (&raw, &raw_name), (&dyr, &dyr_name))
+    }
+
+    /// Builds the environment from the texts of a RAW and a DYR file (with their names for
+    /// messages).
+    ///
+    /// # Errors
+    /// As [`FidvrEnv::new`].
+    pub fn from_texts(
+        config: &EnvConfig,
+        raw: (&str, &str),
+        dyr: (&str, &str),
+    ) -> Result<FidvrEnv, EnvError> {
+        config.validate()?;
+        let base = read_raw(raw.0, raw.1).map_err(|e| EnvError::Case(e.to_string()))?;
+        let dyn_data = read_dyr(dyr.0, dyr.1, DyrOptions::default())
+            .map_err(|e| EnvError::Case(e.to_string()))?;
+        let pf_options = PowerFlowOptions {
+            enforce_q_limits: true,
+            ..Default::default()
+        };
+        let options = DynamicOptions {
+            dt: config.dt(),
+            network_tolerance: config.network_tolerance_pu,
+            ..Default::default()
+        };
+        let mut points = Vec::new();
+        let mut composite_loads = Vec::new();
+        let mut action_sets: Vec<Vec<u32>> = Vec::new();
+        let mut action_initial_mw = Vec::new();
+        let mut observed: Vec<u32> = Vec::new();
+        let mut load_bus_names = Vec::new();
+        for (k, op_name) in config.operating_points.iter().enumerate() {
+            let op_err = |message: String| EnvError::OperatingPoint {
+                op: op_name.clone(),
+                message,
+            };
+            let op = OperatingPoint::by_name(op_name).expect("validated");
+            let case = op.build(&base).map_err(|e| op_err(e.to_string()))?;
+            let (net, pf) = solve(&case, pf_options).map_err(op_err)?;
+            let cc = expand(&case, &net, &pf, &dyn_data, &config.composite)
+                .map_err(|e| op_err(e.to_string()))?;
+            let (net2, pf2) = solve(&cc.case, pf_options).map_err(op_err)?;
+            let sim = Simulator::with_motors(&net2, &pf2, &dyn_data, options, &cc.motor_specs())
+                .map_err(|source| EnvError::Dynamics {
+                    op: op_name.clone(),
+                    source,
+                })?;
+            // Scopes come from the base case (the first operating point is the reference
+            // for the load threshold when it is the base case; otherwise each point's own
+            // loads decide, and all points must agree).
+            let obs_buses: Vec<u32> = case
+                .buses
+                .iter()
+                .filter(|b| {
+                    config.observation.zones.contains(&b.zone)
+                        && b.base_kv >= config.observation.min_base_kv
+                })
+                .map(|b| b.number)
+                .collect();
+            let base_p: Vec<f64> = cc
+                .loads
+                .iter()
+                .map(|l| {
+                    base.loads
+                        .iter()
+                        .filter(|x| x.bus == l.bus && x.id.trim() == l.load_id)
+                        .map(|x| x.p_mw)
+                        .sum()
+                })
+                .collect();
+            let actions: Vec<usize> = (0..cc.loads.len())
+                .filter(|&j| {
+                    config.action.zones.contains(&cc.loads[j].zone)
+                        && base_p[j] >= config.action.min_load_mw
+                })
+                .collect();
+            let action_buses: Vec<u32> = actions.iter().map(|&j| cc.loads[j].bus).collect();
+            if k == 0 {
+                observed = obs_buses.clone();
+                composite_loads = cc.loads.clone();
+                load_bus_names = actions
+                    .iter()
+                    .map(|&j| format!("{}_loadBus", cc.loads[j].bus))
+                    .collect();
+            } else if obs_buses != observed || action_sets[0] != action_buses {
+                return Err(op_err(
+                    "the operating points do not share the same observed and action buses".into(),
+                ));
+            }
+            let idx = |b: u32| net2.bus_index(b).expect("bus of the case");
+            points.push(Prepared {
+                name: op_name.clone(),
+                sim,
+                obs_index: obs_buses.iter().map(|&b| idx(b)).collect(),
+                action_index: actions.iter().map(|&j| idx(cc.loads[j].load_bus)).collect(),
+                p0_pu: actions
+                    .iter()
+                    .map(|&j| cc.loads[j].p_mw / case.id.sbase_mva)
+                    .collect(),
+            });
+            action_initial_mw.push((
+                op_name.clone(),
+                actions.iter().map(|&j| cc.loads[j].p_mw).collect(),
+            ));
+            action_sets.push(action_buses);
+        }
+        let action_buses = action_sets.swap_remove(0);
+        if action_buses.is_empty() {
+            return Err(EnvError::Case(
+                "no composite load qualifies as an action bus (check [action] and the DYR)".into(),
+            ));
+        }
+        let observation_names = observed
+            .iter()
+            .map(|b| format!("v_{b}"))
+            .chain(load_bus_names.iter().map(|n| format!("remaining_{n}")))
+            .collect();
+        let action_observation_index = action_buses
+            .iter()
+            .map(|b| observed.iter().position(|o| o == b))
+            .collect();
+        let info = EnvInfo {
+            config: config.name.clone(),
+            observation_size: observed.len() + action_buses.len(),
+            action_size: action_buses.len(),
+            observation_names,
+            observed_buses: observed,
+            action_buses,
+            action_load_buses: load_bus_names,
+            action_initial_mw,
+            action_observation_index,
+            control_step_s: config.control_step_s,
+            steps_per_episode: config.steps_per_episode(),
+            max_shed_fraction: config.action.max_shed_fraction,
+            reward: config.reward.clone(),
+            composite_loads,
+        };
+        let n_act = info.action_size;
+        Ok(FidvrEnv {
+            config: config.clone(),
+            points,
+            active: 0,
+            scenario: None,
+            remaining: vec![1.0; n_act],
+            obs: vec![0.0; info.observation_size],
+            steps_taken: 0,
+            finished: true,
+            info,
+        })
+    }
+
+    /// Names, sizes and parameters.
+    pub fn info(&self) -> &EnvInfo {
+        &self.info
+    }
+
+    /// The config.
+    pub fn config(&self) -> &EnvConfig {
+        &self.config
+    }
+
+    /// The simulator of the running episode (for recording trajectories).
+    pub fn simulator(&self) -> &Simulator {
+        &self.points[self.active].sim
+    }
+
+    /// The scenario of the running episode.
+    pub fn scenario(&self) -> Option<&FaultScenario> {
+        self.scenario.as_ref()
+    }
+
+    fn observe(&mut self) {
+        observe_into(&self.points[self.active], &self.remaining, &mut self.obs);
+    }
+
+    fn clearing_time(&self) -> f64 {
+        let s = self.scenario.as_ref().expect("an episode is running");
+        s.fault_start_s + s.fault_duration_s
+    }
+}
+
+fn observe_into(p: &Prepared, remaining: &[f64], obs: &mut [f64]) {
+    let v = p.sim.voltages();
+    let n_v = p.obs_index.len();
+    for (o, &i) in obs[..n_v].iter_mut().zip(&p.obs_index) {
+        *o = v[i].norm();
+    }
+    obs[n_v..].copy_from_slice(remaining);
+}
+
+fn solve(
+    case: &Case,
+    options: PowerFlowOptions,
+) -> Result<(Network, crate::powerflow::PowerFlowSolution), String> {
+    let net = Network::from_case(case, &NetworkOptions::default()).map_err(|e| e.to_string())?;
+    let pf = PowerFlow::new(&net, options)
+        .map_err(|e| e.to_string())?
+        .solve();
+    if !pf.converged {
+        return Err(format!(
+            "the power flow did not converge ({:?})",
+            pf.failure
+        ));
+    }
+    Ok((net, pf))
+}
+
+impl Environment for FidvrEnv {
+    fn observation_size(&self) -> usize {
+        self.info.observation_size
+    }
+
+    fn action_size(&self) -> usize {
+        self.info.action_size
+    }
+
+    fn reset(&mut self, scenario: &FaultScenario) -> Result<Vec<f64>, EnvError> {
+        let err = |message: String| EnvError::Scenario {
+            id: scenario.id.clone(),
+            message,
+        };
+        let k = self
+            .points
+            .iter()
+            .position(|p| p.name == scenario.operating_point)
+            .ok_or_else(|| {
+                err(format!(
+                    "operating point '{}' is not prepared by config '{}'",
+                    scenario.operating_point, self.config.name
+                ))
+            })?;
+        let [r, x] = self.config.fault_impedance_pu;
+        let sim = &mut self.points[k].sim;
+        sim.reset().map_err(|e| err(e.to_string()))?;
+        sim.schedule(&Event::fault(
+            scenario.fault_bus,
+            scenario.fault_start_s,
+            scenario.fault_duration_s,
+            r,
+            x,
+        ))
+        .map_err(|e| err(e.to_string()))?;
+        self.active = k;
+        self.scenario = Some(scenario.clone());
+        self.remaining.iter_mut().for_each(|f| *f = 1.0);
+        self.steps_taken = 0;
+        self.finished = false;
+        self.observe();
+        Ok(self.obs.clone())
+    }
+
+    fn step(&mut self, action: &[f64]) -> Step {
+        assert!(
+            !self.finished,
+            "step after the episode ended (or before reset)"
+        );
+        assert_eq!(action.len(), self.info.action_size, "action length");
+        let cfg = &self.config;
+        let rw = &cfg.reward;
+        let t0 = self.points[self.active].sim.time();
+        let fault_start = self.scenario.as_ref().expect("reset").fault_start_s;
+        let pre_fault = t0 < fault_start - 1e-9;
+        let n_act = self.info.action_size;
+        let mut shed_fraction = vec![0.0; n_act];
+        let mut invalid = 0usize;
+        let mut asked_pre_fault = false;
+        {
+            let p = &mut self.points[self.active];
+            for j in 0..n_act {
+                // A non-finite action sheds nothing and counts as invalid.
+                let a = action[j];
+                let mut requested = if a.is_finite() {
+                    cfg.action.max_shed_fraction * (1.0 - a.clamp(-1.0, 1.0)) / 2.0
+                } else {
+                    invalid += 1;
+                    0.0
+                };
+                if pre_fault {
+                    if requested > 1e-4 {
+                        asked_pre_fault = true;
+                    }
+                    requested = 0.0;
+                }
+                let actual = requested.min(self.remaining[j]);
+                if requested > 1e-4 && actual < 1e-8 {
+                    invalid += 1;
+                }
+                if actual > 0.0 {
+                    self.remaining[j] = (self.remaining[j] - actual).max(0.0);
+                    p.sim.set_load_fraction(p.action_index[j], self.remaining[j]);
+                    shed_fraction[j] = actual;
+                }
+            }
+        }
+        let target = t0 + cfg.control_step_s;
+        let mut diverged = None;
+        {
+            let sim = &mut self.points[self.active].sim;
+            while sim.time() < target - 1e-9 {
+                if let Err(e) = sim.step() {
+                    diverged = Some(e.to_string());
+                    break;
+                }
+            }
+        }
+        self.steps_taken += 1;
+        let p = &self.points[self.active];
+        let t = p.sim.time();
+        let tc = self.clearing_time();
+        let shed_mw: Vec<f64> = shed_fraction
+            .iter()
+            .zip(&p.p0_pu)
+            .map(|(f, p0)| f * p0 * 100.0)
+            .collect();
+        let remaining_load_mw = self
+            .remaining
+            .iter()
+            .zip(&p.p0_pu)
+            .map(|(f, p0)| f * p0 * 100.0)
+            .sum();
+        if let Some(what) = diverged {
+            self.finished = true;
+            // The voltages of a diverged network mean nothing: observe the last state anyway
+            // (finite where possible) so the caller gets a vector of the right size.
+            observe_into(p, &self.remaining, &mut self.obs);
+            for o in &mut self.obs {
+                if !o.is_finite() {
+                    *o = 0.0;
+                }
+            }
+            return Step {
+                obs: self.obs.clone(),
+                reward: rw.failure_reward,
+                done: true,
+                info: StepInfo {
+                    time_s: t,
+                    remaining_load_mw,
+                    shed_mw,
+                    invalid_actions: invalid,
+                    failed: true,
+                    diverged: Some(what),
+                    end: Some(EpisodeEnd::Diverged),
+                },
+            };
+        }
+        observe_into(p, &self.remaining, &mut self.obs);
+        let n_v = p.obs_index.len();
+        let volts = &self.obs[..n_v];
+        let deficit: f64 = match rw.level(t - tc) {
+            Some(level) => volts.iter().map(|&v| (v - level).min(0.0)).sum(),
+            None => 0.0,
+        };
+        let shed_pu: f64 = shed_fraction.iter().zip(&p.p0_pu).map(|(f, p0)| f * p0).sum();
+        let mut reward = if asked_pre_fault {
+            rw.voltage_weight * deficit
+                - rw.pre_fault_penalty
+                - rw.invalid_action_penalty * invalid as f64
+        } else {
+            rw.voltage_weight * deficit
+                - rw.shed_weight * shed_pu
+                - rw.invalid_action_penalty * invalid as f64
+        };
+        let lowest = volts.iter().copied().fold(f64::INFINITY, f64::min);
+        let mut end = None;
+        let mut failed = false;
+        if t > tc + rw.failure_delay_s + 1e-9 && lowest < rw.failure_level_pu {
+            reward = rw.failure_reward;
+            failed = true;
+            end = Some(EpisodeEnd::Failed);
+        } else if t > tc + rw.stop_delay_s + 1e-9 && lowest < rw.stop_level_pu {
+            end = Some(EpisodeEnd::Stopped);
+        } else if self.steps_taken >= self.info.steps_per_episode {
+            end = Some(EpisodeEnd::TimeUp);
+        }
+        let done = end.is_some();
+        self.finished = done;
+        Step {
+            obs: self.obs.clone(),
+            reward,
+            done,
+            info: StepInfo {
+                time_s: t,
+                remaining_load_mw,
+                shed_mw,
+                invalid_actions: invalid,
+                failed,
+                diverged: None,
+                end,
+            },
+        }
+    }
+}
