@@ -4,6 +4,8 @@
 //! Exit codes: 0 success; 1 the computation ran but failed (e.g. a power flow did not converge);
 //! 2 bad input or usage (unreadable or malformed case, unknown scenario).
 
+mod episode;
+mod evaluate;
 mod plot;
 mod powerflow;
 mod scenarios;
@@ -32,6 +34,10 @@ enum Command {
     Simulate(simulate::Args),
     /// List the paper's training or test scenarios.
     Scenarios(scenarios::Args),
+    /// Run a policy over the paper's training or test scenarios and count the failures.
+    Evaluate(evaluate::Args),
+    /// Describe the FIDVR environment: observation and action names, sizes, reward.
+    EnvInfo(episode::InfoArgs),
 }
 
 /// An error that maps to an exit code.
@@ -60,6 +66,8 @@ fn main() -> ExitCode {
         Command::Powerflow(args) => powerflow::run(args),
         Command::Simulate(args) => simulate::run(args),
         Command::Scenarios(args) => scenarios::run(args),
+        Command::EnvInfo(args) => episode::info(args),
+        Command::Evaluate(args) => evaluate::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -29,6 +29,21 @@ impl Envelope {
     }
 }
 
+impl Envelope {
+    /// The envelope of an environment's reward: its levels from clearing on, then the final
+    /// level.
+    pub fn from_reward(t_clear: f64, r: &sim_core::env::RewardConfig) -> Envelope {
+        let mut steps = Vec::new();
+        let mut from = t_clear;
+        for e in &r.envelope {
+            steps.push((from, e[1]));
+            from = t_clear + e[0];
+        }
+        steps.push((from, r.final_level_pu));
+        Envelope { steps }
+    }
+}
+
 fn register_font() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {

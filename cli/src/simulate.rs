@@ -21,55 +21,62 @@ use crate::Failure;
 /// Arguments of `fidvr simulate`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The PSS/E RAW file.
+    /// The PSS/E RAW file (required without --policy; with it, replaces the config's case).
     #[arg(long, value_name = "RAW")]
-    case: PathBuf,
-    /// The PSS/E DYR file.
+    pub(crate) case: Option<PathBuf>,
+    /// The PSS/E DYR file (as --case).
     #[arg(long, value_name = "DYR")]
-    dyr: PathBuf,
+    pub(crate) dyr: Option<PathBuf>,
+    /// Run the FIDVR environment (composite loads, load shedding, reward) under this control
+    /// policy: `none` or `uvls`.
+    #[arg(long, value_name = "POLICY")]
+    pub(crate) policy: Option<String>,
+    /// The environment config for --policy: `rlgc` (default), `paper`, or a TOML file.
+    #[arg(long, value_name = "NAME|FILE")]
+    pub(crate) env_config: Option<String>,
     /// A scenario: an operating point (pf1 ... pf4, by scaling the case) or a fault scenario of
     /// the paper's sets (`train/pf2/bus23`, see `fidvr scenarios`), which also sets the fault.
     #[arg(long, value_name = "NAME")]
-    scenario: Option<String>,
+    pub(crate) scenario: Option<String>,
     /// Bus of a three-phase fault (none: a flat run).
     #[arg(long, value_name = "BUS")]
-    fault_bus: Option<u32>,
+    pub(crate) fault_bus: Option<u32>,
     /// Fault start, s.
     #[arg(long, value_name = "S", default_value_t = 1.0)]
-    fault_start: f64,
+    pub(crate) fault_start: f64,
     /// Fault duration, s.
     #[arg(long, value_name = "S", default_value_t = 0.1)]
-    fault_duration: f64,
+    pub(crate) fault_duration: f64,
     /// Fault resistance, pu on the system base.
     #[arg(long, value_name = "PU", default_value_t = 0.0)]
-    fault_r: f64,
+    pub(crate) fault_r: f64,
     /// Fault reactance, pu on the system base (essentially a bolted fault by default).
     #[arg(long, value_name = "PU", default_value_t = 1e-6)]
-    fault_x: f64,
+    pub(crate) fault_x: f64,
     /// End time, s.
     #[arg(long, value_name = "S", default_value_t = 10.0)]
-    t_end: f64,
+    pub(crate) t_end: f64,
     /// Integration step, s (a fraction such as 1/240 or a decimal); events between grid points get a partial step.
     #[arg(long, value_name = "S", default_value = "1/240", value_parser = parse_time)]
-    dt: f64,
+    pub(crate) dt: f64,
     /// Solve the initial power flow without generator reactive limits.
     #[arg(long)]
-    no_q_limits: bool,
+    pub(crate) no_q_limits: bool,
     /// Move exciter limits violated by the initial condition to the initial value.
     #[arg(long)]
-    relax_limits: bool,
+    pub(crate) relax_limits: bool,
     /// GENROU equation forms: psse (default) or andes (no speed in the torque).
     #[arg(long, value_name = "FORM", default_value = "psse", value_parser = parse_form)]
-    genrou_form: GenrouForm,
+    pub(crate) genrou_form: GenrouForm,
     /// Skip DYR records of unknown models (with a warning) instead of failing.
     #[arg(long)]
-    skip_unknown_models: bool,
+    pub(crate) skip_unknown_models: bool,
     /// Output directory (created if needed).
     #[arg(long, value_name = "DIR")]
-    out: PathBuf,
+    pub(crate) out: PathBuf,
 }
 
-fn parse_time(s: &str) -> Result<f64, String> {
+pub(crate) fn parse_time(s: &str) -> Result<f64, String> {
     let v = match s.split_once('/') {
         Some((a, b)) => {
             let a: f64 = a
@@ -128,7 +135,15 @@ struct Summary<'a> {
 
 /// Runs `fidvr simulate`.
 pub fn run(mut args: Args) -> Result<(), Failure> {
-    let mut case = read_raw_file(&args.case).map_err(|e| anyhow!(e))?;
+    if args.policy.is_some() || args.env_config.is_some() {
+        return crate::episode::run(args);
+    }
+    let (Some(case_path), Some(dyr_path)) = (args.case.clone(), args.dyr.clone()) else {
+        return Err(Failure::Input(anyhow!(
+            "give --case and --dyr (or --policy to run the FIDVR environment on its config's case)"
+        )));
+    };
+    let mut case = read_raw_file(&case_path).map_err(|e| anyhow!(e))?;
     if let Some(name) = args.scenario.clone() {
         let op_name = if name.contains('/') {
             let s = FaultScenario::by_id(&name).ok_or_else(|| {
@@ -152,7 +167,7 @@ pub fn run(mut args: Args) -> Result<(), Failure> {
         case = op.build(&case).map_err(|e| anyhow!(e))?;
     }
     let dyr = read_dyr_file(
-        &args.dyr,
+        &dyr_path,
         DyrOptions {
             skip_unknown: args.skip_unknown_models,
         },
@@ -257,8 +272,8 @@ pub fn run(mut args: Args) -> Result<(), Failure> {
     )
     .context("cannot draw voltages.png")?;
     let summary = Summary {
-        case: args.case.display().to_string(),
-        dyr: args.dyr.display().to_string(),
+        case: case_path.display().to_string(),
+        dyr: dyr_path.display().to_string(),
         scenario: args.scenario.as_deref(),
         events,
         dt_s: args.dt,
@@ -299,7 +314,12 @@ pub fn run(mut args: Args) -> Result<(), Failure> {
     Ok(())
 }
 
-fn write_voltages(path: &Path, net: &Network, times: &[f64], vm: &[f32]) -> anyhow::Result<()> {
+pub(crate) fn write_voltages(
+    path: &Path,
+    net: &Network,
+    times: &[f64],
+    vm: &[f32],
+) -> anyhow::Result<()> {
     let n = net.n_buses();
     let mut f = std::io::BufWriter::new(
         std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?,
@@ -320,7 +340,12 @@ fn write_voltages(path: &Path, net: &Network, times: &[f64], vm: &[f32]) -> anyh
     Ok(())
 }
 
-fn write_machines(path: &Path, sim: &Simulator, times: &[f64], data: &[f64]) -> anyhow::Result<()> {
+pub(crate) fn write_machines(
+    path: &Path,
+    sim: &Simulator,
+    times: &[f64],
+    data: &[f64],
+) -> anyhow::Result<()> {
     let n_m = sim.n_machines();
     if data.len() != times.len() * 2 * n_m {
         bail!(

@@ -42,7 +42,10 @@ fn main() {
     let pf2 = PowerFlow::new(&net2, opts).unwrap().solve();
     let mut dv = 0.0f64;
     for b in &case.buses {
-        let (i, j) = (net.bus_index(b.number).unwrap(), net2.bus_index(b.number).unwrap());
+        let (i, j) = (
+            net.bus_index(b.number).unwrap(),
+            net2.bus_index(b.number).unwrap(),
+        );
         dv = dv.max((pf.voltages()[i] - pf2.voltages()[j]).norm());
     }
     println!(
@@ -59,10 +62,18 @@ fn main() {
             network_tolerance: tol,
             ..Default::default()
         },
-        &if std::env::var("NOMOTOR").is_ok() { vec![] } else { cc.motor_specs() },
+        &if std::env::var("NOMOTOR").is_ok() {
+            vec![]
+        } else {
+            cc.motor_specs()
+        },
     )
     .unwrap();
-    println!("init mismatch {:.2e}, max derivative {:?}", sim.init_mismatch(), sim.max_derivative());
+    println!(
+        "init mismatch {:.2e}, max derivative {:?}",
+        sim.init_mismatch(),
+        sim.max_derivative()
+    );
     if std::env::var("DEBUG").is_ok() {
         let v0 = pf2.voltages();
         let mut w: Vec<(f64, u32)> = sim
@@ -78,7 +89,10 @@ fn main() {
             println!("motor {k}: {:?} {:?}", sim.motor(k), sim.motor_power_mva(k));
         }
         for l in &cc.loads[..3] {
-            println!("{} {} {} {}", l.load_bus, l.motor_p_mw, l.motor_q_mvar, l.mva_base);
+            println!(
+                "{} {} {} {}",
+                l.load_bus, l.motor_p_mw, l.motor_q_mvar, l.mva_base
+            );
         }
     }
     let zone1: Vec<usize> = case
@@ -93,9 +107,17 @@ fn main() {
     sim.run(10.0, |s| {
         if s.time() >= next - 1e-9 {
             next += 0.5;
-            let vmin = zone1.iter().map(|&i| s.voltages()[i].norm()).fold(9.0, f64::min);
-            let stalled = (0..s.n_motors()).filter(|&k| s.motor(k).1.stalled[0]).count();
-            println!("t {:5.2}  min zone-1 V {vmin:.4}  stalled {stalled}", s.time());
+            let vmin = zone1
+                .iter()
+                .map(|&i| s.voltages()[i].norm())
+                .fold(9.0, f64::min);
+            let stalled = (0..s.n_motors())
+                .filter(|&k| s.motor(k).1.stalled[0])
+                .count();
+            println!(
+                "t {:5.2}  min zone-1 V {vmin:.4}  stalled {stalled}",
+                s.time()
+            );
         }
     })
     .unwrap();

@@ -13,12 +13,20 @@ fn main() {
     };
     let t = std::time::Instant::now();
     let mut env = FidvrEnv::new(&EnvConfig::builtin(&name).unwrap()).unwrap();
-    println!("built in {:?}: obs {} act {}", t.elapsed(), env.observation_size(), env.action_size());
+    println!(
+        "built in {:?}: obs {} act {}",
+        t.elapsed(),
+        env.observation_size(),
+        env.action_size()
+    );
     let info = env.info().clone();
     let mut uvls = Uvls::new(&info, &sim_core::env::policy::DEFAULT_UVLS_STAGES).unwrap();
     for id in &ids {
         let sc = FaultScenario::by_id(id).unwrap();
-        for (pname, policy) in [("none", &mut NoControl as &mut dyn Policy), ("uvls", &mut uvls)] {
+        for (pname, policy) in [
+            ("none", &mut NoControl as &mut dyn Policy),
+            ("uvls", &mut uvls),
+        ] {
             let t = std::time::Instant::now();
             let mut obs = env.reset(&sc).unwrap();
             policy.reset();
@@ -32,7 +40,10 @@ fn main() {
                 shed += st.info.shed_mw.iter().sum::<f64>();
                 obs = st.obs;
                 if st.done {
-                    let vmin = obs[..info.observed_buses.len()].iter().copied().fold(9.0, f64::min);
+                    let vmin = obs[..info.observed_buses.len()]
+                        .iter()
+                        .copied()
+                        .fold(9.0, f64::min);
                     println!(
                         "{id} {pname}: reward {total:.1}, end {:?} at {:.1} s, shed {shed:.0} MW, min V {vmin:.3}, {:?}, {:?}",
                         st.info.end, st.info.time_s, t.elapsed(), env.simulator().stats()

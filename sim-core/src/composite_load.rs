@@ -9,15 +9,23 @@
 //! ```
 //!
 //! Impedances are on the load's MVA base (`MVA > 0` in the record: that many MVA; `MVA < 0`:
-//! `P / |MVA|`, so the shipped `-1.25` gives `0.8 P`). The substation transformer runs at its
-//! fixed taps (`TfixHS = TfixLS = 1`, `LTC = 0` in every shipped record), so it is a series
-//! reactance. The construction keeps the power flow: with the high-voltage bus at its solved
-//! voltage and drawing the original `P + jQ`, the voltages and flows of the two new branches
-//! follow by a forward sweep, and the load bus is given exactly what arrives there. The motor
-//! takes `FmD` of that active power at its own power factor `CompPF`; the static part takes
-//! the remaining `P` and whatever `Q` is left (it acts as the load-end compensation of the WECC
-//! model when the motor's `Q` exceeds the bus's). A power flow of the expanded case therefore
-//! reproduces the base solution at every original bus, which [`expand`]'s tests check.
+//! `P / |MVA|`, so the shipped `-1.25` gives `0.8 P`; `MVA = 0`: `P / 0.8`). The
+//! initialization is the reference simulator's (InterPSS `DynLoadCMPLDWImpl`):
+//! 1. with the high-voltage bus at its solved voltage and drawing the original `P + jQ`, the
+//!    substation transformer's tap (on its low side, with the fixed taps `TfixHS`, `TfixLS`)
+//!    is set so that the low-side voltage is the middle of `[Vmin, Vmax]`, limited to
+//!    `[Tmin, Tmax]` and rounded to whole `step`s (inside the limits). This happens whatever the
+//!    `LTC` flag says; the tap then stays fixed (no LTC action is simulated: every shipped
+//!    record has `LTC = 0`);
+//! 2. a forward sweep gives the low-side and load-bus voltages; if the load bus would be below
+//!    0.95 pu, the feeder impedance is reduced in 1 % steps until it is not;
+//! 3. the load bus is given exactly the power that arrives there. The motor takes `FmD` of its
+//!    active power at its own power factor `CompPF`; the static part takes the remaining `P` and
+//!    whatever `Q` is left (constant impedance in the dynamics: the reference's "remaining loads
+//!    as constant impedance", which also absorbs the WECC model's load-end compensation).
+//!
+//! A power flow of the expanded case therefore reproduces the base solution at every original
+//! bus, which the tests check.
 //!
 //! The three-phase motors A, B and C and the electronic load of the record are parsed and kept
 //! ([`crate::case::dyr::Cmld`]) but not simulated, as in the reference environment; their
@@ -31,7 +39,10 @@ use num_complex::Complex64 as C64;
 use serde::Serialize;
 
 use crate::case::dyr::{AcMotor as AcMotorData, DynModel, DynamicData};
-use crate::case::{Branch, Bus, BusKind, Case, FixedShunt, Load, ShuntOrigin};
+use crate::case::{
+    Branch, Bus, BusKind, Case, FixedShunt, ImpedanceCode, Load, MagnetizingCode, PairImpedance,
+    ShuntOrigin, Transformer, Winding, WindingCode,
+};
 use crate::dynamics::MotorSpec;
 use crate::network::Network;
 use crate::powerflow::PowerFlowSolution;
@@ -46,6 +57,27 @@ pub const FEEDER_KV: f64 = 12.47;
 pub const MOTOR_LOAD_ID: &str = "MD";
 /// Load identifier of the static part.
 pub const STATIC_LOAD_ID: &str = "ST";
+
+/// The reference keeps every load bus at or above this voltage at initialization, pu.
+const MIN_LOAD_BUS_PU: f64 = 0.95;
+
+/// The substation transformer tap that gives the low side `v_low` when the high side is at
+/// `vt` and draws `s` through the reactance `x` (system pu): from
+/// `|V_low| = tap |Vt - jX conj(S / Vt)|`. Limited to `[tmin, tmax]`; inside the limits,
+/// rounded to whole steps from 1.
+fn initial_tap(vt: f64, s: C64, x: f64, v_low: f64, (tmin, tmax): (f64, f64), step: f64) -> f64 {
+    let behind = ((s.im * x - vt * vt).powi(2) + (x * s.re).powi(2)).sqrt();
+    let tap = vt * v_low / behind;
+    if tap < tmin {
+        tmin
+    } else if tap > tmax {
+        tmax
+    } else if step > 0.0 {
+        1.0 + ((tap - 1.0) / step).round() * step
+    } else {
+        tap
+    }
+}
 
 /// Overrides of the record's motor-D data (the environment configs `paper` and `rlgc`).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, serde::Deserialize)]
@@ -90,6 +122,15 @@ pub struct CompositeLoad {
     pub motor_q_mvar: f64,
     /// The MVA base of the feeder and transformer impedances.
     pub mva_base: f64,
+    /// The substation transformer's low-side tap set at initialization.
+    pub tap: f64,
+    /// Factor applied to the feeder impedance to keep the load bus at or above 0.95 pu (1:
+    /// none needed).
+    pub feeder_scale: f64,
+    /// Initial voltage magnitudes of the low-side and load buses, pu.
+    pub v_low_pu: f64,
+    /// Initial load-bus voltage, pu.
+    pub v_load_pu: f64,
     /// Index of the motor's load in the expanded case's loads.
     pub motor_load: usize,
     /// Index of the static part's load.
@@ -214,7 +255,7 @@ pub fn expand(
         };
         let z_base = sbase / mva;
         let x_xf = head("Xxf") * z_base;
-        let z_fdr = C64::new(head("Rfdr"), head("Xfdr")) * z_base;
+        let mut z_fdr = C64::new(head("Rfdr"), head("Xfdr")) * z_base;
         let b_ss = head("Bss") * mva / sbase;
         if x_xf <= 0.0 || z_fdr.norm() == 0.0 {
             return Err(err(format!(
@@ -224,12 +265,41 @@ pub fn expand(
                 head("Xfdr")
             )));
         }
-        // Forward sweep from the high-voltage bus at its solved voltage.
+        let (t_hs, t_ls) = (head("TfixHS"), head("TfixLS"));
+        if !(t_hs > 0.0 && t_ls > 0.0) {
+            return Err(err(format!(
+                "TfixHS and TfixLS must be positive, got {t_hs} and {t_ls}"
+            )));
+        }
+        // 1. The tap that puts the low side at mid-band (the two-bus power-flow relation).
         let s = s_mva / sbase;
+        let tap = initial_tap(
+            vm,
+            s,
+            x_xf * t_hs * t_hs,
+            (head("Vmin") + head("Vmax")) / 2.0,
+            (head("Tmin"), head("Tmax")),
+            head("step"),
+        );
+        // 2. Forward sweep: bus I -- TfixHS:1 -- jX -- 1:(TfixLS tap) -- low side.
+        let (t1, t2) = (t_hs, t_ls * tap);
         let i_xf = (s / v_hv).conj();
-        let v_low = v_hv - C64::new(0.0, x_xf) * i_xf;
-        let i_fdr = i_xf - C64::new(0.0, b_ss) * v_low;
-        let v_load = v_low - z_fdr * i_fdr;
+        let v_low = t2 * (v_hv / t1 - C64::new(0.0, x_xf) * (i_xf * t1));
+        let i_low = i_xf * t1 / t2;
+        let i_fdr = i_low - C64::new(0.0, b_ss) * v_low;
+        let mut v_load = v_low - z_fdr * i_fdr;
+        let mut feeder_scale = 1.0;
+        if v_load.norm() < MIN_LOAD_BUS_PU && v_low.norm() >= MIN_LOAD_BUS_PU {
+            let mut k = 100;
+            while k > 1
+                && (v_low - z_fdr * (f64::from(k) / 100.0) * i_fdr).norm() <= MIN_LOAD_BUS_PU
+            {
+                k -= 1;
+            }
+            feeder_scale = f64::from(k) / 100.0;
+            z_fdr *= feeder_scale;
+            v_load = v_low - z_fdr * i_fdr;
+        }
         let s_load = v_load * i_fdr.conj() * sbase;
         let mut motor = cmld.motor_d();
         if let Some(x) = options.vstall_pu {
@@ -243,7 +313,9 @@ pub fn expand(
         }
         let fmd = options.motor_fraction.unwrap_or(head("FmD"));
         if !(0.0..=1.0).contains(&fmd) {
-            return Err(err(format!("the motor fraction must be in [0, 1], got {fmd}")));
+            return Err(err(format!(
+                "the motor fraction must be in [0, 1], got {fmd}"
+            )));
         }
         if !(motor.comp_pf > 0.0 && motor.comp_pf <= 1.0) {
             return Err(err(format!(
@@ -276,25 +348,51 @@ pub fn expand(
                 line: rec.line,
             });
         }
-        for (from, to, ckt, z) in [
-            (rec.bus, low_bus, "XF", C64::new(0.0, x_xf)),
-            (low_bus, load_bus, "FD", z_fdr),
-        ] {
-            out.branches.push(Branch {
-                from,
-                to,
-                ckt: ckt.into(),
-                r_pu: z.re,
-                x_pu: z.im,
-                b_pu: 0.0,
-                rates_mva: [0.0; 3],
-                shunt_from_pu: (0.0, 0.0),
-                shunt_to_pu: (0.0, 0.0),
-                in_service: true,
-                length: 0.0,
-                line: rec.line,
-            });
-        }
+        let winding = |windv: f64| Winding {
+            windv,
+            nomv_kv: 0.0,
+            angle_deg: 0.0,
+            rates_mva: [0.0; 3],
+            cod: 0,
+            cont: 0,
+            limits: [1.1, 0.9, 1.1, 0.9],
+            ntp: 33,
+            tab: 0,
+            comp: (0.0, 0.0),
+        };
+        out.transformers.push(Transformer {
+            buses: [rec.bus, low_bus, 0],
+            ckt: "XF".into(),
+            cw: WindingCode::RatioOfBusBase,
+            cz: ImpedanceCode::SystemBase,
+            cm: MagnetizingCode::SystemBase,
+            mag1: 0.0,
+            mag2: 0.0,
+            name: format!("{}_xfmr", rec.bus),
+            status: 1,
+            impedances: vec![PairImpedance {
+                r: 0.0,
+                x: x_xf,
+                sbase_mva: sbase,
+            }],
+            star: (1.0, 0.0),
+            windings: vec![winding(t1), winding(t2)],
+            line: rec.line,
+        });
+        out.branches.push(Branch {
+            from: low_bus,
+            to: load_bus,
+            ckt: "FD".into(),
+            r_pu: z_fdr.re,
+            x_pu: z_fdr.im,
+            b_pu: 0.0,
+            rates_mva: [0.0; 3],
+            shunt_from_pu: (0.0, 0.0),
+            shunt_to_pu: (0.0, 0.0),
+            in_service: true,
+            length: 0.0,
+            line: rec.line,
+        });
         if b_ss != 0.0 {
             out.fixed_shunts.push(FixedShunt {
                 bus: low_bus,
@@ -322,8 +420,11 @@ pub fn expand(
             line: rec.line,
         };
         out.loads.push(part(MOTOR_LOAD_ID, motor_p, motor_q));
-        out.loads
-            .push(part(STATIC_LOAD_ID, s_load.re - motor_p, s_load.im - motor_q));
+        out.loads.push(part(
+            STATIC_LOAD_ID,
+            s_load.re - motor_p,
+            s_load.im - motor_q,
+        ));
         removed.push(li);
         loads.push(CompositeLoad {
             bus: rec.bus,
@@ -339,6 +440,10 @@ pub fn expand(
             motor_p_mw: motor_p,
             motor_q_mvar: motor_q,
             mva_base: mva,
+            tap,
+            feeder_scale,
+            v_low_pu: v_low.norm(),
+            v_load_pu: v_load.norm(),
             motor_load: 0,
             static_load: 0,
             motor,
@@ -370,4 +475,25 @@ pub fn expand(
         }
     }
     Ok(CompositeCase { case: out, loads })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tap_by_hand() {
+        // Vt = 1, S = 0.8 + j0.2, X = 0.1: |Vt - jX conj(S)/Vt| = |1 - j0.1 (0.8 - j0.2)|
+        // = |0.98 - j0.08| = 0.983260; for 1.0325 pu the tap is 1.0325 / 0.983260 = 1.050079,
+        // 8 steps of 0.00625 above 1: 1.05.
+        let t = initial_tap(1.0, C64::new(0.8, 0.2), 0.1, 1.0325, (0.9, 1.1), 0.00625);
+        assert!((t - 1.05).abs() < 1e-12, "{t}");
+        let raw = initial_tap(1.0, C64::new(0.8, 0.2), 0.1, 1.0325, (0.9, 1.1), 0.0);
+        assert!((raw - 1.050079).abs() < 1e-6, "{raw}");
+        // Clipped at Tmax.
+        assert_eq!(
+            initial_tap(0.8, C64::new(0.8, 0.2), 0.1, 1.0325, (0.9, 1.1), 0.00625),
+            1.1
+        );
+    }
 }

@@ -325,6 +325,8 @@ pub struct Simulator {
     tripped_branches: Vec<usize>,
     x: Vec<f64>,
     x_start: Vec<f64>,
+    /// The power-flow voltages: the first guess of every episode's first network iteration.
+    v_start: Vec<C64>,
     f0: Vec<f64>,
     f1: Vec<f64>,
     x1: Vec<f64>,
@@ -432,7 +434,10 @@ impl Simulator {
             let model = AcMotor::new(&spec.data, v).map_err(err)?;
             let mva = model.mva_base(s.re);
             if !(mva > 0.0) {
-                return Err(err(format!("the motor load must draw power, got {} MW", s.re)));
+                return Err(err(format!(
+                    "the motor load must draw power, got {} MW",
+                    s.re
+                )));
             }
             let q_motor = s.re * spec.data.comp_pf.acos().tan();
             if (q_motor - s.im).abs() > 1e-6 * mva.max(1.0) {
@@ -652,6 +657,7 @@ impl Simulator {
             f0: vec![0.0; n_x],
             f1: vec![0.0; n_x],
             x1: vec![0.0; n_x],
+            v_start: v0.clone(),
             v: v0.clone(),
             rhs: vec![C64::new(0.0, 0.0); n],
             events: Vec::new(),
@@ -1283,6 +1289,9 @@ impl Simulator {
         self.step = 0;
         self.stats = RunStats::default();
         self.factor_initial()?;
+        // The iteration starts from the same guess in every episode, so episodes repeat bit
+        // for bit whatever ran before.
+        self.v.copy_from_slice(&self.v_start);
         let x = std::mem::take(&mut self.x);
         self.solve_network(&x);
         self.x = x;

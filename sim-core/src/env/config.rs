@@ -290,10 +290,7 @@ impl EnvConfig {
             return bad("action.min_load_mw", ">= 0 MW".into());
         }
         let rw = &self.reward;
-        if rw
-            .envelope
-            .windows(2)
-            .any(|w| !(w[0][0] < w[1][0]))
+        if rw.envelope.windows(2).any(|w| !(w[0][0] < w[1][0]))
             || rw.envelope.iter().any(|e| !(e[0] > 0.0 && e[1] > 0.0))
         {
             return bad(

@@ -28,7 +28,8 @@ use crate::powerflow::{PowerFlow, PowerFlowOptions};
 use crate::scenario::{FaultScenario, OperatingPoint};
 
 /// The embedded default case (IEEE 300-bus, RLGC's modified RAW).
-pub const DEFAULT_RAW: &str = include_str!("../../../data/ieee300/IEEE300Bus_modified_noHVDC_v2.raw");
+pub const DEFAULT_RAW: &str =
+    include_str!("../../../data/ieee300/IEEE300Bus_modified_noHVDC_v2.raw");
 /// The embedded default DYR (generators and the 47 zone-1 composite loads).
 pub const DEFAULT_DYR: &str = include_str!("../../../data/ieee300/IEEE300_dyn_cmld_zone1.dyr");
 
@@ -117,7 +118,7 @@ pub enum EnvError {
         /// Operating point.
         op: String,
         /// Cause.
-        source: DynamicError,
+        source: Box<DynamicError>,
     },
     /// A scenario that cannot run here.
     #[error("scenario {id}: {message}")]
@@ -206,14 +207,15 @@ impl FidvrEnv {
     /// Unreadable or invalid files, operating points without a power-flow solution, unusable
     /// model data.
     pub fn new(config: &EnvConfig) -> Result<FidvrEnv, EnvError> {
-        let read = |p: &Option<std::path::PathBuf>, default: &str| -> Result<(String, String), EnvError> {
-            match p {
-                None => Ok((default.to_string(), String::new())),
-                Some(path) => std::fs::read_to_string(path)
-                    .map(|t| (t, path.display().to_string()))
-                    .map_err(|e| EnvError::Case(format!("{}: {e}", path.display()))),
-            }
-        };
+        let read =
+            |p: &Option<std::path::PathBuf>, default: &str| -> Result<(String, String), EnvError> {
+                match p {
+                    None => Ok((default.to_string(), String::new())),
+                    Some(path) => std::fs::read_to_string(path)
+                        .map(|t| (t, path.display().to_string()))
+                        .map_err(|e| EnvError::Case(format!("{}: {e}", path.display()))),
+                }
+            };
         let (raw, raw_name) = read(&config.raw, DEFAULT_RAW)?;
         let (dyr, dyr_name) = read(&config.dyr, DEFAULT_DYR)?;
         let raw_name = if raw_name.is_empty() {
@@ -272,7 +274,7 @@ impl FidvrEnv {
             let sim = Simulator::with_motors(&net2, &pf2, &dyn_data, options, &cc.motor_specs())
                 .map_err(|source| EnvError::Dynamics {
                     op: op_name.clone(),
-                    source,
+                    source: Box::new(source),
                 })?;
             // Scopes come from the base case (the first operating point is the reference
             // for the load threshold when it is the base case; otherwise each point's own
@@ -479,6 +481,17 @@ impl Environment for FidvrEnv {
     }
 
     fn step(&mut self, action: &[f64]) -> Step {
+        self.step_observed(action, |_| {})
+    }
+}
+
+impl FidvrEnv {
+    /// As [`Environment::step`], calling `observe` after every integration step (to record
+    /// trajectories).
+    ///
+    /// # Panics
+    /// After the episode ended, before a reset, or with an action of the wrong length.
+    pub fn step_observed(&mut self, action: &[f64], mut observe: impl FnMut(&Simulator)) -> Step {
         assert!(
             !self.finished,
             "step after the episode ended (or before reset)"
@@ -516,7 +529,8 @@ impl Environment for FidvrEnv {
                 }
                 if actual > 0.0 {
                     self.remaining[j] = (self.remaining[j] - actual).max(0.0);
-                    p.sim.set_load_fraction(p.action_index[j], self.remaining[j]);
+                    p.sim
+                        .set_load_fraction(p.action_index[j], self.remaining[j]);
                     shed_fraction[j] = actual;
                 }
             }
@@ -530,6 +544,7 @@ impl Environment for FidvrEnv {
                     diverged = Some(e.to_string());
                     break;
                 }
+                observe(sim);
             }
         }
         self.steps_taken += 1;
@@ -579,7 +594,11 @@ impl Environment for FidvrEnv {
             Some(level) => volts.iter().map(|&v| (v - level).min(0.0)).sum(),
             None => 0.0,
         };
-        let shed_pu: f64 = shed_fraction.iter().zip(&p.p0_pu).map(|(f, p0)| f * p0).sum();
+        let shed_pu: f64 = shed_fraction
+            .iter()
+            .zip(&p.p0_pu)
+            .map(|(f, p0)| f * p0)
+            .sum();
         let mut reward = if asked_pre_fault {
             rw.voltage_weight * deficit
                 - rw.pre_fault_penalty

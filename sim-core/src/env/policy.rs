@@ -96,9 +96,12 @@ impl Uvls {
             .map(|(i, b)| i.ok_or_else(|| format!("UVLS: action bus {b} is not observed")))
             .collect::<Result<Vec<_>, _>>()?;
         for (k, s) in stages.iter().enumerate() {
-            if !(s.level_pu > 0.0 && s.level_pu < 1.5 && s.delay_s >= 0.0)
-                || !(s.shed_fraction > 0.0 && s.shed_fraction <= 1.0)
-            {
+            let usable = s.level_pu > 0.0
+                && s.level_pu < 1.5
+                && s.delay_s >= 0.0
+                && s.shed_fraction > 0.0
+                && s.shed_fraction <= 1.0;
+            if !usable {
                 return Err(format!("UVLS stage {}: {s:?} out of range", k + 1));
             }
         }

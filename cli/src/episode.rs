@@ -1,0 +1,337 @@
+//! `fidvr simulate --policy ...`: one FIDVR episode (composite loads, load shedding, reward)
+//! under a baseline policy, with the dynamics outputs plus actions and rewards; and
+//! `fidvr env-info`.
+
+use std::io::Write;
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::{anyhow, Context};
+use serde::Serialize;
+use sim_core::env::policy::DEFAULT_UVLS_STAGES;
+use sim_core::env::{
+    EnvConfig, EnvInfo, Environment, EpisodeEnd, FidvrEnv, NoControl, Policy, Uvls,
+};
+use sim_core::scenario::FaultScenario;
+
+use crate::plot::{plot_voltages, Envelope};
+use crate::simulate::{write_machines, write_voltages, Args};
+use crate::Failure;
+
+/// Loads a config by built-in name or TOML path.
+pub(crate) fn load_config(name: Option<&str>) -> Result<EnvConfig, Failure> {
+    let name = name.unwrap_or("rlgc");
+    if sim_core::env::config::BUILTIN_CONFIGS.contains(&name) {
+        return EnvConfig::builtin(name).map_err(|e| Failure::Input(anyhow!(e)));
+    }
+    let path = Path::new(name);
+    if !path.exists() {
+        return Err(Failure::Input(anyhow!(
+            "no environment config {name:?}: built in are rlgc and paper, or give a .toml file"
+        )));
+    }
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    EnvConfig::from_toml(&text, &path.display().to_string()).map_err(|e| Failure::Input(anyhow!(e)))
+}
+
+pub(crate) fn make_policy(name: &str, info: &EnvInfo) -> Result<Box<dyn Policy>, Failure> {
+    match name {
+        "none" => Ok(Box::new(NoControl)),
+        "uvls" => Ok(Box::new(
+            Uvls::new(info, &DEFAULT_UVLS_STAGES).map_err(|e| Failure::Input(anyhow!(e)))?,
+        )),
+        _ => Err(Failure::Input(anyhow!(
+            "unknown policy {name:?}; expected none or uvls"
+        ))),
+    }
+}
+
+#[derive(Serialize)]
+struct Summary<'a> {
+    config: &'a EnvConfig,
+    policy: &'a str,
+    scenario: &'a FaultScenario,
+    total_reward: f64,
+    control_steps: usize,
+    end: Option<EpisodeEnd>,
+    failed: bool,
+    diverged: Option<String>,
+    shed_mw: f64,
+    final_time_s: f64,
+    wall_time_s: f64,
+    steps: usize,
+    newton_iterations: usize,
+    network_solves: usize,
+    refactorizations: usize,
+    stats: sim_core::dynamics::RunStats,
+    /// Lowest observed voltage 5 s after clearing and later (the failure rule's window).
+    min_observed_voltage_late_pu: Option<f64>,
+    min_voltage_pu: f64,
+    min_voltage_bus: u32,
+    min_voltage_time_s: f64,
+    n_buses: usize,
+    n_motors: usize,
+}
+
+/// Runs one episode.
+pub fn run(args: Args) -> Result<(), Failure> {
+    let mut config = load_config(args.env_config.as_deref())?;
+    if let Some(c) = &args.case {
+        config.raw = Some(c.clone());
+    }
+    if let Some(d) = &args.dyr {
+        config.dyr = Some(d.clone());
+    }
+    let id = args.scenario.as_deref().ok_or_else(|| {
+        anyhow!("--policy needs --scenario <id> (see `fidvr scenarios --set train|test`)")
+    })?;
+    let scenario = FaultScenario::by_id(id).ok_or_else(|| {
+        anyhow!("unknown scenario {id:?}; `fidvr scenarios --set train|test` lists them")
+    })?;
+    if args.fault_bus.is_some() {
+        return Err(Failure::Input(anyhow!(
+            "--scenario {id} sets the fault; do not also give --fault-bus"
+        )));
+    }
+    let policy_name = args.policy.as_deref().unwrap_or("none");
+    let mut env = FidvrEnv::new(&config).map_err(|e| Failure::Input(anyhow!(e)))?;
+    let info = env.info().clone();
+    let mut policy = make_policy(policy_name, &info)?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+
+    let started = Instant::now();
+    let mut obs = env
+        .reset(&scenario)
+        .map_err(|e| Failure::Input(anyhow!(e)))?;
+    policy.reset();
+    let net = env.simulator().network().clone();
+    let n = net.n_buses();
+    let n_m = env.simulator().n_machines();
+    let mut times = vec![env.simulator().time()];
+    let mut vm: Vec<f32> = env
+        .simulator()
+        .voltages()
+        .iter()
+        .map(|v| v.norm() as f32)
+        .collect();
+    let mut machines = Vec::new();
+    let record_machines = |s: &sim_core::dynamics::Simulator, out: &mut Vec<f64>| {
+        for k in 0..s.n_machines() {
+            let (w, d) = s.machine_speed_angle(k);
+            out.push(w);
+            out.push(d.to_degrees());
+        }
+    };
+    record_machines(env.simulator(), &mut machines);
+    let mut min_v = (f64::INFINITY, 0usize, 0.0);
+    let mut actions_rows: Vec<(f64, Vec<f64>)> = Vec::new();
+    let mut reward_rows: Vec<(f64, f64)> = Vec::new();
+    let mut action = vec![1.0; info.action_size];
+    let bar = indicatif::ProgressBar::new(info.steps_per_episode as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} control steps, {msg}")
+            .map_err(|e| anyhow!(e))?,
+    );
+    let t_clear = scenario.fault_start_s + scenario.fault_duration_s;
+    let n_obs_v = info.observed_buses.len();
+    let mut late_min: Option<f64> = None;
+    let last = loop {
+        let t0 = env.simulator().time();
+        policy.act(&obs, &mut action);
+        let st = env.step_observed(&action, |s| {
+            let t = s.time();
+            times.push(t);
+            for (i, v) in s.voltages().iter().enumerate() {
+                let m = v.norm();
+                vm.push(m as f32);
+                if m < min_v.0 && s.network().is_energized(i) {
+                    min_v = (m, i, t);
+                }
+            }
+            record_machines(s, &mut machines);
+        });
+        if st.info.time_s > t_clear + info.reward.failure_delay_s + 1e-9 {
+            let m = st.obs[..n_obs_v]
+                .iter()
+                .copied()
+                .fold(f64::INFINITY, f64::min);
+            late_min = Some(late_min.map_or(m, |x: f64| x.min(m)));
+        }
+        actions_rows.push((t0, st.info.shed_mw.clone()));
+        reward_rows.push((st.info.time_s, st.reward));
+        bar.inc(1);
+        bar.set_message(format!("t = {:.1} s", st.info.time_s));
+        obs = st.obs.clone();
+        if st.done {
+            break st;
+        }
+    };
+    let wall = started.elapsed().as_secs_f64();
+    bar.finish_and_clear();
+    let sim = env.simulator();
+    let stats = sim.stats();
+    write_voltages(&args.out.join("voltages.csv"), &net, &times, &vm)?;
+    write_machines(&args.out.join("machines.csv"), sim, &times, &machines)?;
+    write_actions(&args.out.join("actions.csv"), &info, &actions_rows)?;
+    write_rewards(&args.out.join("reward.csv"), &reward_rows)?;
+    let observed: Vec<usize> = info
+        .observed_buses
+        .iter()
+        .filter_map(|b| net.bus_index(*b))
+        .collect();
+    plot_voltages(
+        &args.out.join("voltages.png"),
+        &times,
+        &vm,
+        n,
+        &observed,
+        Some(&Envelope::from_reward(t_clear, &info.reward)),
+        &format!(
+            "{} under {policy_name} ({} config): observed voltages",
+            scenario.id, config.name
+        ),
+    )
+    .context("cannot draw voltages.png")?;
+    let total: f64 = reward_rows.iter().map(|r| r.1).sum();
+    let shed: f64 = actions_rows.iter().flat_map(|r| r.1.iter()).sum();
+    let summary = Summary {
+        config: &config,
+        policy: policy_name,
+        scenario: &scenario,
+        total_reward: total,
+        control_steps: reward_rows.len(),
+        end: last.info.end,
+        failed: last.info.failed,
+        diverged: last.info.diverged.clone(),
+        shed_mw: shed,
+        final_time_s: last.info.time_s,
+        wall_time_s: wall,
+        steps: stats.steps,
+        newton_iterations: 0,
+        network_solves: stats.network_solves,
+        refactorizations: stats.factorizations,
+        stats,
+        min_observed_voltage_late_pu: late_min,
+        min_voltage_pu: min_v.0,
+        min_voltage_bus: net.buses.get(min_v.1).map_or(0, |b| b.number),
+        min_voltage_time_s: min_v.2,
+        n_buses: n,
+        n_motors: sim.n_motors(),
+    };
+    let f = std::fs::File::create(args.out.join("summary.json"))
+        .context("cannot write summary.json")?;
+    serde_json::to_writer_pretty(f, &summary).context("cannot write summary.json")?;
+    let _ = n_m;
+    println!(
+        "{} under {policy_name} ({} config): reward {total:.1} over {} control steps, end {:?} at {:.1} s, shed {shed:.1} MW ({:.1} ms wall); outputs in {}",
+        scenario.id,
+        config.name,
+        reward_rows.len(),
+        last.info.end,
+        last.info.time_s,
+        wall * 1e3,
+        args.out.display()
+    );
+    if let Some(d) = &last.info.diverged {
+        return Err(Failure::Computation(anyhow!(
+            "the simulation diverged: {d} (outputs up to then are in {})",
+            args.out.display()
+        )));
+    }
+    Ok(())
+}
+
+fn write_actions(path: &Path, info: &EnvInfo, rows: &[(f64, Vec<f64>)]) -> anyhow::Result<()> {
+    let mut f = std::io::BufWriter::new(
+        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?,
+    );
+    write!(f, "time")?;
+    for b in &info.action_buses {
+        write!(f, ",shed_mw_{b}")?;
+    }
+    writeln!(f)?;
+    for (t, shed) in rows {
+        write!(f, "{t:.6}")?;
+        for s in shed {
+            write!(f, ",{s:.6}")?;
+        }
+        writeln!(f)?;
+    }
+    f.flush()?;
+    Ok(())
+}
+
+fn write_rewards(path: &Path, rows: &[(f64, f64)]) -> anyhow::Result<()> {
+    let mut f = std::io::BufWriter::new(
+        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?,
+    );
+    writeln!(f, "time,reward,cumulative")?;
+    let mut c = 0.0;
+    for (t, r) in rows {
+        c += r;
+        writeln!(f, "{t:.6},{r:.6},{c:.6}")?;
+    }
+    f.flush()?;
+    Ok(())
+}
+
+/// Arguments of `fidvr env-info`.
+#[derive(Debug, clap::Args)]
+pub struct InfoArgs {
+    /// The environment config: `rlgc` (default), `paper`, or a TOML file.
+    #[arg(long, value_name = "NAME|FILE")]
+    env_config: Option<String>,
+    /// Print everything as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Runs `fidvr env-info`.
+pub fn info(args: InfoArgs) -> Result<(), Failure> {
+    let config = load_config(args.env_config.as_deref())?;
+    let env = FidvrEnv::new(&config).map_err(|e| Failure::Input(anyhow!(e)))?;
+    let info = env.info();
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(info).map_err(anyhow::Error::from)?
+        );
+        return Ok(());
+    }
+    println!("config {}", info.config);
+    println!(
+        "observation {}: {} bus voltages (buses {} ... {}), then {} remaining load fractions",
+        info.observation_size,
+        info.observed_buses.len(),
+        info.observed_buses.first().copied().unwrap_or(0),
+        info.observed_buses.last().copied().unwrap_or(0),
+        info.action_size
+    );
+    println!(
+        "action {}: one per load bus in [-1, 1]; -1 sheds {} % of the initial load per step",
+        info.action_size,
+        info.max_shed_fraction * 100.0
+    );
+    println!("action buses: {:?}", info.action_buses);
+    println!(
+        "control step {} s, {} steps per episode",
+        info.control_step_s, info.steps_per_episode
+    );
+    let r = &info.reward;
+    println!(
+        "reward: {} x voltage deficit - {} x shed (system pu) - {} x invalid; pre-fault shedding -{}; failure {} (below {} pu {} s after clearing); stop below {} pu {} s after clearing",
+        r.voltage_weight,
+        r.shed_weight,
+        r.invalid_action_penalty,
+        r.pre_fault_penalty,
+        r.failure_reward,
+        r.failure_level_pu,
+        r.failure_delay_s,
+        r.stop_level_pu,
+        r.stop_delay_s
+    );
+    println!("{} composite loads", info.composite_loads.len());
+    Ok(())
+}

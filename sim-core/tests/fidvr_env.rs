@@ -1,0 +1,290 @@
+//! The FIDVR environment against the reference environment's definitions (notes section 2)
+//! and the physics it must show.
+
+use std::sync::OnceLock;
+
+use sim_core::env::policy::DEFAULT_UVLS_STAGES;
+use sim_core::env::{EnvConfig, Environment, EpisodeEnd, FidvrEnv, NoControl, Policy, Uvls};
+use sim_core::scenario::FaultScenario;
+
+/// The 46 action buses of the reference (notes 2.3), as a set.
+const ACTION_BUSES: [u32; 46] = [
+    20, 17, 5, 61, 73, 59, 76, 44, 14, 38, 10, 526, 15, 6, 71, 319, 108, 1190, 57, 9, 49, 1, 41,
+    37, 99, 11, 22, 102, 21, 77, 63, 27, 53, 98, 90, 110, 52, 94, 8, 13, 47, 72, 2, 70, 33, 562,
+];
+
+fn env(name: &str) -> FidvrEnv {
+    FidvrEnv::new(&EnvConfig::builtin(name).unwrap()).unwrap()
+}
+
+fn rlgc() -> &'static std::sync::Mutex<FidvrEnv> {
+    static ENV: OnceLock<std::sync::Mutex<FidvrEnv>> = OnceLock::new();
+    ENV.get_or_init(|| std::sync::Mutex::new(env("rlgc")))
+}
+
+/// The observed buses of the reference: 1-17 (no 18), 19-27, 33-49, 51-55, 57-64, 69-74,
+/// 76-81, 84-92, 94, 97-100, 102-105, 107-110, 112-114, 201, 207, 319, 320, 322-324, 526, 528,
+/// 531, 552, 562, 609, 1190, 1200.
+fn reference_observed() -> Vec<u32> {
+    let ranges: [(u32, u32); 24] = [
+        (1, 17),
+        (19, 27),
+        (33, 49),
+        (51, 55),
+        (57, 64),
+        (69, 74),
+        (76, 81),
+        (84, 92),
+        (94, 94),
+        (97, 100),
+        (102, 105),
+        (107, 110),
+        (112, 114),
+        (201, 201),
+        (207, 207),
+        (319, 320),
+        (322, 324),
+        (526, 526),
+        (528, 528),
+        (531, 531),
+        (552, 552),
+        (562, 562),
+        (609, 609),
+        (1190, 1190),
+    ];
+    let mut v: Vec<u32> = ranges.iter().flat_map(|&(a, b)| a..=b).collect();
+    v.push(1200);
+    v
+}
+
+#[test]
+fn observation_and_action_spaces_match_the_reference() {
+    let e = rlgc().lock().unwrap_or_else(|e| e.into_inner());
+    let info = e.info();
+    assert_eq!((info.observation_size, info.action_size), (154, 46));
+    let mut observed = info.observed_buses.clone();
+    observed.sort_unstable();
+    assert_eq!(observed, reference_observed());
+    let mut actions = info.action_buses.clone();
+    actions.sort_unstable();
+    let mut expected = ACTION_BUSES.to_vec();
+    expected.sort_unstable();
+    assert_eq!(actions, expected);
+    assert_eq!(
+        info.composite_loads.len(),
+        47,
+        "46 zone-1 loads and bus 119"
+    );
+    assert_eq!(info.observation_names[0], "v_1");
+    assert!(info.observation_names[108].starts_with("remaining_"));
+    assert!(info.observation_names[108].ends_with("_loadBus"));
+    // The base-case loads of the reference's table (MW): 20: 595, 17: 561, 562: 50.5.
+    let pf1 = &info.action_initial_mw[0].1;
+    for (bus, mw) in [(20, 595.0), (17, 561.0), (562, 50.5)] {
+        let j = info.action_buses.iter().position(|b| *b == bus).unwrap();
+        assert!((pf1[j] - mw).abs() < 1e-6, "bus {bus}: {}", pf1[j]);
+    }
+    let total: f64 = pf1.iter().sum();
+    assert!((total - 5877.0).abs() < 1.0, "total {total} MW");
+}
+
+#[test]
+fn the_base_case_fault_leaves_zone_one_depressed_without_control() {
+    let mut e = rlgc().lock().unwrap_or_else(|e| e.into_inner());
+    let sc = FaultScenario::by_id("train/pf1/bus3").unwrap();
+    let obs = e.reset(&sc).unwrap();
+    assert!(obs[..108].iter().all(|v| *v > 0.9), "pre-fault voltages");
+    assert!(obs[108..].iter().all(|f| *f == 1.0));
+    let a = vec![1.0; 46];
+    let mut lowest_after_2s = f64::INFINITY;
+    let last;
+    loop {
+        let st = e.step(&a);
+        let t = st.info.time_s;
+        if t > 1.1 + 2.0 - 1e-9 {
+            let m = st.obs[..108].iter().copied().fold(f64::INFINITY, f64::min);
+            lowest_after_2s = lowest_after_2s.min(m);
+        }
+        assert!(st.info.shed_mw.iter().all(|s| *s == 0.0));
+        if st.done {
+            last = Some(st);
+            break;
+        }
+    }
+    let st = last.unwrap();
+    // Stalled A/C motors hold zone 1 below 0.8 pu for seconds after clearing, and the
+    // failure rule (below 0.9 pu 5 s after clearing) ends the episode.
+    assert!(lowest_after_2s < 0.8, "{lowest_after_2s}");
+    assert_eq!(st.info.end, Some(EpisodeEnd::Failed));
+    assert!(st.info.failed);
+    assert_eq!(st.reward, -10000.0);
+    assert!((st.info.time_s - 6.2).abs() < 1e-9, "{}", st.info.time_s);
+    let stalled = (0..e.simulator().n_motors())
+        .filter(|&k| e.simulator().motor(k).1.stalled[0])
+        .count();
+    assert!(stalled >= 10, "{stalled} motors stalled");
+}
+
+#[test]
+fn reward_terms_follow_the_reference() {
+    let mut e = rlgc().lock().unwrap_or_else(|e| e.into_inner());
+    let sc = FaultScenario::by_id("train/pf1/bus5").unwrap();
+    e.reset(&sc).unwrap();
+    let info = e.info().clone();
+    let mut a = vec![1.0; 46];
+    // Before the fault any request to shed is refused and costs the pre-fault penalty.
+    a[0] = 0.0;
+    let st = e.step(&a);
+    assert_eq!(st.reward, -100.0);
+    assert!(st.info.shed_mw.iter().all(|s| *s == 0.0));
+    assert_eq!(st.obs[108], 1.0);
+    a[0] = 1.0;
+    for _ in 1..11 {
+        let st = e.step(&a);
+        assert_eq!(
+            st.reward, 0.0,
+            "no deficit before clearing at {}",
+            st.info.time_s
+        );
+    }
+    // t = 1.1 s: the fault has cleared. Shed 20 % at the first action bus five times, then
+    // ask once more: invalid.
+    let p0 = info.action_initial_mw[0].1[0];
+    let mut rewards = Vec::new();
+    for k in 0..6 {
+        a[0] = -1.0;
+        let st = e.step(&a);
+        let expected_shed = if k < 5 { 0.2 * p0 } else { 0.0 };
+        assert!((st.info.shed_mw[0] - expected_shed).abs() < 1e-9, "{k}");
+        assert_eq!(st.info.invalid_actions, usize::from(k == 5));
+        let remaining = (1.0 - 0.2 * (k + 1).min(5) as f64).max(0.0);
+        assert!((st.obs[108] - remaining).abs() < 1e-12, "{}", st.obs[108]);
+        // Reward = 30 * deficit sum - 150 * shed pu - 3 * invalid.
+        let t = st.info.time_s - 1.1;
+        let level = info.reward.level(t).unwrap();
+        let deficit: f64 = st.obs[..108].iter().map(|v| (v - level).min(0.0)).sum();
+        let expected = 30.0 * deficit - 150.0 * expected_shed / 100.0 - 3.0 * (k == 5) as u8 as f64;
+        assert!(
+            (st.reward - expected).abs() < 1e-9,
+            "{k}: {} vs {expected}",
+            st.reward
+        );
+        rewards.push(st.reward);
+    }
+    assert!(rewards.iter().all(|r| *r < 0.0));
+}
+
+#[test]
+fn episodes_repeat_bit_for_bit() {
+    let mut e = rlgc().lock().unwrap_or_else(|e| e.into_inner());
+    let run = |e: &mut FidvrEnv, id: &str| {
+        let sc = FaultScenario::by_id(id).unwrap();
+        let first = e.reset(&sc).unwrap();
+        let mut out: Vec<u64> = first.iter().map(|v| v.to_bits()).collect();
+        let mut n_obs = first.len();
+        let mut k = 0usize;
+        loop {
+            // A fixed, varied action sequence.
+            let a: Vec<f64> = (0..46)
+                .map(|j| ((j * 7 + k * 3) % 11) as f64 / 5.0 - 1.0)
+                .collect();
+            let st = e.step(&a);
+            out.push(st.reward.to_bits());
+            out.extend(st.obs.iter().map(|v| v.to_bits()));
+            n_obs = n_obs.max(st.obs.len());
+            k += 1;
+            if st.done {
+                break;
+            }
+        }
+        (out, n_obs)
+    };
+    let first = run(&mut e, "train/pf3/bus12");
+    let _other = run(&mut e, "test/pf2/bus160");
+    let again = run(&mut e, "train/pf3/bus12");
+    assert_eq!(first, again);
+}
+
+#[test]
+fn test_scenarios_clear_between_grid_points() {
+    // The test faults clear at 0.58 s; the step grid is 1/240 s. The simulator lands on it.
+    let mut e = rlgc().lock().unwrap_or_else(|e| e.into_inner());
+    let sc = FaultScenario::by_id("test/pf1/bus23").unwrap();
+    e.reset(&sc).unwrap();
+    let a = vec![1.0; 46];
+    for _ in 0..5 {
+        e.step(&a);
+    }
+    let st = e.step(&a);
+    assert!((st.info.time_s - 0.6).abs() < 1e-9);
+    // 0.5 s to 0.6 s: 24 grid steps and one partial step at 0.58 s.
+    assert!(st.obs[..108].iter().all(|v| v.is_finite()));
+}
+
+#[test]
+fn uvls_sheds_in_stages_and_none_never_sheds() {
+    let mut e = rlgc().lock().unwrap_or_else(|e| e.into_inner());
+    let info = e.info().clone();
+    let mut uvls = Uvls::new(&info, &DEFAULT_UVLS_STAGES).unwrap();
+    let sc = FaultScenario::by_id("train/pf1/bus3").unwrap();
+    let mut obs = e.reset(&sc).unwrap();
+    uvls.reset();
+    let mut a = vec![0.0; 46];
+    let mut shed = vec![0.0; 46];
+    loop {
+        uvls.act(&obs, &mut a);
+        let st = e.step(&a);
+        for (s, x) in shed.iter_mut().zip(&st.info.shed_mw) {
+            *s += x;
+        }
+        obs = st.obs;
+        if st.done {
+            break;
+        }
+    }
+    // Buses that stayed depressed shed all three stages (30 % of their load), none more.
+    let p0 = &info.action_initial_mw[0].1;
+    assert!(shed.iter().zip(p0).all(|(s, p)| *s <= 0.3 * p + 1e-9));
+    assert!(shed
+        .iter()
+        .zip(p0)
+        .any(|(s, p)| (*s - 0.3 * p).abs() < 1e-9));
+    let mut none = NoControl;
+    let mut a = vec![0.0; 46];
+    none.act(&obs, &mut a);
+    assert!(a.iter().all(|x| *x == 1.0));
+}
+
+#[test]
+fn bad_scenarios_and_actions_are_reported() {
+    let mut e = rlgc().lock().unwrap_or_else(|e| e.into_inner());
+    let mut sc = FaultScenario::by_id("train/pf1/bus3").unwrap();
+    sc.fault_bus = 99_999;
+    let err = e.reset(&sc).unwrap_err().to_string();
+    assert!(err.contains("bus 99999"), "{err}");
+    let mut sc = FaultScenario::by_id("train/pf1/bus3").unwrap();
+    sc.operating_point = "pf9".into();
+    assert!(e.reset(&sc).is_err());
+    // NaN actions shed nothing and count as invalid.
+    let sc = FaultScenario::by_id("train/pf1/bus3").unwrap();
+    e.reset(&sc).unwrap();
+    let mut a = vec![1.0; 46];
+    a[3] = f64::NAN;
+    let st = e.step(&a);
+    assert_eq!(st.info.invalid_actions, 1);
+}
+
+#[test]
+fn the_paper_config_has_a_third_of_the_load_in_motors() {
+    let e = env("paper");
+    for l in &e.info().composite_loads {
+        assert!((l.motor_p_mw - 0.33 * l.load_p_mw).abs() < 1e-9);
+        assert_eq!(l.motor.vstall, 0.5);
+        assert_eq!(l.motor.tstall, 0.05);
+    }
+    let r = env("rlgc");
+    for l in &r.info().composite_loads {
+        assert!((l.motor_p_mw - 0.444 * l.load_p_mw).abs() < 1e-9);
+        assert_eq!(l.motor.vstall, 0.45);
+    }
+}
