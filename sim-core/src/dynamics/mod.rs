@@ -26,8 +26,11 @@ use crate::powerflow::PowerFlowSolution;
 use crate::sparse_lu::SparseLu;
 use units::{Exciter, Governor, MachineModel};
 
-/// Most right-hand-side iterations of one network solution.
-const MAX_NETWORK_ITERATIONS: usize = 50;
+/// Most right-hand-side iterations of one network solution. Near voltage collapse a running
+/// motor on the steep part of its curve can keep the iteration from converging at all; past
+/// this many iterations the last iterate is used and the solution is counted as unconverged
+/// (`RunStats::unconverged_network_solutions`).
+const MAX_NETWORK_ITERATIONS: usize = 20;
 
 /// Time constant of the bus-frequency measurement filter, s.
 pub const BUS_FREQUENCY_FILTER_S: f64 = 0.02;
@@ -346,6 +349,27 @@ pub struct Simulator {
     /// solve (every derivative evaluation follows a network solve at the same states).
     sources: Vec<(C64, C64)>,
     motors: Vec<MotorUnit>,
+    /// Buses whose static load is partly shed (their impedance share goes back through the
+    /// right-hand side).
+    shed_buses: Vec<usize>,
+    /// Generator Norton currents of the present solve.
+    rhs_base: Vec<C64>,
+    /// Injection buffers of the iteration (one entry per voltage-dependent slot) and the
+    /// driving-point impedances of the slots' buses.
+    inj_a: Vec<C64>,
+    inj_b: Vec<C64>,
+    slot_z: Vec<f64>,
+    /// `|Z_ii|` per bus for the present factors (NaN: not computed), its values for the
+    /// event-free matrix, and a scratch column.
+    zdiag: Vec<f64>,
+    zdiag_base: Vec<f64>,
+    zcol: Vec<C64>,
+    /// Voltages at the start of the present step and of the previous one, and the previous
+    /// step's length: the first guess of the network iteration is extrapolated from them.
+    v_step: Vec<C64>,
+    v_prev: Vec<C64>,
+    h_prev: f64,
+    history: bool,
     /// Time past the last step-grid point, s: non-zero only after a partial step that ended on
     /// an event between grid points.
     offset: f64,
@@ -636,6 +660,8 @@ impl Simulator {
             }
         })?;
         let n_x = x.len();
+        // Every bus can be shed at most once in the slot list.
+        let n_slots_max = motors.len() + rhs_loads.len() + n;
         let mut sim = Simulator {
             net: net.clone(),
             options,
@@ -670,6 +696,18 @@ impl Simulator {
             freq_angle: Vec::new(),
             freq: Vec::new(),
             sources: Vec::new(),
+            shed_buses: Vec::with_capacity(n),
+            rhs_base: vec![C64::new(0.0, 0.0); n],
+            inj_a: vec![C64::new(0.0, 0.0); n_slots_max],
+            inj_b: vec![C64::new(0.0, 0.0); n_slots_max],
+            slot_z: vec![0.0; n_slots_max],
+            zdiag: vec![f64::NAN; n],
+            zdiag_base: vec![f64::NAN; n],
+            zcol: vec![C64::new(0.0, 0.0); n],
+            v_step: v0.clone(),
+            v_prev: v0.clone(),
+            h_prev: options.dt,
+            history: false,
             motors,
             offset: 0.0,
             resolve_pending: false,
@@ -678,6 +716,8 @@ impl Simulator {
         sim.factor_initial()?;
         let x0 = std::mem::take(&mut sim.x);
         sim.solve_network(&x0);
+        // The driving points of the event-free matrix, kept for resets.
+        sim.zdiag_base.copy_from_slice(&sim.zdiag);
         sim.x = x0;
         sim.init_mismatch = sim
             .v
@@ -940,6 +980,7 @@ impl Simulator {
                 message: e.to_string(),
             })?;
         self.stats.factorizations += 1;
+        self.zdiag.iter_mut().for_each(|z| *z = f64::NAN);
         Ok(())
     }
 
@@ -948,79 +989,158 @@ impl Simulator {
         self.lu.factor_nnz()
     }
 
-    /// Solves the network for states `x` into `self.v`.
-    fn solve_network(&mut self, x: &[f64]) {
-        let scaled = self.load_factor.iter().any(|f| *f != 1.0);
-        let iterate = scaled || !self.rhs_loads.is_empty() || !self.motors.is_empty();
+    /// Whether the network solution needs the right-hand-side iteration (anything whose
+    /// current depends on the voltage and is not in the matrix).
+    fn iterates(&self) -> bool {
+        !self.shed_buses.is_empty() || !self.rhs_loads.is_empty() || !self.motors.is_empty()
+    }
+
+    /// `|Z_ii|`, the magnitude of the driving-point impedance of bus `i` with the present
+    /// factors (cached until the next factorization).
+    fn driving_point(&mut self, i: usize) -> f64 {
+        if self.zdiag[i].is_nan() {
+            self.zcol.iter_mut().for_each(|z| *z = C64::new(0.0, 0.0));
+            self.zcol[i] = C64::new(1.0, 0.0);
+            self.lu.solve_in_place(&mut self.zcol);
+            self.zdiag[i] = self.zcol[i].norm();
+        }
+        self.zdiag[i]
+    }
+
+    /// The voltage-dependent injections at voltages `v`, slot by slot: motors, then
+    /// constant-current/power loads, then shed buses.
+    fn injections(&self, v: &[C64], out: &mut [C64]) {
         let vb = self.options.static_load.breakpoint_pu;
+        let mut k = 0;
+        for m in &self.motors {
+            let vi = v[m.bus];
+            let vm = vi.norm_sqr().sqrt();
+            // The matrix draws the stall current of the whole motor; give back the
+            // difference to what the motor draws in its present state.
+            let s = m.model.power(&m.state, vm, m.freq - 1.0) * m.ratio;
+            let mut i = m.y_stall * vi;
+            if vm > 0.0 {
+                i -= (s / vi).conj();
+            }
+            out[k] = i;
+            k += 1;
+        }
+        for &b in &self.rhs_loads {
+            let vi = v[b];
+            let vm = vi.norm_sqr().sqrt();
+            // Drawn power of the constant-current and constant-power parts; below the
+            // breakpoint both fall off as impedances.
+            let s = if vm >= vb {
+                self.load_i[b] * vm + self.load_p[b]
+            } else {
+                let r = vm / vb;
+                (self.load_i[b] * vb + self.load_p[b]) * r * r
+            };
+            out[k] = if vm > 0.0 {
+                -(s * self.load_factor[b] / vi).conj()
+            } else {
+                C64::new(0.0, 0.0)
+            };
+            k += 1;
+        }
+        for &b in &self.shed_buses {
+            // The matrix holds the full impedance load; give back the shed share.
+            out[k] = self.load_y[b] * (1.0 - self.load_factor[b]) * v[b];
+            k += 1;
+        }
+    }
+
+    fn slot_bus(&self, k: usize) -> usize {
+        let (nm, nl) = (self.motors.len(), self.rhs_loads.len());
+        if k < nm {
+            self.motors[k].bus
+        } else if k < nm + nl {
+            self.rhs_loads[k - nm]
+        } else {
+            self.shed_buses[k - nm - nl]
+        }
+    }
+
+    /// Solves the network for states `x` into `self.v`, starting the iteration (if any) from
+    /// the voltages already in `self.v`.
+    ///
+    /// The iteration stops when the injections evaluated at the new voltages differ from
+    /// those the solve used by less than the tolerance, measured as the voltage error they
+    /// cause, `sum_k |Z_kk| |dI_k|` (the driving-point impedance is the largest entry of its
+    /// column in a passive network, so this bounds every bus's error to first order). Unlike a
+    /// test on the change between two solves, it needs no extra solve to confirm convergence.
+    fn solve_network(&mut self, x: &[f64]) {
+        let iterate = self.iterates();
         // Machine sources for these states, kept for the derivative evaluation that follows.
         for (m, src) in self.machines.iter().zip(self.sources.iter_mut()) {
             *src = m.model.source(&x[m.x_gen..m.x_gen + m.model.n_states()]);
         }
+        self.rhs_base
+            .iter_mut()
+            .for_each(|r| *r = C64::new(0.0, 0.0));
+        for (m, &(e, _)) in self.machines.iter().zip(&self.sources) {
+            if m.in_service {
+                self.rhs_base[m.bus] += e * m.y_norton;
+            }
+        }
+        if !iterate {
+            self.rhs.copy_from_slice(&self.rhs_base);
+            self.lu.solve_in_place(&mut self.rhs);
+            self.stats.network_solves += 1;
+            // The old voltages are not needed: the right-hand side is rebuilt every time.
+            std::mem::swap(&mut self.v, &mut self.rhs);
+            return;
+        }
+        let n_slots = self.motors.len() + self.rhs_loads.len() + self.shed_buses.len();
+        for k in 0..n_slots {
+            let b = self.slot_bus(k);
+            self.slot_z[k] = self.driving_point(b);
+        }
+        let mut used = std::mem::take(&mut self.inj_a);
+        let mut fresh = std::mem::take(&mut self.inj_b);
+        self.injections(&self.v, &mut used[..n_slots]);
+        // Relaxation of the injections: plain substitution while it contracts, halved
+        // (down to 1/8) whenever the error stops falling (steep motor curves near stall can
+        // make plain substitution oscillate).
+        let mut omega = 1.0;
+        let mut last_error = f64::INFINITY;
         for iteration in 0..MAX_NETWORK_ITERATIONS {
-            self.rhs.iter_mut().for_each(|r| *r = C64::new(0.0, 0.0));
-            for (m, &(e, _)) in self.machines.iter().zip(&self.sources) {
-                if m.in_service {
-                    self.rhs[m.bus] += e * m.y_norton;
-                }
-            }
-            if scaled {
-                // The matrix holds the full impedance load; give back the shed share.
-                for (i, f) in self.load_factor.iter().enumerate() {
-                    if *f != 1.0 {
-                        self.rhs[i] += self.load_y[i] * (1.0 - f) * self.v[i];
-                    }
-                }
-            }
-            for &i in &self.rhs_loads {
-                let v = self.v[i];
-                let vm = v.norm_sqr().sqrt();
-                // Drawn power of the constant-current and constant-power parts; below the
-                // breakpoint both fall off as impedances.
-                let s = if vm >= vb {
-                    self.load_i[i] * vm + self.load_p[i]
-                } else {
-                    let k = vm / vb;
-                    (self.load_i[i] * vb + self.load_p[i]) * k * k
-                };
-                if vm > 0.0 {
-                    self.rhs[i] -= (s * self.load_factor[i] / v).conj();
-                }
-            }
-            for m in &self.motors {
-                let v = self.v[m.bus];
-                let vm = v.norm_sqr().sqrt();
-                // The matrix draws the stall current of the whole motor; give back the
-                // difference to what the motor draws in its present state.
-                let s = m.model.power(&m.state, vm, m.freq - 1.0) * m.ratio;
-                let mut i = m.y_stall * v;
-                if vm > 0.0 {
-                    i -= (s / v).conj();
-                }
-                self.rhs[m.bus] += i;
+            self.rhs.copy_from_slice(&self.rhs_base);
+            for k in 0..n_slots {
+                let b = self.slot_bus(k);
+                self.rhs[b] += used[k];
             }
             self.lu.solve_in_place(&mut self.rhs);
             self.stats.network_solves += 1;
-            if !iterate {
-                // The old voltages are not needed: the right-hand side is rebuilt from zero.
-                std::mem::swap(&mut self.v, &mut self.rhs);
+            if iteration > 0 {
+                self.stats.extra_network_iterations += 1;
+            }
+            std::mem::swap(&mut self.v, &mut self.rhs);
+            self.injections(&self.v, &mut fresh[..n_slots]);
+            let error: f64 = (0..n_slots)
+                .map(|k| self.slot_z[k] * (fresh[k] - used[k]).norm())
+                .sum();
+            if error < self.options.network_tolerance {
+                std::mem::swap(&mut used, &mut fresh);
                 break;
             }
-            let mut change = 0.0f64;
-            for (v, r) in self.v.iter_mut().zip(&self.rhs) {
-                change = change.max((*v - *r).norm_sqr());
-                *v = *r;
+            if error > 0.9 * last_error {
+                omega = (omega * 0.5f64).max(0.125);
             }
-            if change.sqrt() < self.options.network_tolerance {
-                break;
+            last_error = error;
+            if omega == 1.0 {
+                std::mem::swap(&mut used, &mut fresh);
+            } else {
+                for (u, f) in used[..n_slots].iter_mut().zip(&fresh[..n_slots]) {
+                    *u += (*f - *u) * omega;
+                }
             }
             if iteration == MAX_NETWORK_ITERATIONS - 1 {
                 self.stats.unconverged_network_solutions += 1;
             }
-            if iteration > 0 {
-                self.stats.extra_network_iterations += 1;
-            }
         }
+        self.inj_a = used;
+        self.inj_b = fresh;
     }
 
     /// Derivatives of all states for `x` with the network voltages in `self.v`.
@@ -1140,6 +1260,12 @@ impl Simulator {
     pub fn set_load_fraction(&mut self, i: usize, fraction: f64) {
         let f = fraction.max(0.0);
         self.load_factor[i] = f;
+        let listed = self.shed_buses.contains(&i);
+        if f != 1.0 && !listed && self.load_y[i] != C64::new(0.0, 0.0) {
+            self.shed_buses.push(i);
+        } else if f == 1.0 && listed {
+            self.shed_buses.retain(|&b| b != i);
+        }
         for m in &mut self.motors {
             if m.bus == i {
                 m.state.fon = f;
@@ -1181,6 +1307,12 @@ impl Simulator {
             let x = std::mem::take(&mut self.x);
             self.solve_network(&x);
             self.x = x;
+            // Voltages jump at a discontinuity: no extrapolation across it.
+            self.history = false;
+        }
+        let iterates = self.iterates();
+        if iterates {
+            self.v_step.copy_from_slice(&self.v);
         }
         // A step ends on the next grid point, or earlier on an event between grid points (the
         // rest of the interval is the next step).
@@ -1203,6 +1335,14 @@ impl Simulator {
             *a = x + h * f;
         }
         self.enforce_limits(&mut x1);
+        if iterates && self.history {
+            // x1 approximates the states at the end of the step: start the iteration from
+            // the voltages extrapolated linearly from the last two steps.
+            let r = h / self.h_prev;
+            for ((v, a), b) in self.v.iter_mut().zip(&self.v_step).zip(&self.v_prev) {
+                *v = a + (a - b) * r;
+            }
+        }
         self.solve_network(&x1);
         self.derivatives(&x1, &mut f1);
         for ((x, a), b) in self.x.iter_mut().zip(&f0).zip(&f1) {
@@ -1215,6 +1355,11 @@ impl Simulator {
         self.f0 = f0;
         self.f1 = f1;
         self.x1 = x1;
+        if iterates {
+            std::mem::swap(&mut self.v_prev, &mut self.v_step);
+            self.h_prev = h;
+            self.history = true;
+        }
         if partial {
             self.offset += h;
         } else {
@@ -1288,7 +1433,10 @@ impl Simulator {
         self.next_event = 0;
         self.step = 0;
         self.stats = RunStats::default();
+        self.shed_buses.clear();
+        self.history = false;
         self.factor_initial()?;
+        self.zdiag.copy_from_slice(&self.zdiag_base);
         // The iteration starts from the same guess in every episode, so episodes repeat bit
         // for bit whatever ran before.
         self.v.copy_from_slice(&self.v_start);

@@ -395,6 +395,16 @@ impl FidvrEnv {
         &self.points[self.active].sim
     }
 
+    /// Advances the running episode's simulation by one integration step without the
+    /// environment's bookkeeping (no action, reward or episode end): for benchmarks and for
+    /// running a scenario past the failure rule.
+    ///
+    /// # Errors
+    /// As [`Simulator::step`].
+    pub fn step_simulation_only(&mut self) -> Result<(), DynamicError> {
+        self.points[self.active].sim.step()
+    }
+
     /// The scenario of the running episode.
     pub fn scenario(&self) -> Option<&FaultScenario> {
         self.scenario.as_ref()

@@ -254,15 +254,27 @@ impl AcMotor {
     /// Total `P + jQ` drawn (motor base) in state `st` at voltage `v`.
     pub fn power(&self, st: &AcMotorState, v: f64, df: f64) -> C64 {
         let frst = self.data.frst;
-        let part = |k: usize| {
-            if st.stalled[k] {
+        let (a, b) = (st.stalled[0], st.stalled[1]);
+        let (fa, fb) = ((1.0 - frst) * st.fth[0], frst * st.fth[1]);
+        let total = if a == b {
+            // Both parts on the same curve (the usual case): evaluate it once.
+            let p = if a {
                 self.stall_power(v)
             } else {
                 self.run_power(v, df)
-            }
+            };
+            p * (fa + fb)
+        } else {
+            let part = |stalled: bool| {
+                if stalled {
+                    self.stall_power(v)
+                } else {
+                    self.run_power(v, df)
+                }
+            };
+            part(a) * fa + part(b) * fb
         };
-        (part(0) * ((1.0 - frst) * st.fth[0]) + part(1) * (frst * st.fth[1]))
-            * (st.kuv * st.kcon * st.fon)
+        total * (st.kuv * st.kcon * st.fon)
     }
 
     /// The lag factors for steps of `dt` seconds.

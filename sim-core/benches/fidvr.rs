@@ -1,0 +1,51 @@
+//! FIDVR environment benchmarks on the 300-bus case with its 47 composite loads (dt = 1/240 s,
+//! `rlgc` config): a full 10 s run of the bus-3 fault with no control (the simulator driven
+//! straight through, since the environment ends a failing episode at 6.2 s), the same episode
+//! through the environment API (100 control steps or until it ends), and a reset of a prepared
+//! scenario.
+
+use std::hint::black_box;
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use sim_core::env::{EnvConfig, Environment, FidvrEnv};
+use sim_core::scenario::FaultScenario;
+
+fn fidvr(c: &mut Criterion) {
+    let mut g = c.benchmark_group("fidvr");
+    g.sample_size(20);
+    let config = EnvConfig::builtin("rlgc").unwrap();
+    let mut env = FidvrEnv::new(&config).unwrap();
+    let scenario = FaultScenario::by_id("train/pf1/bus3").unwrap();
+    let no_shedding = vec![1.0; env.action_size()];
+    g.bench_function("ieee300_cmld_fault_bus3_10s_no_control", |b| {
+        b.iter(|| {
+            env.reset(&scenario).unwrap();
+            // Past the environment's failure rule: 100 control steps of plain simulation.
+            while env.simulator().time() < 10.0 - 1e-9 {
+                env.step_simulation_only().unwrap();
+            }
+            black_box(env.simulator().voltages()[0]);
+        })
+    });
+    g.bench_function("ieee300_cmld_episode_env_api", |b| {
+        b.iter(|| {
+            env.reset(&scenario).unwrap();
+            loop {
+                let st = env.step(&no_shedding);
+                if st.done {
+                    break black_box(st.reward);
+                }
+            }
+        })
+    });
+    g.bench_function("ieee300_cmld_reset", |b| {
+        b.iter(|| black_box(env.reset(&scenario).unwrap()))
+    });
+    g.bench_function("ieee300_cmld_build_4_operating_points", |b| {
+        b.iter(|| black_box(FidvrEnv::new(&config).unwrap()))
+    });
+    g.finish();
+}
+
+criterion_group!(benches, fidvr);
+criterion_main!(benches);
