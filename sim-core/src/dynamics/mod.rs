@@ -32,6 +32,10 @@ use units::{Exciter, Governor, MachineModel};
 /// (`RunStats::unconverged_network_solutions`).
 const MAX_NETWORK_ITERATIONS: usize = 20;
 
+/// Iterations without progress (the error not falling by a tenth) before giving up on a
+/// network solution.
+const MAX_STALLED_ITERATIONS: usize = 4;
+
 /// Time constant of the bus-frequency measurement filter, s.
 pub const BUS_FREQUENCY_FILTER_S: f64 = 0.02;
 
@@ -358,11 +362,11 @@ pub struct Simulator {
     /// driving-point impedances of the slots' buses.
     inj_a: Vec<C64>,
     inj_b: Vec<C64>,
-    slot_z: Vec<f64>,
+    slot_z: Vec<C64>,
     /// `|Z_ii|` per bus for the present factors (NaN: not computed), its values for the
     /// event-free matrix, and a scratch column.
-    zdiag: Vec<f64>,
-    zdiag_base: Vec<f64>,
+    zdiag: Vec<C64>,
+    zdiag_base: Vec<C64>,
     zcol: Vec<C64>,
     /// Voltages at the start of the present step and of the previous one, and the previous
     /// step's length: the first guess of the network iteration is extrapolated from them.
@@ -700,9 +704,9 @@ impl Simulator {
             rhs_base: vec![C64::new(0.0, 0.0); n],
             inj_a: vec![C64::new(0.0, 0.0); n_slots_max],
             inj_b: vec![C64::new(0.0, 0.0); n_slots_max],
-            slot_z: vec![0.0; n_slots_max],
-            zdiag: vec![f64::NAN; n],
-            zdiag_base: vec![f64::NAN; n],
+            slot_z: vec![C64::new(0.0, 0.0); n_slots_max],
+            zdiag: vec![C64::new(f64::NAN, 0.0); n],
+            zdiag_base: vec![C64::new(f64::NAN, 0.0); n],
             zcol: vec![C64::new(0.0, 0.0); n],
             v_step: v0.clone(),
             v_prev: v0.clone(),
@@ -980,7 +984,9 @@ impl Simulator {
                 message: e.to_string(),
             })?;
         self.stats.factorizations += 1;
-        self.zdiag.iter_mut().for_each(|z| *z = f64::NAN);
+        self.zdiag
+            .iter_mut()
+            .for_each(|z| *z = C64::new(f64::NAN, 0.0));
         Ok(())
     }
 
@@ -995,14 +1001,14 @@ impl Simulator {
         !self.shed_buses.is_empty() || !self.rhs_loads.is_empty() || !self.motors.is_empty()
     }
 
-    /// `|Z_ii|`, the magnitude of the driving-point impedance of bus `i` with the present
-    /// factors (cached until the next factorization).
-    fn driving_point(&mut self, i: usize) -> f64 {
-        if self.zdiag[i].is_nan() {
+    /// `Z_ii`, the driving-point impedance of bus `i` with the present factors (cached until
+    /// the next factorization).
+    fn driving_point(&mut self, i: usize) -> C64 {
+        if self.zdiag[i].re.is_nan() {
             self.zcol.iter_mut().for_each(|z| *z = C64::new(0.0, 0.0));
             self.zcol[i] = C64::new(1.0, 0.0);
             self.lu.solve_in_place(&mut self.zcol);
-            self.zdiag[i] = self.zcol[i].norm();
+            self.zdiag[i] = self.zcol[i];
         }
         self.zdiag[i]
     }
@@ -1010,11 +1016,17 @@ impl Simulator {
     /// The voltage-dependent injections at voltages `v`, slot by slot: motors, then
     /// constant-current/power loads, then shed buses.
     fn injections(&self, v: &[C64], out: &mut [C64]) {
-        let vb = self.options.static_load.breakpoint_pu;
-        let mut k = 0;
-        for m in &self.motors {
-            let vi = v[m.bus];
-            let vm = vi.norm_sqr().sqrt();
+        for (k, o) in out.iter_mut().enumerate() {
+            *o = self.slot_injection(k, v[self.slot_bus(k)]);
+        }
+    }
+
+    /// The injection of slot `k` at its bus voltage `vi`.
+    fn slot_injection(&self, k: usize, vi: C64) -> C64 {
+        let (nm, nl) = (self.motors.len(), self.rhs_loads.len());
+        let vm = vi.norm_sqr().sqrt();
+        if k < nm {
+            let m = &self.motors[k];
             // The matrix draws the stall current of the whole motor; give back the
             // difference to what the motor draws in its present state.
             let s = m.model.power(&m.state, vm, m.freq - 1.0) * m.ratio;
@@ -1022,12 +1034,10 @@ impl Simulator {
             if vm > 0.0 {
                 i -= (s / vi).conj();
             }
-            out[k] = i;
-            k += 1;
-        }
-        for &b in &self.rhs_loads {
-            let vi = v[b];
-            let vm = vi.norm_sqr().sqrt();
+            i
+        } else if k < nm + nl {
+            let b = self.rhs_loads[k - nm];
+            let vb = self.options.static_load.breakpoint_pu;
             // Drawn power of the constant-current and constant-power parts; below the
             // breakpoint both fall off as impedances.
             let s = if vm >= vb {
@@ -1036,17 +1046,15 @@ impl Simulator {
                 let r = vm / vb;
                 (self.load_i[b] * vb + self.load_p[b]) * r * r
             };
-            out[k] = if vm > 0.0 {
+            if vm > 0.0 {
                 -(s * self.load_factor[b] / vi).conj()
             } else {
                 C64::new(0.0, 0.0)
-            };
-            k += 1;
-        }
-        for &b in &self.shed_buses {
+            }
+        } else {
+            let b = self.shed_buses[k - nm - nl];
             // The matrix holds the full impedance load; give back the shed share.
-            out[k] = self.load_y[b] * (1.0 - self.load_factor[b]) * v[b];
-            k += 1;
+            self.load_y[b] * (1.0 - self.load_factor[b]) * vi
         }
     }
 
@@ -1065,10 +1073,11 @@ impl Simulator {
     /// the voltages already in `self.v`.
     ///
     /// The iteration stops when the injections evaluated at the new voltages differ from
-    /// those the solve used by less than the tolerance, measured as the voltage error they
-    /// cause, `sum_k |Z_kk| |dI_k|` (the driving-point impedance is the largest entry of its
-    /// column in a passive network, so this bounds every bus's error to first order). Unlike a
-    /// test on the change between two solves, it needs no extra solve to confirm convergence.
+    /// those the solve used by less than the tolerance, measured as the voltage error each
+    /// causes at its own bus, `max_k |Z_kk| |dI_k|` (the driving-point impedance is the
+    /// largest entry of its column in a passive network; the mutual effects of several slots
+    /// are not added up). Unlike a test on the change between two solves, it needs no extra
+    /// solve to confirm convergence.
     fn solve_network(&mut self, x: &[f64]) {
         let iterate = self.iterates();
         // Machine sources for these states, kept for the derivative evaluation that follows.
@@ -1099,10 +1108,11 @@ impl Simulator {
         let mut used = std::mem::take(&mut self.inj_a);
         let mut fresh = std::mem::take(&mut self.inj_b);
         self.injections(&self.v, &mut used[..n_slots]);
-        // Relaxation of the injections: plain substitution while it contracts, halved
-        // (down to 1/8) whenever the error stops falling (steep motor curves near stall can
-        // make plain substitution oscillate).
+        // Plain substitution while it contracts; relaxed (the step halved, down to 1/8) when
+        // the error stops falling, as steep motor curves near stall can make substitution
+        // oscillate.
         let mut omega = 1.0;
+        let mut stalled_iterations = 0;
         let mut last_error = f64::INFINITY;
         for iteration in 0..MAX_NETWORK_ITERATIONS {
             self.rhs.copy_from_slice(&self.rhs_base);
@@ -1117,15 +1127,23 @@ impl Simulator {
             }
             std::mem::swap(&mut self.v, &mut self.rhs);
             self.injections(&self.v, &mut fresh[..n_slots]);
-            let error: f64 = (0..n_slots)
-                .map(|k| self.slot_z[k] * (fresh[k] - used[k]).norm())
-                .sum();
+            let error = (0..n_slots)
+                .map(|k| self.slot_z[k].norm() * (fresh[k] - used[k]).norm())
+                .fold(0.0, f64::max);
             if error < self.options.network_tolerance {
                 std::mem::swap(&mut used, &mut fresh);
                 break;
             }
             if error > 0.9 * last_error {
                 omega = (omega * 0.5f64).max(0.125);
+                stalled_iterations += 1;
+                if stalled_iterations > MAX_STALLED_ITERATIONS {
+                    // No fixed point nearby (a motor's run curve jumps at Vstallbrk when the
+                    // data put Vstall below the curves' meeting point): take the iterate.
+                    self.stats.unconverged_network_solutions += 1;
+                    std::mem::swap(&mut used, &mut fresh);
+                    break;
+                }
             }
             last_error = error;
             if omega == 1.0 {
