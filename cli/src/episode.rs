@@ -225,11 +225,16 @@ pub fn run(args: Args) -> Result<(), Failure> {
     serde_json::to_writer_pretty(f, &summary).context("cannot write summary.json")?;
     let _ = n_m;
     println!(
-        "{} under {policy_name} ({} config): reward {total:.1} over {} control steps, end {:?} at {:.1} s, shed {shed:.1} MW ({:.1} ms wall); outputs in {}",
+        "{} under {policy_name} ({} config): reward {total:.1} over {} control steps, {} at {:.1} s, shed {shed:.1} MW ({:.1} ms wall); outputs in {}",
         scenario.id,
         config.name,
         reward_rows.len(),
-        last.info.end,
+        match last.info.end {
+            Some(EpisodeEnd::Failed) => "failed",
+            Some(EpisodeEnd::Stopped) => "stopped (below the stop level)",
+            Some(EpisodeEnd::Diverged) => "diverged",
+            Some(EpisodeEnd::TimeUp) | None => "ran to the end",
+        },
         last.info.time_s,
         wall * 1e3,
         args.out.display()

@@ -48,6 +48,11 @@ fn main() {
                         "{id} {pname}: reward {total:.1}, end {:?} at {:.1} s, shed {shed:.0} MW, min V {vmin:.3}, {:?}, {:?}",
                         st.info.end, st.info.time_s, t.elapsed(), env.simulator().stats()
                     );
+                    let sim = env.simulator();
+                    let stalled = (0..sim.n_motors())
+                        .filter(|&k| sim.motor(k).1.stalled[0])
+                        .count();
+                    println!("  {stalled} motors stalled at the end");
                     break;
                 }
             }
