@@ -29,5 +29,10 @@ fn readme_main_job_runs() {
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
-    assert!(String::from_utf8_lossy(&out.stdout).contains("converged   yes"));
+    // The main job evaluates a policy over the training scenarios and reports the count.
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("set train:") && stdout.contains("of 36 fail"),
+        "{stdout}"
+    );
 }
