@@ -71,6 +71,10 @@ pub struct Args {
     /// Skip DYR records of unknown models (with a warning) instead of failing.
     #[arg(long)]
     pub(crate) skip_unknown_models: bool,
+    /// Connect the DYR's ACMTBLU1 records as single-phase A/C motors on their loads
+    /// (otherwise those loads stay constant impedance).
+    #[arg(long)]
+    pub(crate) motors: bool,
     /// Output directory (created if needed).
     #[arg(long, value_name = "DIR")]
     pub(crate) out: PathBuf,
@@ -131,6 +135,7 @@ struct Summary<'a> {
     min_voltage_time_s: f64,
     n_buses: usize,
     n_machines: usize,
+    n_motors: usize,
 }
 
 /// Runs `fidvr simulate`.
@@ -198,7 +203,13 @@ pub fn run(mut args: Args) -> Result<(), Failure> {
         genrou_form: args.genrou_form,
         ..Default::default()
     };
-    let mut sim = Simulator::new(&net, &pf, &dyr, options).map_err(|e| anyhow!(e))?;
+    let motors = if args.motors {
+        sim_core::dynamics::acmtblu1_motors(&case, &dyr).map_err(|e| anyhow!(e))?
+    } else {
+        Vec::new()
+    };
+    let mut sim =
+        Simulator::with_motors(&net, &pf, &dyr, options, &motors).map_err(|e| anyhow!(e))?;
     for w in sim.warnings() {
         tracing::warn!("{} {} {}: {}", w.unit, w.model, w.parameter, w.message);
     }
@@ -291,6 +302,7 @@ pub fn run(mut args: Args) -> Result<(), Failure> {
         min_voltage_time_s: min_v.2,
         n_buses: n,
         n_machines: n_m,
+        n_motors: sim.n_motors(),
     };
     let f = std::fs::File::create(args.out.join("summary.json"))
         .context("cannot write summary.json")?;

@@ -95,3 +95,36 @@ fn ieee39_gensal_exdc1() {
 fn ieee300_composite_load_data() {
     check(IEEE300, "ieee300/IEEE300_dyn_cmld_zone1.dyr", 3);
 }
+
+#[test]
+fn ieee39_acmtblu1_motors_start_in_equilibrium_and_stall_after_a_close_fault() {
+    use sim_core::dynamics::acmtblu1_motors;
+    let case = case(IEEE39);
+    let (net, pf) = solve(&case, true);
+    let dyr = read_dyr_file(&data("ieee39/IEEE39bus_3AC.dyr"), DyrOptions::default()).unwrap();
+    let motors = acmtblu1_motors(&case, &dyr).unwrap();
+    assert_eq!(motors.len(), 3, "504, 507 and 518 (508 is commented out)");
+    let mut sim = Simulator::with_motors(
+        &net,
+        &pf,
+        &dyr,
+        DynamicOptions {
+            network_tolerance: 1e-6,
+            ..Default::default()
+        },
+        &motors,
+    )
+    .unwrap();
+    assert!(sim.init_mismatch() < 1e-9, "{:.2e}", sim.init_mismatch());
+    // Load 504 '2' is 200 MW + j73.6: the motor draws 200 MW at power factor 0.98.
+    let s = sim.motor_power_mva(0);
+    assert!((s.re - 200.0).abs() < 1e-6 && (s.im - 200.0 * 0.98f64.acos().tan()).abs() < 1e-6);
+    sim.schedule(&Event::fault(4, 0.5, 0.08, 0.0, 1e-4))
+        .unwrap();
+    sim.run(3.0, |_| {}).unwrap();
+    let stalled = (0..3).filter(|&k| sim.motor(k).1.stalled[0]).count();
+    assert!(
+        stalled >= 1,
+        "a bolted fault at bus 4 stalls the motor behind it"
+    );
+}

@@ -49,7 +49,9 @@ pub struct DynamicOptions {
     pub relax_violated_limits: bool,
     /// GENROU model forms.
     pub genrou_form: GenrouForm,
-    /// Convergence of the right-hand-side iteration (load scaling, ZIP loads), pu voltage.
+    /// Convergence of the right-hand-side iteration (motors, ZIP loads, shed impedance
+    /// loads): the largest voltage error the last injections still cause at their own bus, pu
+    /// (default 1e-6).
     pub network_tolerance: f64,
     /// How the static loads of the power flow behave in the simulation.
     pub static_load: StaticLoadModel,
@@ -106,7 +108,7 @@ impl Default for DynamicOptions {
             dt: 1.0 / 240.0,
             relax_violated_limits: false,
             genrou_form: GenrouForm::PSSE,
-            network_tolerance: 1e-10,
+            network_tolerance: 1e-6,
             static_load: StaticLoadModel::CONSTANT_IMPEDANCE,
         }
     }
@@ -266,8 +268,10 @@ struct Machine {
 }
 
 /// A single-phase A/C motor (motor D) that takes over one load of the network: the load's
-/// power-flow `P + jQ` is the motor's initial demand (its `Q` must match the motor's power
-/// factor, as the composite-load builder arranges).
+/// power-flow `P` is the motor's initial demand; the motor draws `P tan(acos CompPF)` of
+/// reactive power, and a constant admittance at the bus takes whatever differs from the
+/// load's `Q` (the shunt compensation the reference simulator adds; zero for the composite
+/// loads, which are built to match).
 #[derive(Debug, Clone, PartialEq)]
 pub struct MotorSpec {
     /// Index in `Case::loads` of the load the motor replaces.
@@ -291,6 +295,44 @@ struct MotorUnit {
     /// Bus-frequency estimate: last angle and filtered frequency, pu.
     freq_angle: f64,
     freq: f64,
+}
+
+/// The ACMTBLU1 records of `dyr` as motors, each taking over the load of its bus and
+/// identifier in `case` (for [`Simulator::with_motors`]).
+///
+/// # Errors
+/// A record whose load is not in the case.
+pub fn acmtblu1_motors(
+    case: &crate::case::Case,
+    dyr: &DynamicData,
+) -> Result<Vec<MotorSpec>, DynamicError> {
+    let mut out: Vec<MotorSpec> = Vec::new();
+    for r in &dyr.records {
+        let crate::case::dyr::DynModel::Acmtblu1(data) = &r.model else {
+            continue;
+        };
+        let err = |message: String| DynamicError::Model {
+            file: dyr.source.clone(),
+            line: r.line,
+            model: "ACMTBLU1".into(),
+            bus: r.bus,
+            id: r.id.clone(),
+            message,
+        };
+        let load = case
+            .loads
+            .iter()
+            .position(|l| l.bus == r.bus && ids_match(&l.id, &r.id))
+            .ok_or_else(|| err("no load with this bus and identifier in the case".into()))?;
+        if out.iter().any(|m| m.load == load) {
+            return Err(err("a second motor for the same load".into()));
+        }
+        out.push(MotorSpec {
+            load,
+            data: data.clone(),
+        });
+    }
+    Ok(out)
 }
 
 /// Counters reported after a run.
@@ -468,11 +510,9 @@ impl Simulator {
                 )));
             }
             let q_motor = s.re * spec.data.comp_pf.acos().tan();
-            if (q_motor - s.im).abs() > 1e-6 * mva.max(1.0) {
-                return Err(err(format!(
-                    "the load's Q ({:.4} Mvar) does not match the motor's power factor {} ({q_motor:.4} Mvar)",
-                    s.im, spec.data.comp_pf
-                )));
+            let q_rest = s.im - q_motor;
+            if q_rest.abs() > 1e-9 * mva.max(1.0) {
+                extra[l.bus] += C64::new(0.0, -q_rest / sbase) / (v * v);
             }
             let ratio = mva / sbase;
             let y_stall = model.stall_admittance() * ratio;
@@ -637,6 +677,14 @@ impl Simulator {
             let used = machines
                 .iter()
                 .any(|m: &Machine| m.number == r.bus && ids_match(&m.id, &r.id));
+            let motor_here = || {
+                motors
+                    .iter()
+                    .any(|m: &MotorUnit| net.buses[m.bus].number == r.bus)
+            };
+            if matches!(r.model, crate::case::dyr::DynModel::Acmtblu1(_)) && motor_here() {
+                continue;
+            }
             let (model, why) = match &r.model {
                 crate::case::dyr::DynModel::Cmldblu2(_) | crate::case::dyr::DynModel::Acmtblu1(_) => {
                     (r.model.name(), "load models are not part of the plain dynamic simulation; their load is constant impedance")
