@@ -288,3 +288,33 @@ fn the_paper_config_has_a_third_of_the_load_in_motors() {
         assert_eq!(l.motor.vstall, 0.45);
     }
 }
+
+#[test]
+fn a_diverging_simulation_ends_the_episode_as_a_failure() {
+    // A step of 0.1 s is far beyond the explicit scheme's stability limit (T''do = 0.03 s):
+    // the simulation blows up, and the environment must report it, not panic.
+    let mut config = EnvConfig::builtin("rlgc").unwrap();
+    config.steps_per_second = 10;
+    config.operating_points = vec!["pf1".into()];
+    let mut e = FidvrEnv::new(&config).unwrap();
+    let sc = FaultScenario::by_id("train/pf1/bus3").unwrap();
+    e.reset(&sc).unwrap();
+    let a = vec![1.0; 46];
+    let mut last = None;
+    for _ in 0..100 {
+        let st = e.step(&a);
+        if st.done {
+            last = Some(st);
+            break;
+        }
+    }
+    let st = last.expect("the episode ends");
+    assert!(st.info.diverged.is_some(), "{:?}", st.info);
+    assert!(st.info.failed);
+    assert_eq!(st.info.end, Some(EpisodeEnd::Diverged));
+    assert_eq!(st.reward, -10000.0);
+    assert!(st.obs.iter().all(|v| v.is_finite()));
+    // The environment is usable again after a reset.
+    let obs = e.reset(&sc).unwrap();
+    assert!(obs[..108].iter().all(|v| *v > 0.9));
+}
