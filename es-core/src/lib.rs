@@ -1,9 +1,24 @@
 //! # es-core: the learning side of fidvr
 //!
-//! This crate will hold the paper's algorithms as pure library code: the LSTM+FC policy, the
-//! fixed and trainable action masks, counter-based seeded perturbations, and ES, ARS, guided ES
-//! and meta strategy optimization as `ask`/`tell` state machines (issue 5).
+//! The paper's algorithms as pure library code: the LSTM + FC policy ([`policy`]), observation
+//! normalization ([`normalizer`]), the fixed and trainable action masks ([`mask`]),
+//! counter-based seeded perturbations ([`noise`]), the ES family as an `ask`/`tell` state
+//! machine ([`optimizer`], with the guided subspace in [`subspace`]), and rollouts of a policy
+//! on any environment ([`rollout`]).
 //!
-//! Architecture invariant: `es-core` knows the simulator only through the small environment
-//! trait that `sim-core` exports; it never reads case files or builds networks. Nothing is
-//! implemented here yet; the crate exists so the dependency direction is fixed from the start.
+//! Architecture invariant: `es-core` knows the simulator only through
+//! `sim_core::env::Environment` and the policy interface `sim_core::env::Policy`; it never reads
+//! case files or builds networks.
+
+pub mod mask;
+pub mod noise;
+pub mod normalizer;
+pub mod optimizer;
+pub mod policy;
+pub mod rollout;
+pub mod subspace;
+
+pub use mask::MaskKind;
+pub use normalizer::{Normalizer, RunningStat};
+pub use optimizer::{Ask, Method, Optimizer, OptimizerConfig, TellReport};
+pub use policy::{LstmPolicy, PolicyShape, PolicyState};
