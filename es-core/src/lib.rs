@@ -10,7 +10,9 @@
 //! `sim_core::env::Environment` and the policy interface `sim_core::env::Policy`; it never reads
 //! case files or builds networks.
 
+pub mod cmaes;
 pub mod mask;
+pub mod mso;
 pub mod noise;
 pub mod normalizer;
 pub mod optimizer;

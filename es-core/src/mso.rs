@@ -1,0 +1,138 @@
+//! Meta strategy optimization (Yu et al. 2020) as the paper uses it: every training scenario
+//! has a latent vector that the policy reads with its observation; every `inner_iterations`
+//! iterations each latent is re-optimized for the current policy by a derivative-free search
+//! (CMA-ES here; the reference code used Bayesian optimization with 16 iterations), and the
+//! policy is trained with the latents held. For an unseen scenario, test-time adaptation
+//! searches its latent with the weights frozen, within a stated rollout budget.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+use crate::cmaes;
+
+/// MSO settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MsoConfig {
+    /// Latent length (the paper: 16).
+    pub latent_dim: usize,
+    /// Re-optimize the latents every this many iterations (t_inner).
+    pub inner_iterations: u64,
+    /// Rollouts per latent search (whole CMA-ES generations of 12 at 16 dimensions).
+    pub evaluations: usize,
+    /// Initial CMA-ES step.
+    pub sigma: f64,
+    /// Box of every latent component.
+    pub bounds: (f64, f64),
+}
+
+impl Default for MsoConfig {
+    fn default() -> Self {
+        MsoConfig {
+            latent_dim: 16,
+            inner_iterations: 20,
+            evaluations: 24,
+            sigma: 0.3,
+            bounds: (-1.0, 1.0),
+        }
+    }
+}
+
+/// The latent of every training scenario, by scenario id (zeros until optimized).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LatentTable {
+    /// Latent length.
+    pub dim: usize,
+    /// Latents by scenario id.
+    pub latents: BTreeMap<String, Vec<f64>>,
+}
+
+impl LatentTable {
+    /// Zero latents for `ids`.
+    pub fn new<'a>(dim: usize, ids: impl IntoIterator<Item = &'a str>) -> LatentTable {
+        LatentTable {
+            dim,
+            latents: ids
+                .into_iter()
+                .map(|id| (id.to_string(), vec![0.0; dim]))
+                .collect(),
+        }
+    }
+
+    /// The latent of `id` (zeros for an unknown id).
+    pub fn get(&self, id: &str) -> Vec<f64> {
+        self.latents
+            .get(id)
+            .cloned()
+            .unwrap_or_else(|| vec![0.0; self.dim])
+    }
+}
+
+/// Searches the latent that maximizes `evaluate` (a batch of latents in, their rewards out),
+/// starting from `start`, within `config.evaluations` rollouts. Returns the best latent and
+/// its reward. `stream` separates the searches of different scenarios and rounds.
+pub fn search_latent(
+    evaluate: impl FnMut(&[Vec<f64>]) -> Vec<f64>,
+    start: Vec<f64>,
+    config: &MsoConfig,
+    seed: u64,
+    stream: u32,
+) -> (Vec<f64>, f64) {
+    let start: Vec<f64> = start
+        .iter()
+        .map(|x| x.clamp(config.bounds.0, config.bounds.1))
+        .collect();
+    cmaes::maximize(
+        evaluate,
+        start,
+        config.sigma,
+        config.bounds,
+        config.evaluations,
+        seed,
+        stream,
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_toy_family_needs_its_own_latent_and_mso_finds_it() {
+        // Four tasks; the "policy" acts with its latent, and a task rewards acting near its
+        // hidden target. No single latent serves all tasks; the search finds each one's.
+        let targets = [
+            [0.5, -0.5, 0.2, 0.0],
+            [-0.6, 0.3, 0.0, 0.4],
+            [0.1, 0.8, -0.7, -0.2],
+            [-0.3, -0.3, 0.6, 0.6],
+        ];
+        let reward =
+            |t: &[f64; 4], c: &[f64]| -t.iter().zip(c).map(|(a, b)| (a - b).powi(2)).sum::<f64>();
+        let config = MsoConfig {
+            latent_dim: 4,
+            evaluations: 400,
+            ..Default::default()
+        };
+        let mut table = LatentTable::new(4, ["a", "b", "c", "d"]);
+        for (k, (id, t)) in ["a", "b", "c", "d"].iter().zip(&targets).enumerate() {
+            let (best, value) = search_latent(
+                |cands| cands.iter().map(|c| reward(t, c)).collect(),
+                table.get(id),
+                &config,
+                9,
+                k as u32,
+            );
+            assert!(value > -1e-3, "task {id}: {value}");
+            table.latents.insert(id.to_string(), best);
+        }
+        // With its own latent every task is solved; with the zero latent (or another task's)
+        // none is.
+        for (id, t) in ["a", "b", "c", "d"].iter().zip(&targets) {
+            assert!(reward(t, &table.get(id)) > -1e-3);
+            assert!(reward(t, &[0.0; 4]) < -0.2);
+        }
+        assert!(reward(&targets[0], &table.get("b")) < -0.2);
+    }
+}
