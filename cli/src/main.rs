@@ -10,6 +10,7 @@ mod plot;
 mod powerflow;
 mod scenarios;
 mod simulate;
+mod train;
 
 use std::process::ExitCode;
 
@@ -34,6 +35,8 @@ enum Command {
     Simulate(simulate::Args),
     /// List the paper's training or test scenarios.
     Scenarios(scenarios::Args),
+    /// Train a load-shedding policy (ARS, guided ES, guided meta ES with or without masks) on the local cores.
+    Train(train::Args),
     /// Run a policy over the paper's training or test scenarios and count the failures.
     Evaluate(evaluate::Args),
     /// Describe the FIDVR environment: observation and action names, sizes, reward.
@@ -68,6 +71,7 @@ fn main() -> ExitCode {
         Command::Scenarios(args) => scenarios::run(args),
         Command::EnvInfo(args) => episode::info(args),
         Command::Evaluate(args) => evaluate::run(args),
+        Command::Train(args) => train::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -19,6 +19,7 @@ pub mod optimizer;
 pub mod policy;
 pub mod rollout;
 pub mod subspace;
+pub mod train;
 
 pub use mask::MaskKind;
 pub use normalizer::{Normalizer, RunningStat};

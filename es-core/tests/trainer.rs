@@ -1,0 +1,162 @@
+//! The trainer on a toy environment (fast): it improves the policy, gives the same bits on
+//! any number of threads, and resumes from a checkpoint on the same bits.
+
+use es_core::train::{Checkpoint, TrainConfig, Trainer};
+use sim_core::env::{EnvError, Environment, Step, StepInfo};
+use sim_core::scenario::FaultScenario;
+
+/// Each scenario (by fault bus) wants the actions near its own target; the observation shows a
+/// noisy hint of the target; 10 steps per episode.
+struct Toy {
+    target: Vec<f64>,
+    t: usize,
+}
+
+impl Toy {
+    fn new() -> Toy {
+        Toy {
+            target: vec![0.0; 3],
+            t: 0,
+        }
+    }
+}
+
+impl Environment for Toy {
+    fn observation_size(&self) -> usize {
+        4
+    }
+    fn action_size(&self) -> usize {
+        3
+    }
+    fn reset(&mut self, scenario: &FaultScenario) -> Result<Vec<f64>, EnvError> {
+        let k = scenario.fault_bus as f64;
+        self.target = vec![0.5 * (k * 0.7).sin(), 0.4 * (k * 1.3).cos(), -0.3];
+        self.t = 0;
+        Ok(self.obs())
+    }
+    fn step(&mut self, action: &[f64]) -> Step {
+        self.t += 1;
+        let err: f64 = action
+            .iter()
+            .zip(&self.target)
+            .map(|(a, t)| (a - t).powi(2))
+            .sum();
+        Step {
+            obs: self.obs(),
+            reward: -err,
+            done: self.t >= 10,
+            info: StepInfo {
+                time_s: self.t as f64 * 0.1,
+                remaining_load_mw: 0.0,
+                shed_mw: vec![0.0; 3],
+                invalid_actions: 0,
+                failed: err > 0.5,
+                diverged: None,
+                end: None,
+            },
+        }
+    }
+}
+
+impl Toy {
+    fn obs(&self) -> Vec<f64> {
+        let mut o = self.target.clone();
+        o.push(self.t as f64 / 10.0);
+        o
+    }
+}
+
+fn scenarios() -> Vec<FaultScenario> {
+    (1..=6)
+        .map(|b| FaultScenario {
+            id: format!("toy/bus{b}"),
+            operating_point: "pf1".into(),
+            fault_bus: b,
+            fault_start_s: -1.0,
+            fault_duration_s: 0.0,
+        })
+        .collect()
+}
+
+fn config(method: &str) -> TrainConfig {
+    TrainConfig::from_toml(&format!(
+        r#"
+method = "{method}"
+iterations = 30
+scenarios_per_direction = 3
+eval_every = 10
+checkpoint_every = 10
+[policy]
+lstm = 4
+fc = 4
+[optimizer]
+directions = 16
+top_directions = 8
+sigma = 0.05
+step_size = 0.02
+subspace = 4
+seed = 3
+[mso]
+latent_dim = 2
+inner_iterations = 10
+evaluations = 12
+"#
+    ))
+    .unwrap()
+}
+
+fn train(method: &str, threads: usize, iterations: u64) -> (Trainer, Vec<f64>) {
+    let mut envs: Vec<Toy> = (0..threads).map(|_| Toy::new()).collect();
+    let mut c = config(method);
+    match method {
+        // No reward normalization in guided ES: its step is on the reward scale.
+        "guided-es" => c.optimizer.step_size = 0.002,
+        // Algorithm 3 divides by sigma too: the same effective step as ARS is eta = 0.001.
+        "guided-meta-es" => c.optimizer.step_size = 0.001,
+        _ => {}
+    }
+    let mut t = Trainer::new(c, 4, 3, vec![0, 1, 2], scenarios(), threads).unwrap();
+    let start = std::time::Instant::now();
+    let mut evals = vec![t.evaluate(&mut envs).unwrap().0];
+    for _ in 0..iterations {
+        let m = t.step(&mut envs, start).unwrap();
+        if let Some(r) = m.eval_reward {
+            evals.push(r);
+        }
+    }
+    (t, evals)
+}
+
+#[test]
+fn training_improves_and_is_the_same_on_any_number_of_threads() {
+    for method in ["ars", "guided-es", "guided-meta-es"] {
+        let (a, evals) = train(method, 1, 30);
+        let (b, _) = train(method, 3, 30);
+        assert_eq!(
+            a.trained_policy(),
+            b.trained_policy(),
+            "{method}: 1 and 3 threads differ"
+        );
+        assert!(
+            evals.last().unwrap() > &(evals[0] * 0.75),
+            "{method}: reward {:?}",
+            evals
+        );
+    }
+}
+
+#[test]
+fn a_checkpoint_resumes_on_the_same_bits() {
+    let (full, _) = train("guided-meta-es", 2, 20);
+    let (half, _) = train("guided-meta-es", 2, 10);
+    let json = serde_json::to_string(&half.checkpoint).unwrap();
+    let cp: Checkpoint = serde_json::from_str(&json).unwrap();
+    let mut resumed = Trainer::resume(cp, 4, 3, vec![0, 1, 2], scenarios(), 2).unwrap();
+    let mut envs = vec![Toy::new(), Toy::new()];
+    let start = std::time::Instant::now();
+    for _ in 0..10 {
+        resumed.step(&mut envs, start).unwrap();
+    }
+    assert!(resumed.trained_policy() == full.trained_policy());
+    assert!(resumed.checkpoint == full.checkpoint);
+}
