@@ -39,15 +39,23 @@ pub struct Args {
     iterations: Option<u64>,
 }
 
-/// The `--quick` preset applied to a config.
+/// The `--quick` preset applied to a config: a small policy (LSTM 8, FC 8) that starts from
+/// shedding nothing, 16 directions on 2 scenarios each, 30 iterations.
 fn quick(mut c: TrainConfig) -> TrainConfig {
-    c.iterations = 40;
+    c.iterations = 30;
     c.scenarios_per_direction = 2;
     c.rollout_length = 0;
     c.eval_every = 10;
     c.checkpoint_every = 10;
-    c.optimizer.directions = 8;
-    c.optimizer.top_directions = 4;
+    c.policy.lstm = 8;
+    c.policy.fc = 8;
+    c.policy.init = es_core::train::PolicyInit::NoShedding;
+    c.optimizer.directions = 16;
+    c.optimizer.top_directions = 8;
+    // The paper's sigma = 2 and eta = 1 suit 128 directions; with 16 they make steps far
+    // larger than the signal supports.
+    c.optimizer.sigma = 0.5;
+    c.optimizer.step_size = 0.05;
     c.mso.inner_iterations = 20;
     c.mso.evaluations = 12;
     c
