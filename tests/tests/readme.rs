@@ -29,10 +29,11 @@ fn readme_main_job_runs() {
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
-    // The main job evaluates a policy over the training scenarios and reports the count.
+    // The main job trains a policy and reports its score before and after.
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
-        stdout.contains("set train:") && stdout.contains("of 36 fail"),
+        stdout.contains("trained GuidedMetaEsTam for 30 iterations")
+            && stdout.contains("at the start"),
         "{stdout}"
     );
 }

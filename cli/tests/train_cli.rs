@@ -1,0 +1,132 @@
+//! `fidvr train` end to end: outputs, thread-count independence, resumption, bad configs.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn fidvr(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_fidvr"))
+        .args(args)
+        .current_dir(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".."))
+        .output()
+        .expect("spawn fidvr")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn params(dir: &std::path::Path) -> serde_json::Value {
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("policy.json")).unwrap()).unwrap();
+    v["params"].clone()
+}
+
+#[test]
+fn a_short_run_writes_metrics_checkpoint_and_policy_the_same_on_any_thread_count() {
+    let base = std::env::temp_dir().join(format!("fidvr-train-{}", std::process::id()));
+    let run = |name: &str, threads: &str, extra: &[&str]| {
+        let dir = base.join(name);
+        let d = dir.to_str().unwrap().to_string();
+        let mut args = vec![
+            "train",
+            "--config",
+            "configs/train/ars.toml",
+            "--quick",
+            "--iterations",
+            "2",
+            "--threads",
+            threads,
+            "--out",
+        ];
+        args.push(&d);
+        args.extend_from_slice(extra);
+        let out = fidvr(&args);
+        assert!(out.status.success(), "{}", stderr(&out));
+        (dir, out)
+    };
+    let (one, out) = run("one", "1", &[]);
+    assert!(String::from_utf8_lossy(&out.stdout).contains("trained Ars for 2 iterations"));
+    let (two, _) = run("two", "2", &[]);
+    assert_eq!(
+        params(&one),
+        params(&two),
+        "1 and 2 threads give the same policy"
+    );
+    let metrics = std::fs::read_to_string(one.join("metrics.jsonl")).unwrap();
+    let lines: Vec<serde_json::Value> = metrics
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 3, "the start and two iterations");
+    assert_eq!(lines[0]["iteration"], 0);
+    assert_eq!(lines[2]["iteration"], 2);
+    assert!(
+        lines[2]["eval_reward"].is_number(),
+        "the last iteration is evaluated"
+    );
+    assert!(lines[2]["episodes"].as_u64().unwrap() > 36);
+    assert!(one.join("checkpoint.json").is_file());
+    // Resuming a finished run to 3 iterations equals a 3-iteration run.
+    let three = {
+        let dir = base.join("three-direct");
+        let d = dir.to_str().unwrap().to_string();
+        let out = fidvr(&[
+            "train",
+            "--config",
+            "configs/train/ars.toml",
+            "--quick",
+            "--iterations",
+            "3",
+            "--threads",
+            "2",
+            "--out",
+            &d,
+        ]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        dir
+    };
+    let d = two.to_str().unwrap().to_string();
+    let out = fidvr(&[
+        "train",
+        "--config",
+        "configs/train/ars.toml",
+        "--quick",
+        "--iterations",
+        "3",
+        "--threads",
+        "2",
+        "--resume",
+        "--out",
+        &d,
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(params(&two), params(&three), "resumed equals uninterrupted");
+    std::fs::remove_dir_all(&base).ok();
+}
+
+#[test]
+fn a_bad_training_config_names_the_field() {
+    let dir = std::env::temp_dir().join(format!("fidvr-train-bad-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let cfg = dir.join("bad.toml");
+    let text = std::fs::read_to_string(
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../configs/train/ars.toml"),
+    )
+    .unwrap()
+    .replace("top_directions = 64", "top_directions = 500");
+    std::fs::write(&cfg, text).unwrap();
+    let out = fidvr(&[
+        "train",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--out",
+        dir.join("o").to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        stderr(&out).contains("optimizer.top_directions"),
+        "{}",
+        stderr(&out)
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
