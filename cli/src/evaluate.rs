@@ -19,9 +19,13 @@ const PAPER_DELAY_S: f64 = 4.0;
 /// Arguments of `fidvr evaluate`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The policy: none or uvls.
+    /// The policy: none, uvls, or a trained policy file (`policy.json` of `fidvr train`).
     #[arg(long, value_name = "POLICY", default_value = "none")]
     policy: String,
+    /// For a trained policy with latents: rollouts spent searching the latent of a scenario it
+    /// was not trained on (weights frozen; 0: use the mean training latent).
+    #[arg(long, value_name = "N", default_value_t = 24)]
+    adapt_budget: usize,
     /// Scenario set: train or test; or one scenario id.
     #[arg(long, value_name = "SET|ID", default_value = "train")]
     set: String,
@@ -56,6 +60,8 @@ pub struct Outcome {
     pub min_voltage_late_pu: Option<f64>,
     /// Load shed, MW.
     pub shed_mw: f64,
+    /// Rollouts spent adapting the latent (trained policies on unseen scenarios).
+    pub adaptation_rollouts: usize,
 }
 
 #[derive(Serialize)]
@@ -112,10 +118,140 @@ pub fn episode(
                     || late.is_some_and(|m| m < PAPER_LEVEL_PU),
                 min_voltage_late_pu: late,
                 shed_mw: shed,
+                adaptation_rollouts: 0,
             });
         }
         obs = st.obs;
     }
+}
+
+/// Which controller an evaluation runs.
+#[derive(Debug, Clone)]
+enum Controller {
+    Baseline(String),
+    Learned(std::sync::Arc<es_core::train::TrainedPolicy>),
+}
+
+/// One episode of a trained policy: the scenario's training latent, or one searched within
+/// `budget` rollouts (weights frozen), or the mean training latent.
+fn learned_episode(
+    env: &mut FidvrEnv,
+    info: &EnvInfo,
+    tp: &es_core::train::TrainedPolicy,
+    scenario: &FaultScenario,
+    budget: usize,
+) -> Result<Outcome, Failure> {
+    use es_core::rollout::{rollout, RolloutBuffers, RolloutSpec};
+    let policy = es_core::LstmPolicy::new(tp.shape);
+    let index: Vec<usize> = info
+        .action_observation_index
+        .iter()
+        .map(|i| i.ok_or_else(|| anyhow!("an action bus is not observed")))
+        .collect::<anyhow::Result<_>>()?;
+    let dim = tp.latents.dim;
+    let mean_latent: Vec<f64> = if tp.latents.latents.is_empty() {
+        vec![0.0; dim]
+    } else {
+        let n = tp.latents.latents.len() as f64;
+        (0..dim)
+            .map(|k| tp.latents.latents.values().map(|l| l[k]).sum::<f64>() / n)
+            .collect()
+    };
+    let mut buffers = RolloutBuffers::new(&policy);
+    fn spec<'a>(
+        policy: &'a es_core::LstmPolicy,
+        tp: &'a es_core::train::TrainedPolicy,
+        index: &'a [usize],
+        latent: &'a [f64],
+    ) -> RolloutSpec<'a> {
+        RolloutSpec {
+            policy,
+            params: &tp.params,
+            normalizer: &tp.normalizer,
+            latent,
+            mask: tp.mask,
+            action_voltage_index: index,
+            max_steps: 0,
+        }
+    }
+    let mut adaptation = 0;
+    let latent = if let Some(l) = tp.latents.latents.get(&scenario.id) {
+        l.clone()
+    } else if dim > 0 && budget > 0 {
+        let cfg = es_core::mso::MsoConfig {
+            latent_dim: dim,
+            evaluations: budget,
+            ..Default::default()
+        };
+        let mut err = None;
+        let (best, _) = es_core::mso::search_latent(
+            |cands| {
+                cands
+                    .iter()
+                    .map(|c| {
+                        adaptation += 1;
+                        match rollout(
+                            env,
+                            scenario,
+                            &spec(&policy, tp, &index, c),
+                            &mut buffers,
+                            None,
+                            |_| {},
+                        ) {
+                            Ok(r) => r.reward,
+                            Err(e) => {
+                                err = Some(e);
+                                f64::NEG_INFINITY
+                            }
+                        }
+                    })
+                    .collect()
+            },
+            mean_latent,
+            &cfg,
+            0,
+            0,
+        );
+        if let Some(e) = err {
+            return Err(Failure::Input(anyhow!(e)));
+        }
+        best
+    } else {
+        mean_latent
+    };
+    let t_clear = scenario.fault_start_s + scenario.fault_duration_s;
+    let n_v = info.observed_buses.len();
+    let mut late: Option<f64> = None;
+    let mut end = None;
+    let r = rollout(
+        env,
+        scenario,
+        &spec(&policy, tp, &index, &latent),
+        &mut buffers,
+        None,
+        |v| {
+            if v.info.time_s > t_clear + PAPER_DELAY_S + 1e-9 {
+                let m = v.observation[..n_v]
+                    .iter()
+                    .copied()
+                    .fold(f64::INFINITY, f64::min);
+                late = Some(late.map_or(m, |x: f64| x.min(m)));
+            }
+            end = v.info.end;
+        },
+    )
+    .map_err(|e| Failure::Input(anyhow!(e)))?;
+    Ok(Outcome {
+        id: scenario.id.clone(),
+        reward: r.reward,
+        steps: r.steps,
+        end,
+        failed: r.failed,
+        failed_paper_rule: late.is_some_and(|m| m < PAPER_LEVEL_PU),
+        min_voltage_late_pu: late,
+        shed_mw: r.shed_mw,
+        adaptation_rollouts: adaptation,
+    })
 }
 
 /// Runs `fidvr evaluate`.
@@ -133,7 +269,33 @@ pub fn run(args: Args) -> Result<(), Failure> {
     // Fail on a bad policy name before building anything.
     let probe = FidvrEnv::new(&config).map_err(|e| Failure::Input(anyhow!(e)))?;
     let info = probe.info().clone();
-    make_policy(&args.policy, &info)?;
+    let controller = if args.policy == "none" || args.policy == "uvls" {
+        make_policy(&args.policy, &info)?;
+        Controller::Baseline(args.policy.clone())
+    } else {
+        let path = std::path::Path::new(&args.policy);
+        if !path.is_file() {
+            return Err(Failure::Input(anyhow!(
+                "unknown policy {:?}; expected none, uvls or a policy.json of `fidvr train`",
+                args.policy
+            )));
+        }
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| anyhow!("cannot read {}: {e}", path.display()))?;
+        let tp: es_core::train::TrainedPolicy = serde_json::from_str(&text)
+            .map_err(|e| anyhow!("{} is not a trained policy: {e}", path.display()))?;
+        if tp.shape.observation != info.observation_size || tp.shape.actions != info.action_size {
+            return Err(Failure::Input(anyhow!(
+                "{} was trained for {} observations and {} actions; this environment has {} and {}",
+                path.display(),
+                tp.shape.observation,
+                tp.shape.actions,
+                info.observation_size,
+                info.action_size
+            )));
+        }
+        Controller::Learned(std::sync::Arc::new(tp))
+    };
     let threads = args
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
@@ -150,14 +312,24 @@ pub fn run(args: Args) -> Result<(), Failure> {
                 Some(e) => e,
                 None => FidvrEnv::new(&config).map_err(|e| Failure::Input(anyhow!(e)))?,
             };
-            let (next, slots, scenarios, info, policy) =
-                (&next, &slots, &scenarios, &info, args.policy.as_str());
+            let (next, slots, scenarios, info, controller, budget) = (
+                &next,
+                &slots,
+                &scenarios,
+                &info,
+                &controller,
+                args.adapt_budget,
+            );
             handles.push(scope.spawn(move || {
                 let mut env = env;
                 loop {
                     let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                     let Some(sc) = scenarios.get(k) else { break };
-                    let r = episode(&mut env, info, policy, sc).map_err(|e| match e {
+                    let r = match controller {
+                        Controller::Baseline(name) => episode(&mut env, info, name, sc),
+                        Controller::Learned(tp) => learned_episode(&mut env, info, tp, sc, budget),
+                    }
+                    .map_err(|e| match e {
                         Failure::Input(e) | Failure::Computation(e) => format!("{e:#}"),
                     });
                     slots.lock().unwrap_or_else(|e| e.into_inner())[k] = Some(r);

@@ -130,3 +130,80 @@ fn a_bad_training_config_names_the_field() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn evaluate_runs_a_trained_policy_and_adapts_its_latent_to_an_unseen_scenario() {
+    use es_core::mask::MaskKind;
+    use es_core::mso::LatentTable;
+    use es_core::train::TrainedPolicy;
+    use es_core::{LstmPolicy, Normalizer, PolicyShape};
+    let dir = std::env::temp_dir().join(format!("fidvr-eval-policy-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    // A small untrained policy with a 2-element latent that starts from shedding nothing.
+    let shape = PolicyShape {
+        observation: 154,
+        latent: 2,
+        lstm: 4,
+        fc: 4,
+        actions: 46,
+        criteria: 5,
+    };
+    let policy = LstmPolicy::new(shape);
+    let mut params = vec![0.0; shape.n_params()];
+    for b in &mut params[policy.action_bias_range()] {
+        *b = 3.0;
+    }
+    let tp = TrainedPolicy {
+        shape,
+        params,
+        normalizer: Normalizer::identity(154),
+        mask: MaskKind::Trainable,
+        latents: LatentTable::new(2, ["train/pf1/bus3"]),
+    };
+    let file = dir.join("policy.json");
+    std::fs::write(&file, serde_json::to_string(&tp).unwrap()).unwrap();
+    let f = file.to_str().unwrap();
+    let out = fidvr(&[
+        "evaluate",
+        "--policy",
+        f,
+        "--set",
+        "test/pf1/bus3",
+        "--adapt-budget",
+        "6",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["scenarios"], 1);
+    // Not a training scenario: the latent was searched (one CMA-ES generation of 6 at n = 2).
+    assert_eq!(v["outcomes"][0]["adaptation_rollouts"], 6);
+    // A training scenario uses its own latent: no search.
+    let out = fidvr(&[
+        "evaluate",
+        "--policy",
+        f,
+        "--set",
+        "train/pf1/bus3",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["outcomes"][0]["adaptation_rollouts"], 0);
+    // A file that is not a policy.
+    std::fs::write(dir.join("junk.json"), "{}").unwrap();
+    let out = fidvr(&[
+        "evaluate",
+        "--policy",
+        dir.join("junk.json").to_str().unwrap(),
+        "--set",
+        "train/pf1/bus3",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        stderr(&out).contains("not a trained policy"),
+        "{}",
+        stderr(&out)
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -68,6 +68,8 @@ pub struct StepView<'a> {
     pub info: &'a StepInfo,
     /// The step's reward.
     pub reward: f64,
+    /// The observation at the end of the step.
+    pub observation: &'a [f64],
 }
 
 /// The outcome of a rollout.
@@ -141,6 +143,7 @@ pub fn rollout<E: Environment>(
             actions: &buffers.actions,
             info: &st.info,
             reward: st.reward,
+            observation: &st.obs,
         });
         t = st.info.time_s;
         obs = st.obs;
