@@ -35,6 +35,102 @@ pub(crate) fn load_config(name: Option<&str>) -> Result<EnvConfig, Failure> {
     EnvConfig::from_toml(&text, &path.display().to_string()).map_err(|e| Failure::Input(anyhow!(e)))
 }
 
+/// A trained policy (`policy.json` of `fidvr train`) behind the baseline interface: it counts
+/// control steps to know the time after clearing for its mask, and uses the scenario's
+/// training latent (or the mean training latent on an unseen scenario; `fidvr evaluate`
+/// searches one instead).
+struct Learned {
+    tp: es_core::train::TrainedPolicy,
+    policy: es_core::LstmPolicy,
+    state: es_core::PolicyState,
+    latent: Vec<f64>,
+    index: Vec<usize>,
+    normalized: Vec<f64>,
+    criteria: Vec<f64>,
+    voltages: Vec<f64>,
+    steps: usize,
+    control_step_s: f64,
+    t_clear: f64,
+}
+
+impl Policy for Learned {
+    fn reset(&mut self) {
+        self.state.reset();
+        self.steps = 0;
+    }
+
+    fn act(&mut self, obs: &[f64], action: &mut [f64]) {
+        self.tp.normalizer.apply(obs, &mut self.normalized);
+        self.policy.step(
+            &self.tp.params,
+            &self.normalized,
+            &self.latent,
+            &mut self.state,
+            action,
+            &mut self.criteria,
+        );
+        for (v, &i) in self.voltages.iter_mut().zip(&self.index) {
+            *v = obs[i];
+        }
+        let dt = self.steps as f64 * self.control_step_s - self.t_clear;
+        es_core::mask::apply(self.tp.mask, &self.criteria, &self.voltages, dt, action);
+        self.steps += 1;
+    }
+}
+
+/// Loads a trained policy for `scenario`.
+pub(crate) fn load_learned(
+    path: &Path,
+    info: &EnvInfo,
+    scenario: &FaultScenario,
+) -> Result<Box<dyn Policy>, Failure> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| anyhow!("cannot read {}: {e}", path.display()))?;
+    let tp: es_core::train::TrainedPolicy = serde_json::from_str(&text)
+        .map_err(|e| anyhow!("{} is not a trained policy: {e}", path.display()))?;
+    if tp.shape.observation != info.observation_size || tp.shape.actions != info.action_size {
+        return Err(Failure::Input(anyhow!(
+            "{} was trained for {} observations and {} actions; this environment has {} and {}",
+            path.display(),
+            tp.shape.observation,
+            tp.shape.actions,
+            info.observation_size,
+            info.action_size
+        )));
+    }
+    let index = info
+        .action_observation_index
+        .iter()
+        .map(|i| i.ok_or_else(|| anyhow!("an action bus is not observed")))
+        .collect::<anyhow::Result<Vec<usize>>>()?;
+    let dim = tp.latents.dim;
+    let latent = tp
+        .latents
+        .latents
+        .get(&scenario.id)
+        .cloned()
+        .unwrap_or_else(|| {
+            let n = tp.latents.latents.len().max(1) as f64;
+            (0..dim)
+                .map(|k| tp.latents.latents.values().map(|l| l[k]).sum::<f64>() / n)
+                .collect()
+        });
+    let policy = es_core::LstmPolicy::new(tp.shape);
+    Ok(Box::new(Learned {
+        state: es_core::PolicyState::new(&tp.shape),
+        normalized: vec![0.0; tp.shape.observation],
+        criteria: vec![0.0; tp.shape.criteria],
+        voltages: vec![0.0; tp.shape.actions],
+        policy,
+        latent,
+        index,
+        steps: 0,
+        control_step_s: info.control_step_s,
+        t_clear: scenario.fault_start_s + scenario.fault_duration_s,
+        tp,
+    }))
+}
+
 pub(crate) fn make_policy(name: &str, info: &EnvInfo) -> Result<Box<dyn Policy>, Failure> {
     match name {
         "none" => Ok(Box::new(NoControl)),
@@ -42,7 +138,7 @@ pub(crate) fn make_policy(name: &str, info: &EnvInfo) -> Result<Box<dyn Policy>,
             Uvls::new(info, &DEFAULT_UVLS_STAGES).map_err(|e| Failure::Input(anyhow!(e)))?,
         )),
         _ => Err(Failure::Input(anyhow!(
-            "unknown policy {name:?}; expected none or uvls"
+            "unknown policy {name:?}; expected none, uvls or a policy.json of `fidvr train`"
         ))),
     }
 }
@@ -97,7 +193,11 @@ pub fn run(args: Args) -> Result<(), Failure> {
     let policy_name = args.policy.as_deref().unwrap_or("none");
     let mut env = FidvrEnv::new(&config).map_err(|e| Failure::Input(anyhow!(e)))?;
     let info = env.info().clone();
-    let mut policy = make_policy(policy_name, &info)?;
+    let mut policy = if Path::new(policy_name).is_file() {
+        load_learned(Path::new(policy_name), &info, &scenario)?
+    } else {
+        make_policy(policy_name, &info)?
+    };
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
 

@@ -45,7 +45,7 @@ fn quick(mut c: TrainConfig) -> TrainConfig {
     c.iterations = 30;
     c.scenarios_per_direction = 2;
     c.rollout_length = 0;
-    c.eval_every = 10;
+    c.eval_every = 1;
     c.checkpoint_every = 10;
     c.policy.lstm = 8;
     c.policy.fc = 8;

@@ -190,6 +190,26 @@ fn evaluate_runs_a_trained_policy_and_adapts_its_latent_to_an_unseen_scenario() 
     assert!(out.status.success(), "{}", stderr(&out));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["outcomes"][0]["adaptation_rollouts"], 0);
+    // `simulate` runs the same policy with the same result as `evaluate`.
+    let reward = v["outcomes"][0]["reward"].as_f64().unwrap();
+    let out_dir = dir.join("episode");
+    let out = fidvr(&[
+        "simulate",
+        "--scenario",
+        "train/pf1/bus3",
+        "--policy",
+        f,
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(
+        summary["total_reward"].as_f64().unwrap().to_bits(),
+        reward.to_bits()
+    );
     // A file that is not a policy.
     std::fs::write(dir.join("junk.json"), "{}").unwrap();
     let out = fidvr(&[
