@@ -78,12 +78,11 @@ impl Policy for Learned {
     }
 }
 
-/// Loads a trained policy for `scenario`.
-pub(crate) fn load_learned(
+/// Reads a trained policy and checks that it fits the environment.
+pub(crate) fn read_trained_policy(
     path: &Path,
     info: &EnvInfo,
-    scenario: &FaultScenario,
-) -> Result<Box<dyn Policy>, Failure> {
+) -> Result<es_core::train::TrainedPolicy, Failure> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| anyhow!("cannot read {}: {e}", path.display()))?;
     let tp: es_core::train::TrainedPolicy = serde_json::from_str(&text)
@@ -98,6 +97,16 @@ pub(crate) fn load_learned(
             info.action_size
         )));
     }
+    Ok(tp)
+}
+
+/// Loads a trained policy for `scenario`.
+pub(crate) fn load_learned(
+    path: &Path,
+    info: &EnvInfo,
+    scenario: &FaultScenario,
+) -> Result<Box<dyn Policy>, Failure> {
+    let tp = read_trained_policy(path, info)?;
     let index = info
         .action_observation_index
         .iter()

@@ -280,20 +280,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
                 args.policy
             )));
         }
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| anyhow!("cannot read {}: {e}", path.display()))?;
-        let tp: es_core::train::TrainedPolicy = serde_json::from_str(&text)
-            .map_err(|e| anyhow!("{} is not a trained policy: {e}", path.display()))?;
-        if tp.shape.observation != info.observation_size || tp.shape.actions != info.action_size {
-            return Err(Failure::Input(anyhow!(
-                "{} was trained for {} observations and {} actions; this environment has {} and {}",
-                path.display(),
-                tp.shape.observation,
-                tp.shape.actions,
-                info.observation_size,
-                info.action_size
-            )));
-        }
+        let tp = crate::episode::read_trained_policy(path, &info)?;
         Controller::Learned(std::sync::Arc::new(tp))
     };
     let threads = args

@@ -1,5 +1,6 @@
 //! Expands the composite loads of the 300-bus zone-1 case, runs the bus-3 fault and prints the
 //! lowest zone-1 voltage over time with the motors' stall count (a quick look at FIDVR).
+//! Arguments: `[FmD] [network tolerance]` (defaults: the record's FmD, 1e-6 pu).
 use sim_core::case::dyr::{read_dyr, DyrOptions};
 use sim_core::case::raw::read_raw;
 use sim_core::composite_load::{expand, CompositeOptions};
@@ -74,27 +75,6 @@ fn main() {
         sim.init_mismatch(),
         sim.max_derivative()
     );
-    if std::env::var("DEBUG").is_ok() {
-        let v0 = pf2.voltages();
-        let mut w: Vec<(f64, u32)> = sim
-            .voltages()
-            .iter()
-            .zip(&v0)
-            .enumerate()
-            .map(|(i, (a, b))| ((a - b).norm(), net2.buses[i].number))
-            .collect();
-        w.sort_by(|a, b| b.0.total_cmp(&a.0));
-        println!("{:?}", &w[..5]);
-        for k in 0..3 {
-            println!("motor {k}: {:?} {:?}", sim.motor(k), sim.motor_power_mva(k));
-        }
-        for l in &cc.loads[..3] {
-            println!(
-                "{} {} {} {}",
-                l.load_bus, l.motor_p_mw, l.motor_q_mvar, l.mva_base
-            );
-        }
-    }
     let zone1: Vec<usize> = case
         .buses
         .iter()
@@ -123,5 +103,3 @@ fn main() {
     .unwrap();
     println!("{:?} wall, {:?}", t0.elapsed(), sim.stats());
 }
-#[allow(dead_code)]
-fn unused() {}
