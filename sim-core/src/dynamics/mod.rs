@@ -1175,9 +1175,11 @@ impl Simulator {
             }
             std::mem::swap(&mut self.v, &mut self.rhs);
             self.injections(&self.v, &mut fresh[..n_slots]);
+            // Squared, so this per-iteration loop needs no square roots.
             let error = (0..n_slots)
-                .map(|k| self.slot_z[k].norm() * (fresh[k] - used[k]).norm())
-                .fold(0.0, f64::max);
+                .map(|k| self.slot_z[k].norm_sqr() * (fresh[k] - used[k]).norm_sqr())
+                .fold(0.0, f64::max)
+                .sqrt();
             if error < self.options.network_tolerance {
                 std::mem::swap(&mut used, &mut fresh);
                 break;
@@ -1316,7 +1318,7 @@ impl Simulator {
             filter_frequency(v, &mut m.freq_angle, &mut m.freq, omega_s, h, event);
             let lags = if full { m.lags } else { m.model.lag_factors(h) };
             m.model
-                .update_with(&mut m.state, v.norm(), &lags, m.freq - 1.0);
+                .update_with(&mut m.state, v.norm_sqr().sqrt(), &lags, m.freq - 1.0);
         }
     }
 

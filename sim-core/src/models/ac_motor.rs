@@ -318,14 +318,21 @@ impl AcMotor {
                 st.restart_timer = 0.0;
             }
         }
-        // Thermal protection.
+        // Thermal protection, on the squared current (no square roots on this per-step path).
+        let running_i2 = if st.stalled[0] && st.stalled[1] {
+            0.0
+        } else {
+            let vv = v.max(1e-6);
+            self.run_power(v, df).norm_sqr() / (vv * vv)
+        };
+        let stalled_i2 = v * v * self.y_stall.norm_sqr();
         for k in 0..2 {
-            let i = if st.stalled[k] {
-                v * self.y_stall.norm()
+            let i2 = if st.stalled[k] {
+                stalled_i2
             } else {
-                self.run_power(v, df).norm() / v.max(1e-6)
+                running_i2
             };
-            st.theta[k] += lags.thermal * (i * i * d.rstall - st.theta[k]);
+            st.theta[k] += lags.thermal * (i2 * d.rstall - st.theta[k]);
             if st.stalled[k] && d.th2t > d.th1t {
                 let f = ((d.th2t - st.theta[k]) / (d.th2t - d.th1t)).clamp(0.0, 1.0);
                 st.fth[k] = st.fth[k].min(f);
