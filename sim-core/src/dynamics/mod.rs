@@ -8,8 +8,9 @@
 //! behind a constant impedance (GENROU with `X''q = X''d`, GENCLS), so its admittance sits in
 //! the matrix and its internal voltage enters the right-hand side as a Norton current: with
 //! constant-impedance loads the network is linear in the states and each stage needs exactly
-//! one forward/back substitution. Load scaling enters the right-hand side as a compensating
-//! current and is iterated, so it never refactorizes. Events fall on step boundaries; after an
+//! one forward/back substitution. A/C motors, load scaling and constant-current/power loads
+//! enter the right-hand side as injections and are iterated, so they never refactorize. Events
+//! fall on step boundaries (an event between grid points ends a partial step there); after an
 //! event the network is re-solved with the states frozen. ARCHITECTURE.md records why this
 //! scheme was chosen over an implicit simultaneous one.
 
@@ -42,7 +43,7 @@ pub const BUS_FREQUENCY_FILTER_S: f64 = 0.02;
 /// Simulation settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DynamicOptions {
-    /// Integration step, s. Must divide every event time (1/240 s divides 0.1 s).
+    /// Integration step, s (events between grid points get a partial step).
     pub dt: f64,
     /// Move exciter limits that the initial condition violates to the initial value (default:
     /// keep the data as given, as the reference simulator does, and report the violation).
@@ -890,10 +891,11 @@ impl Simulator {
         (efd, pm, el)
     }
 
-    /// Schedules events; times must be multiples of the step.
+    /// Schedules events at any time from now on (one between grid points gets a partial step
+    /// that ends on it).
     ///
     /// # Errors
-    /// An event before the current time, off the step grid, or naming something absent.
+    /// An event before the current time, at a non-finite time, or naming something absent.
     pub fn schedule(&mut self, events: &[Event]) -> Result<(), DynamicError> {
         for e in events {
             if !(e.t.is_finite() && e.t >= self.time() - 1e-12) {
