@@ -276,9 +276,9 @@ impl FidvrEnv {
                     op: op_name.clone(),
                     source: Box::new(source),
                 })?;
-            // Scopes come from the base case (the first operating point is the reference
-            // for the load threshold when it is the base case; otherwise each point's own
-            // loads decide, and all points must agree).
+            // Observed buses by zone and base voltage; action buses by zone and the load's MW
+            // in the base case (so scaling an operating point never changes the set). Every
+            // operating point must give the same lists.
             let obs_buses: Vec<u32> = case
                 .buses
                 .iter()
