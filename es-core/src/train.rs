@@ -287,7 +287,10 @@ type TaskOutcome = Result<(RolloutResult, Option<RunningStat>), EnvError>;
 /// One rollout task.
 #[derive(Debug, Clone)]
 struct Task {
-    params: Vec<f64>,
+    /// `(direction, sign)` of a perturbation rollout; `None` runs the current parameters. The
+    /// worker thread rebuilds the perturbed parameters from the seed, as a remote worker does,
+    /// so no task carries a parameter vector.
+    perturbation: Option<(u32, f64)>,
     scenario: usize,
     latent: Vec<f64>,
     record_stats: bool,
@@ -410,14 +413,28 @@ impl Trainer {
             for env in envs.iter_mut() {
                 let (next, results, policy) = (&next, &results, &self.policy);
                 let (scenarios, index) = (&self.scenarios, &self.action_voltage_index);
+                let optimizer = &self.checkpoint.optimizer;
                 scope.spawn(move || {
                     let mut buffers = RolloutBuffers::new(policy);
+                    let mut theta = vec![0.0; optimizer.params().len()];
+                    let mut built: Option<(u32, u64)> = None;
                     loop {
                         let k = next.fetch_add(1, Ordering::Relaxed);
                         let Some(task) = tasks.get(k) else { break };
+                        let params: &[f64] = match task.perturbation {
+                            None => optimizer.params(),
+                            Some((d, sign)) => {
+                                // Consecutive tasks often share a direction and sign.
+                                if built != Some((d, sign.to_bits())) {
+                                    optimizer.perturbed(d, sign, &mut theta);
+                                    built = Some((d, sign.to_bits()));
+                                }
+                                &theta
+                            }
+                        };
                         let spec = RolloutSpec {
                             policy,
-                            params: &task.params,
+                            params,
                             normalizer,
                             latent: &task.latent,
                             mask,
@@ -458,10 +475,9 @@ impl Trainer {
         envs: &mut [E],
     ) -> Result<(f64, usize), EnvError> {
         let normalizer = self.checkpoint.stats.snapshot();
-        let params = self.checkpoint.optimizer.params().to_vec();
         let tasks: Vec<Task> = (0..self.scenarios.len())
             .map(|s| Task {
-                params: params.clone(),
+                perturbation: None,
                 scenario: s,
                 latent: self.checkpoint.latents.get(&self.scenarios[s].id),
                 record_stats: false,
@@ -479,7 +495,6 @@ impl Trainer {
         envs: &mut [E],
         normalizer: &Normalizer,
     ) -> Result<(), EnvError> {
-        let params = self.checkpoint.optimizer.params().to_vec();
         let cfg = self.checkpoint.config.mso.clone();
         let seed = self.checkpoint.config.optimizer.seed;
         let round = self.iteration() / cfg.inner_iterations;
@@ -494,7 +509,7 @@ impl Trainer {
                     let tasks: Vec<Task> = cands
                         .iter()
                         .map(|c| Task {
-                            params: params.clone(),
+                            perturbation: None,
                             scenario: s,
                             latent: c.clone(),
                             record_stats: false,
@@ -553,15 +568,12 @@ impl Trainer {
         }
         // Tasks: direction-major, then sign, then scenario.
         let ask = self.checkpoint.optimizer.ask();
-        let n = self.policy.shape.n_params();
         let mut tasks = Vec::with_capacity(ask.directions as usize * 2 * m);
-        let mut theta = vec![0.0; n];
         for d in 0..ask.directions {
             for sign in [1.0, -1.0] {
-                self.checkpoint.optimizer.perturbed(d, sign, &mut theta);
                 for &s in &chosen {
                     tasks.push(Task {
-                        params: theta.clone(),
+                        perturbation: Some((d, sign)),
                         scenario: s,
                         latent: self.checkpoint.latents.get(&self.scenarios[s].id),
                         record_stats: true,

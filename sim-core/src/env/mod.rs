@@ -185,6 +185,8 @@ pub struct FidvrEnv {
     scenario: Option<FaultScenario>,
     remaining: Vec<f64>,
     obs: Vec<f64>,
+    /// Shed fraction per action bus in the running step (scratch).
+    shed_fraction: Vec<f64>,
     steps_taken: usize,
     finished: bool,
 }
@@ -374,6 +376,7 @@ impl FidvrEnv {
             scenario: None,
             remaining: vec![1.0; n_act],
             obs: vec![0.0; info.observation_size],
+            shed_fraction: vec![0.0; n_act],
             steps_taken: 0,
             finished: true,
             info,
@@ -513,7 +516,8 @@ impl FidvrEnv {
         let fault_start = self.scenario.as_ref().expect("reset").fault_start_s;
         let pre_fault = t0 < fault_start - 1e-9;
         let n_act = self.info.action_size;
-        let mut shed_fraction = vec![0.0; n_act];
+        let mut shed_fraction = std::mem::take(&mut self.shed_fraction);
+        shed_fraction.iter_mut().for_each(|f| *f = 0.0);
         let mut invalid = 0usize;
         let mut asked_pre_fault = false;
         {
@@ -572,6 +576,12 @@ impl FidvrEnv {
             .zip(&p.p0_pu)
             .map(|(f, p0)| f * p0 * 100.0)
             .sum();
+        let shed_pu: f64 = shed_fraction
+            .iter()
+            .zip(&p.p0_pu)
+            .map(|(f, p0)| f * p0)
+            .sum();
+        self.shed_fraction = shed_fraction;
         if let Some(what) = diverged {
             self.finished = true;
             // The voltages of a diverged network mean nothing: observe the last state anyway
@@ -604,11 +614,6 @@ impl FidvrEnv {
             Some(level) => volts.iter().map(|&v| (v - level).min(0.0)).sum(),
             None => 0.0,
         };
-        let shed_pu: f64 = shed_fraction
-            .iter()
-            .zip(&p.p0_pu)
-            .map(|(f, p0)| f * p0)
-            .sum();
         let mut reward = if asked_pre_fault {
             rw.voltage_weight * deficit
                 - rw.pre_fault_penalty
