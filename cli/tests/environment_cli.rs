@@ -2,19 +2,9 @@
 //! evaluate.
 
 use std::path::PathBuf;
-use std::process::{Command, Output};
+mod common;
 
-fn fidvr(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_fidvr"))
-        .args(args)
-        .current_dir(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".."))
-        .output()
-        .expect("spawn fidvr")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
+use common::*;
 
 #[test]
 fn an_episode_writes_actions_rewards_and_the_dynamics_outputs() {

@@ -1,19 +1,8 @@
 //! `fidvr powerflow` end to end: summary, JSON, CSV, exit codes and error messages.
 
-use std::path::PathBuf;
-use std::process::{Command, Output};
+mod common;
 
-fn repo_root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn fidvr(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_fidvr"))
-        .args(args)
-        .current_dir(repo_root())
-        .output()
-        .expect("spawn fidvr")
-}
+use common::*;
 
 const CASE: &str = "data/ieee300/IEEE300Bus_modified_noHVDC_v2.raw";
 

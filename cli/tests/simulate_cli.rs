@@ -1,15 +1,8 @@
 //! `fidvr simulate` end to end on the 300-bus case.
 
-use std::path::PathBuf;
-use std::process::{Command, Output};
+mod common;
 
-fn fidvr(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_fidvr"))
-        .args(args)
-        .current_dir(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".."))
-        .output()
-        .expect("spawn fidvr")
-}
+use common::*;
 
 const RAW: &str = "data/ieee300/IEEE300Bus_modified_noHVDC_v2.raw";
 const DYR: &str = "data/ieee300/IEEE300_dyn_v2.dyr";

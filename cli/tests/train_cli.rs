@@ -1,19 +1,9 @@
 //! `fidvr train` end to end: outputs, thread-count independence, resumption, bad configs.
 
 use std::path::PathBuf;
-use std::process::{Command, Output};
+mod common;
 
-fn fidvr(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_fidvr"))
-        .args(args)
-        .current_dir(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".."))
-        .output()
-        .expect("spawn fidvr")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
+use common::*;
 
 fn params(dir: &std::path::Path) -> serde_json::Value {
     let v: serde_json::Value =
