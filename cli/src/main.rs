@@ -4,6 +4,7 @@
 //! Exit codes: 0 success; 1 the computation ran but failed (e.g. a power flow did not converge);
 //! 2 bad input or usage (unreadable or malformed case, unknown scenario).
 
+mod cluster;
 mod episode;
 mod evaluate;
 mod plot;
@@ -35,8 +36,25 @@ enum Command {
     Simulate(simulate::Args),
     /// List the paper's training or test scenarios.
     Scenarios(scenarios::Args),
-    /// Train a load-shedding policy (ARS, guided ES, guided meta ES with or without masks) on the local cores.
+    /// Train a load-shedding policy (ARS, guided ES, guided meta ES with or without masks) with a
+    /// local coordinator and workers.
     Train(train::Args),
+    /// Serve the job and worker APIs: jobs, parameters, leases, checkpoints.
+    Coordinator(cluster::CoordinatorArgs),
+    /// Run rollouts for a coordinator on this machine's cores.
+    Worker(cluster::WorkerArgs),
+    /// Submit a job spec to a coordinator; prints the job id on its last line.
+    Submit(cluster::SubmitArgs),
+    /// Follow a job's progress; exits 0 when it succeeds.
+    Watch(cluster::WatchArgs),
+    /// List a coordinator's jobs.
+    Jobs(cluster::JobsArgs),
+    /// Download a job's policy file.
+    FetchPolicy(cluster::FetchArgs),
+    /// Cancel a job.
+    Cancel(cluster::CancelArgs),
+    /// Evaluate a job's policy on a scenario set, on the coordinator's workers.
+    EvaluateJob(cluster::EvaluateJobArgs),
     /// Run a policy over the paper's training or test scenarios and count the failures.
     Evaluate(evaluate::Args),
     /// Describe the FIDVR environment: observation and action names, sizes, reward.
@@ -72,6 +90,14 @@ fn main() -> ExitCode {
         Command::EnvInfo(args) => episode::info(args),
         Command::Evaluate(args) => evaluate::run(args),
         Command::Train(args) => train::run(args),
+        Command::Coordinator(args) => cluster::coordinator(args),
+        Command::Worker(args) => cluster::worker(args),
+        Command::Submit(args) => cluster::submit(args),
+        Command::Watch(args) => cluster::watch(args),
+        Command::Jobs(args) => cluster::jobs(args),
+        Command::FetchPolicy(args) => cluster::fetch_policy(args),
+        Command::Cancel(args) => cluster::cancel(args),
+        Command::EvaluateJob(args) => cluster::evaluate_job(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

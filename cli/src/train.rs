@@ -1,14 +1,17 @@
-//! `fidvr train`: the local trainer (in-process, all local cores) on the FIDVR environment.
+//! `fidvr train`: local training through the same path as a cluster. It starts a coordinator
+//! on loopback (state in `OUT/state`) and in-process workers, submits the job over gRPC,
+//! follows its progress and fetches the policy: a laptop and a cluster run the same code, and
+//! the same spec gives the same policy bytes.
 
-use std::io::Write;
+use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{anyhow, Context};
-use es_core::train::{Checkpoint, TrainConfig, Trainer};
-use sim_core::env::{Environment, FidvrEnv};
-use sim_core::scenario::ScenarioSet;
+use es_core::train::TrainConfig;
+use proto::v1;
 
+use crate::cluster::{follow, jobs_client, read_spec, runtime, state_name};
 use crate::episode::load_config;
 use crate::Failure;
 
@@ -31,9 +34,12 @@ pub struct Args {
     /// Continue from DIR/checkpoint.json.
     #[arg(long)]
     resume: bool,
-    /// Worker threads (default: all cores). Results do not depend on it.
+    /// Simulation threads in all (default: all cores). Results do not depend on it.
     #[arg(long, value_name = "N")]
     threads: Option<usize>,
+    /// In-process workers the threads are split over (default 1). Results do not depend on it.
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    workers: usize,
     /// Override the config's iteration count.
     #[arg(long, value_name = "N")]
     iterations: Option<u64>,
@@ -61,78 +67,63 @@ fn quick(mut c: TrainConfig) -> TrainConfig {
     c
 }
 
-fn write_json(path: &Path, value: &impl serde::Serialize) -> anyhow::Result<()> {
-    // Write to a temporary file and rename: a crash never leaves a torn checkpoint.
-    let tmp = path.with_extension("json.tmp");
-    let f =
-        std::fs::File::create(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
-    serde_json::to_writer(std::io::BufWriter::new(f), value)?;
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
+fn copy_atomic(from: &Path, to: &Path) -> anyhow::Result<()> {
+    // Copy to a temporary file and rename: a crash never leaves a torn checkpoint.
+    let tmp = to.with_extension("json.tmp");
+    std::fs::copy(from, &tmp).with_context(|| format!("cannot copy {}", from.display()))?;
+    std::fs::rename(&tmp, to).with_context(|| format!("cannot write {}", to.display()))?;
     Ok(())
 }
 
 /// Runs `fidvr train`.
 pub fn run(args: Args) -> Result<(), Failure> {
-    let text = std::fs::read_to_string(&args.config)
-        .with_context(|| format!("cannot read {}", args.config.display()))?;
-    let mut config = TrainConfig::from_toml(&text)
-        .map_err(|e| Failure::Input(anyhow!("{}: {e}", args.config.display())))?;
+    let mut spec = read_spec(&args.config)?;
+    if let Some(env) = &args.env_config {
+        spec.env = load_config(Some(env))?;
+    }
     if args.quick {
-        config = quick(config);
+        spec.train = quick(spec.train);
     }
     if let Some(n) = args.iterations {
-        config.iterations = n;
+        spec.train.iterations = n;
     }
-    config
-        .validate()
+    spec.validate()
         .map_err(|e| Failure::Input(anyhow!("{}: {e}", args.config.display())))?;
-    let env_config = load_config(args.env_config.as_deref())?;
     let threads = args
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
         .max(1);
-    let mut envs = Vec::with_capacity(threads);
-    for _ in 0..threads {
-        envs.push(FidvrEnv::new(&env_config).map_err(|e| Failure::Input(anyhow!(e)))?);
-    }
-    let info = envs[0].info().clone();
-    let index: Vec<usize> = info
-        .action_observation_index
-        .iter()
-        .zip(&info.action_buses)
-        .map(|(i, b)| i.ok_or_else(|| anyhow!("action bus {b} is not observed; masks need it")))
-        .collect::<anyhow::Result<_>>()?;
-    let scenarios = ScenarioSet::Train.scenarios();
+    let n_workers = args.workers.clamp(1, threads);
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     let checkpoint_path = args.out.join("checkpoint.json");
-    let mut trainer = if args.resume {
-        let text = std::fs::read_to_string(&checkpoint_path)
+    let resume = if args.resume {
+        let bytes = std::fs::read(&checkpoint_path)
             .with_context(|| format!("cannot read {}", checkpoint_path.display()))?;
-        let mut cp: Checkpoint = serde_json::from_str(&text)
+        let cp: es_core::train::Checkpoint = serde_json::from_slice(&bytes)
             .with_context(|| format!("{} is not a checkpoint", checkpoint_path.display()))?;
-        cp.config.iterations = config.iterations;
-        Trainer::resume(
-            cp,
-            envs[0].observation_size(),
-            envs[0].action_size(),
-            index,
-            scenarios,
-            threads,
-        )
-        .map_err(|e| Failure::Input(anyhow!(e)))?
+        if cp.optimizer.iteration() >= spec.train.iterations {
+            println!(
+                "nothing to do: the checkpoint already has {} iterations",
+                cp.optimizer.iteration()
+            );
+            return Ok(());
+        }
+        // The checkpoint carries its own config; only the iteration count follows the
+        // command line.
+        let iterations = spec.train.iterations;
+        spec.train = cp.config.clone();
+        spec.train.iterations = iterations;
+        bytes
     } else {
-        Trainer::new(
-            config.clone(),
-            envs[0].observation_size(),
-            envs[0].action_size(),
-            index,
-            scenarios,
-            threads,
-        )
-        .map_err(|e| Failure::Input(anyhow!(e)))?
+        Vec::new()
     };
-    let total = trainer.checkpoint.config.iterations;
+    // A fresh coordinator state every run: the job's checkpoint lives in OUT.
+    let state = args.out.join("state");
+    if state.exists() {
+        std::fs::remove_dir_all(&state)
+            .with_context(|| format!("cannot clear {}", state.display()))?;
+    }
     let mut metrics = std::fs::OpenOptions::new()
         .create(true)
         .append(args.resume)
@@ -140,90 +131,140 @@ pub fn run(args: Args) -> Result<(), Failure> {
         .truncate(!args.resume)
         .open(args.out.join("metrics.jsonl"))
         .context("cannot open metrics.jsonl")?;
-    let bar = indicatif::ProgressBar::new(total);
-    bar.set_position(trainer.iteration());
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{bar:30} iteration {pos}/{len}, {msg}, eta {eta}")
-            .map_err(|e| anyhow!(e))?,
-    );
-    tracing::info!(
-        "training {:?} for {} iterations on {} threads ({} config, {} parameters)",
-        trainer.checkpoint.config.method,
-        total,
-        threads,
-        env_config.name,
-        trainer.trained_policy().params.len()
-    );
+    let method = spec.train.method;
+    let total = spec.train.iterations;
+    let every = spec.train.checkpoint_every;
     let started = Instant::now();
-    let mut last_eval = None;
-    if trainer.iteration() == 0 {
-        // The starting policy's score, so the curve shows what training changed.
-        let (r, f) = trainer
-            .evaluate(&mut envs)
+    let rt = runtime()?;
+    let outcome = rt.block_on(async {
+        let running = coordinator::start(coordinator::CoordinatorConfig::local(state.clone()))
+            .await
             .map_err(|e| Failure::Computation(anyhow!(e)))?;
-        writeln!(
-            metrics,
-            "{}",
-            serde_json::json!({"iteration": 0, "eval_reward": r, "eval_failed": f,
-                "episodes": trainer.checkpoint.episodes, "wall_s": started.elapsed().as_secs_f64()})
-        )
-        .context("cannot write metrics.jsonl")?;
-        last_eval = Some((r, f));
-        tracing::info!("starting policy: mean reward {r:.1}, {f} failed");
-    }
-    let first_eval = last_eval;
-    while trainer.iteration() < total {
-        let m = trainer
-            .step(&mut envs, started)
-            .map_err(|e| Failure::Computation(anyhow!(e)))?;
-        writeln!(
-            metrics,
-            "{}",
-            serde_json::to_string(&m).map_err(anyhow::Error::from)?
-        )
-        .context("cannot write metrics.jsonl")?;
-        if let Some(r) = m.eval_reward {
-            last_eval = Some((r, m.eval_failed.unwrap_or(0)));
+        let url = format!("http://{}", running.grpc_addr);
+        let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+        let mut workers = Vec::new();
+        for k in 0..n_workers {
+            // Threads split as evenly as possible.
+            let t = threads / n_workers + usize::from(k < threads % n_workers);
+            let cfg = worker::WorkerConfig::new(url.clone(), t);
+            workers.push(tokio::spawn(worker::run(cfg, stop_rx.clone())));
         }
-        bar.set_position(m.iteration);
-        bar.set_message(match last_eval {
-            Some((r, f)) => format!(
-                "mean direction reward {:.0}, policy {r:.0} ({f} failed)",
-                m.mean_reward
-            ),
-            None => format!("mean direction reward {:.0}", m.mean_reward),
-        });
-        if m.iteration
-            .is_multiple_of(trainer.checkpoint.config.checkpoint_every)
-            || m.iteration == total
-        {
-            write_json(&checkpoint_path, &trainer.checkpoint)?;
-        }
-        if !bar.is_hidden() {
-            continue;
-        }
-        eprintln!(
-            "iteration {}: mean direction reward {:.1}{}",
-            m.iteration,
-            m.mean_reward,
-            m.eval_reward
-                .map(|r| format!(", policy {r:.1} ({} failed)", m.eval_failed.unwrap_or(0)))
-                .unwrap_or_default()
+        tracing::info!(
+            "training {method:?} for {total} iterations on {threads} threads ({n_workers} local workers, {} config)",
+            spec.env.name
         );
-    }
-    bar.finish_and_clear();
-    write_json(&args.out.join("policy.json"), &trainer.trained_policy())?;
+        let mut client = jobs_client(&url, None, None, None).await?;
+        let id = client
+            .submit(v1::SubmitRequest {
+                spec_toml: spec.to_toml(),
+                name: args
+                    .config
+                    .file_stem()
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_default(),
+                resume_checkpoint: resume,
+            })
+            .await
+            .map_err(|s| Failure::Input(anyhow!("{}: {}", args.config.display(), s.message())))?
+            .into_inner()
+            .job_id;
+        let job_dir = state.join("jobs").join(&id);
+        let bar = indicatif::ProgressBar::new(total);
+        if std::io::stderr().is_terminal() {
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{bar:30} iteration {pos}/{len}, {msg}, eta {eta}",
+                )
+                .map_err(|e| anyhow!(e))?,
+            );
+        } else {
+            bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+        }
+        let mut first_eval = None;
+        let mut last_eval = None;
+        let mut write_error = None;
+        let follow_job = follow(&mut client, &id, |p| {
+            let m: serde_json::Value = serde_json::from_str(&p.metrics_json).unwrap_or_default();
+            if let Err(e) = writeln!(metrics, "{}", p.metrics_json) {
+                write_error.get_or_insert(e);
+            }
+            if let (Some(r), Some(f)) = (m["eval_reward"].as_f64(), m["eval_failed"].as_u64()) {
+                if p.iteration == 0 {
+                    first_eval = Some((r, f));
+                }
+                last_eval = Some((r, f));
+            }
+            if p.iteration > 0 && (p.iteration % every == 0 || p.iteration == total) {
+                if let Err(e) = copy_atomic(&job_dir.join("checkpoint.json"), &checkpoint_path) {
+                    tracing::error!("{e:#}");
+                }
+            }
+            let line = crate::cluster::progress_line(p);
+            if bar.is_hidden() {
+                eprintln!("{line}");
+            } else {
+                bar.set_position(p.iteration);
+                bar.set_message(line);
+            }
+        });
+        let status = tokio::select! {
+            s = follow_job => s?,
+            _ = crate::cluster::termination() => {
+                eprintln!("interrupted: checkpointing");
+                stop_tx.send_replace(true);
+                running.shutdown().await;
+                let _ = copy_atomic(&job_dir.join("checkpoint.json"), &checkpoint_path);
+                return Err(Failure::Computation(anyhow!(
+                    "interrupted; continue with --resume from {}",
+                    checkpoint_path.display()
+                )));
+            }
+        };
+        bar.finish_and_clear();
+        if let Some(e) = write_error {
+            return Err(Failure::Computation(anyhow!("cannot write metrics.jsonl: {e}")));
+        }
+        if status.state != v1::JobState::Succeeded as i32 {
+            stop_tx.send_replace(true);
+            running.shutdown().await;
+            return Err(Failure::Computation(anyhow!(
+                "training {}: {}",
+                state_name(status.state),
+                status.message
+            )));
+        }
+        let policy = client
+            .get_policy(v1::JobRef { job_id: id.clone() })
+            .await
+            .map_err(|s| Failure::Computation(anyhow!(s.message().to_string())))?
+            .into_inner();
+        std::fs::write(args.out.join("policy.json"), &policy.policy_json)
+            .context("cannot write policy.json")?;
+        copy_atomic(&job_dir.join("checkpoint.json"), &checkpoint_path)?;
+        stop_tx.send_replace(true);
+        for w in workers {
+            if let Ok(Err(e)) = w.await {
+                tracing::warn!("local worker: {e}");
+            }
+        }
+        running.shutdown().await;
+        Ok((first_eval, last_eval))
+    })?;
+    let (first_eval, last_eval) = outcome;
     match last_eval {
         Some((r, f)) => println!(
-            "trained {:?} for {total} iterations in {:.1} s: mean reward over the 36 training scenarios {r:.1} ({f} failed){}; outputs in {}",
-            trainer.checkpoint.config.method,
+            "trained {method:?} for {total} iterations in {:.1} s: mean reward over the 36 training scenarios {r:.1} ({f} failed){}; outputs in {}",
             started.elapsed().as_secs_f64(),
             first_eval
                 .map(|(r0, f0)| format!(", from {r0:.1} ({f0} failed) at the start"))
                 .unwrap_or_default(),
             args.out.display()
         ),
-        None => println!("nothing to do: the checkpoint already has {total} iterations"),
+        None => println!(
+            "trained {method:?} for {total} iterations in {:.1} s; outputs in {}",
+            started.elapsed().as_secs_f64(),
+            args.out.display()
+        ),
     }
     Ok(())
 }

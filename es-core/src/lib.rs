@@ -20,6 +20,7 @@ pub mod policy;
 pub mod rollout;
 pub mod subspace;
 pub mod train;
+pub mod work;
 
 pub use mask::MaskKind;
 pub use normalizer::{Normalizer, RunningStat};

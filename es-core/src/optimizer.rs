@@ -34,7 +34,9 @@
 use serde::{Deserialize, Serialize};
 
 use crate::noise::{fill_normal, Domain};
+use crate::normalizer::Normalizer;
 use crate::subspace::Subspace;
+use crate::work::VersionContext;
 
 /// The algorithm.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -263,6 +265,26 @@ impl Optimizer {
         );
     }
 
+    /// What a rollout of this parameter version needs (published to workers once per
+    /// version): parameters, noise scale and seed, the guided basis in force, and `normalizer`.
+    pub fn context(&self, normalizer: Normalizer) -> VersionContext {
+        let guided = self.guided();
+        VersionContext {
+            version: self.iteration,
+            seed: self.config.seed,
+            sigma: self.sigma,
+            alpha: if guided { self.config.alpha } else { 1.0 },
+            basis_k: if guided { self.subspace.k() } else { 0 },
+            basis: if guided {
+                self.subspace.basis().to_vec()
+            } else {
+                Vec::new()
+            },
+            params: self.params.clone(),
+            normalizer,
+        }
+    }
+
     /// `theta + sign sigma eps` for `direction` (`sign` = +1 or -1).
     pub fn perturbed(&self, direction: u32, sign: f64, out: &mut [f64]) {
         self.perturbation(direction, out);
@@ -366,7 +388,7 @@ impl Optimizer {
 }
 
 /// The perturbation of `(seed, iteration, direction)`, guided by `subspace` with weight
-/// `alpha` when given (what a worker calls with the published subspace).
+/// `alpha` when given.
 pub fn perturbation(
     seed: u64,
     iteration: u64,
@@ -374,20 +396,45 @@ pub fn perturbation(
     subspace: Option<(&Subspace, f64)>,
     out: &mut [f64],
 ) {
-    let n = out.len();
     match subspace {
-        Some((s, alpha)) if s.k() > 0 => {
-            let k = s.k();
-            let mut draw = vec![0.0; n + k];
-            fill_normal(seed, Domain::Perturbation, iteration, direction, &mut draw);
-            let a = alpha.sqrt();
-            for (o, d) in out.iter_mut().zip(&draw[..n]) {
-                *o = a * d;
-            }
-            let c = ((1.0 - alpha) * n as f64 / k as f64).sqrt();
-            s.add_combination(&draw[n..], c, out);
+        Some((s, alpha)) => {
+            perturbation_in_basis(seed, iteration, direction, s.basis(), s.k(), alpha, out)
         }
-        _ => fill_normal(seed, Domain::Perturbation, iteration, direction, out),
+        None => perturbation_in_basis(seed, iteration, direction, &[], 0, 1.0, out),
+    }
+}
+
+/// The perturbation of `(seed, iteration, direction)` with covariance
+/// `alpha I + (1 - alpha)(n / k) U U^T` for the column-major `n x k` orthonormal basis `U`
+/// (`k = 0`: isotropic). What a worker calls with the basis published for the iteration; the
+/// optimizer calls it too, so both compute the same bits.
+pub fn perturbation_in_basis(
+    seed: u64,
+    iteration: u64,
+    direction: u32,
+    basis: &[f64],
+    k: usize,
+    alpha: f64,
+    out: &mut [f64],
+) {
+    let n = out.len();
+    if k == 0 {
+        fill_normal(seed, Domain::Perturbation, iteration, direction, out);
+        return;
+    }
+    debug_assert_eq!(basis.len(), n * k);
+    let mut draw = vec![0.0; n + k];
+    fill_normal(seed, Domain::Perturbation, iteration, direction, &mut draw);
+    let a = alpha.sqrt();
+    for (o, d) in out.iter_mut().zip(&draw[..n]) {
+        *o = a * d;
+    }
+    let c = ((1.0 - alpha) * n as f64 / k as f64).sqrt();
+    for (j, cj) in draw[n..].iter().enumerate() {
+        let col = &basis[j * n..(j + 1) * n];
+        for (o, u) in out.iter_mut().zip(col) {
+            *o += c * cj * u;
+        }
     }
 }
 

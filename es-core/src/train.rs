@@ -17,18 +17,20 @@
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
+use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 use sim_core::env::{EnvError, Environment};
 use sim_core::scenario::FaultScenario;
 
+use crate::cmaes::Cmaes;
 use crate::mask::MaskKind;
-use crate::mso::{search_latent, LatentTable, MsoConfig};
+use crate::mso::{LatentTable, MsoConfig};
 use crate::noise::{self, Domain};
 use crate::normalizer::{Normalizer, RunningStat};
 use crate::optimizer::{Method, Optimizer, OptimizerConfig, TellReport};
 use crate::policy::{LstmPolicy, PolicyShape};
-use crate::rollout::{rollout, RolloutBuffers, RolloutResult, RolloutSpec};
+use crate::work::{RolloutSettings, RolloutTask, TaskOutcome, TaskRunner, VersionContext};
 
 /// The training methods of the paper's comparison.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -206,6 +208,31 @@ impl TrainConfig {
         })
     }
 
+    /// The policy shape for an environment with these observation and action sizes.
+    pub fn policy_shape(&self, observation: usize, actions: usize) -> PolicyShape {
+        PolicyShape {
+            observation,
+            latent: self.latent_dim(),
+            lstm: self.policy.lstm,
+            fc: self.policy.fc,
+            actions,
+            criteria: if self.method.mask() == MaskKind::Trainable {
+                5
+            } else {
+                0
+            },
+        }
+    }
+
+    /// What every rollout of this run shares.
+    pub fn rollout_settings(&self, action_voltage_index: Vec<usize>) -> RolloutSettings {
+        RolloutSettings {
+            mask: self.method.mask(),
+            max_steps: self.rollout_length,
+            action_voltage_index,
+        }
+    }
+
     /// Latent length in force (0 for the non-meta methods).
     pub fn latent_dim(&self) -> usize {
         if self.method.meta() {
@@ -270,35 +297,99 @@ pub struct TrainedPolicy {
     pub latents: LatentTable,
 }
 
-/// The trainer.
+/// What a completed batch reports.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Progress {
+    /// The starting policy evaluated on every training scenario (before iteration 1).
+    Start {
+        /// Mean reward.
+        eval_reward: f64,
+        /// Failed scenarios.
+        eval_failed: usize,
+        /// Episodes so far.
+        episodes: u64,
+    },
+    /// An iteration closed.
+    Iteration(IterationMetrics),
+}
+
+/// A batch of rollouts to run, all against one parameter version.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Batch {
+    /// The parameter version (see [`Trainer::context`]).
+    pub version: u64,
+    /// The tasks; outcomes come back in this order.
+    pub tasks: Vec<RolloutTask>,
+}
+
+/// A batch that cannot be taken.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum BatchError {
+    /// No batch is out.
+    #[error("no batch is outstanding")]
+    NoBatch,
+    /// The wrong number of outcomes.
+    #[error("{got} outcomes for a batch of {expected} tasks")]
+    Count {
+        /// Outcomes given.
+        got: usize,
+        /// Tasks in the batch.
+        expected: usize,
+    },
+}
+
+/// Where the trainer is within an iteration. Nothing here is checkpointed: a checkpoint is
+/// taken between iterations, and an interrupted iteration is run again from its start (it is
+/// a pure function of the checkpoint, so the bits do not change).
+#[derive(Debug, Clone)]
+enum Phase {
+    /// Evaluate the starting policy.
+    StartEvaluation,
+    /// Between iterations.
+    Idle,
+    /// MSO: one CMA-ES per training scenario, all advanced one generation per batch.
+    Latents {
+        chosen: Vec<usize>,
+        searches: Vec<Cmaes>,
+        /// Generations told so far and in all.
+        generation: usize,
+        generations: usize,
+        /// The raw (unclipped) candidates of the outstanding generation, per search.
+        asked: Vec<Vec<Vec<f64>>>,
+    },
+    /// The perturbation rollouts, with the latents they use.
+    Directions {
+        chosen: Vec<usize>,
+        latents: LatentTable,
+    },
+    /// The end-of-iteration evaluation of the updated policy.
+    Evaluation { metrics: Box<IterationMetrics> },
+}
+
+/// The trainer: a state machine that hands out batches of rollouts and takes their outcomes.
+/// It runs nothing itself; [`Trainer::step`] runs batches on local threads, the coordinator
+/// leases them to workers. Either way the outcomes are reduced in task order, so the
+/// parameters are the same bits whoever ran what.
 #[derive(Debug)]
 pub struct Trainer {
-    /// State.
+    /// State at the last closed iteration.
     pub checkpoint: Checkpoint,
     policy: LstmPolicy,
     scenarios: Vec<FaultScenario>,
-    action_voltage_index: Vec<usize>,
+    settings: RolloutSettings,
     threads: usize,
-}
-
-/// A rollout's result and, for perturbation rollouts, its observation statistics.
-type TaskOutcome = Result<(RolloutResult, Option<RunningStat>), EnvError>;
-
-/// One rollout task.
-#[derive(Debug, Clone)]
-struct Task {
-    /// `(direction, sign)` of a perturbation rollout; `None` runs the current parameters. The
-    /// worker thread rebuilds the perturbed parameters from the seed, as a remote worker does,
-    /// so no task carries a parameter vector.
-    perturbation: Option<(u32, f64)>,
-    scenario: usize,
-    latent: Vec<f64>,
-    record_stats: bool,
+    phase: Phase,
+    /// A batch is out and its outcomes are awaited.
+    outstanding: Option<usize>,
+    /// Episodes run in the open iteration (committed when it closes).
+    open_episodes: u64,
+    started: Instant,
 }
 
 impl Trainer {
     /// A new run on `scenarios` for an environment with this observation and action size;
-    /// `action_voltage_index` maps each action to its voltage in the observation.
+    /// `action_voltage_index` maps each action to its voltage in the observation. The first
+    /// batch evaluates the starting policy.
     ///
     /// # Errors
     /// An invalid config.
@@ -313,18 +404,21 @@ impl Trainer {
         let mut config = config;
         config.optimizer.method = config.method.optimizer();
         config.validate()?;
-        let shape = PolicyShape {
-            observation,
-            latent: config.latent_dim(),
-            lstm: config.policy.lstm,
-            fc: config.policy.fc,
-            actions,
-            criteria: if config.method.mask() == MaskKind::Trainable {
-                5
-            } else {
-                0
-            },
-        };
+        if action_voltage_index.len() != actions
+            || action_voltage_index.iter().any(|&i| i >= observation)
+        {
+            return Err(TrainConfigError {
+                field: "environment".into(),
+                message: "every action needs its voltage in the observation".into(),
+            });
+        }
+        if scenarios.is_empty() {
+            return Err(TrainConfigError {
+                field: "scenarios".into(),
+                message: "at least one training scenario".into(),
+            });
+        }
+        let shape = config.policy_shape(observation, actions);
         let policy = LstmPolicy::new(shape);
         let mut params = vec![0.0; shape.n_params()];
         if config.policy.init == PolicyInit::NoShedding {
@@ -340,6 +434,7 @@ impl Trainer {
         let latents =
             LatentTable::new(config.latent_dim(), scenarios.iter().map(|s| s.id.as_str()));
         Ok(Trainer {
+            settings: config.rollout_settings(action_voltage_index),
             checkpoint: Checkpoint {
                 config,
                 optimizer,
@@ -349,12 +444,18 @@ impl Trainer {
             },
             policy,
             scenarios,
-            action_voltage_index,
             threads: threads.max(1),
+            phase: Phase::StartEvaluation,
+            outstanding: None,
+            open_episodes: 0,
+            started: Instant::now(),
         })
     }
 
-    /// Continues from a checkpoint.
+    /// Continues from a checkpoint (the next batch opens the next iteration).
+    ///
+    /// # Errors
+    /// A checkpoint that does not fit this environment.
     pub fn resume(
         checkpoint: Checkpoint,
         observation: usize,
@@ -371,13 +472,16 @@ impl Trainer {
             scenarios,
             threads,
         )?;
-        if checkpoint.optimizer.params().len() != t.policy.shape.n_params() {
+        if checkpoint.optimizer.params().len() != t.policy.shape.n_params()
+            || checkpoint.stats.mean.len() != observation
+        {
             return Err(TrainConfigError {
                 field: "checkpoint".into(),
                 message: "the checkpoint's policy does not fit this environment".into(),
             });
         }
         t.checkpoint = checkpoint;
+        t.phase = Phase::Idle;
         Ok(t)
     }
 
@@ -397,167 +501,108 @@ impl Trainer {
         self.checkpoint.optimizer.iteration()
     }
 
-    /// Runs rollouts on the worker threads; results in task order.
-    fn run_tasks<E: Environment + Send>(
-        &self,
-        envs: &mut [E],
-        normalizer: &Normalizer,
-        tasks: &[Task],
-    ) -> Result<Vec<(RolloutResult, Option<RunningStat>)>, EnvError> {
-        let next = AtomicUsize::new(0);
-        let results: Mutex<Vec<Option<TaskOutcome>>> =
-            Mutex::new((0..tasks.len()).map(|_| None).collect());
-        let length = self.checkpoint.config.rollout_length;
-        let mask = self.checkpoint.config.method.mask();
-        std::thread::scope(|scope| {
-            for env in envs.iter_mut() {
-                let (next, results, policy) = (&next, &results, &self.policy);
-                let (scenarios, index) = (&self.scenarios, &self.action_voltage_index);
-                let optimizer = &self.checkpoint.optimizer;
-                scope.spawn(move || {
-                    let mut buffers = RolloutBuffers::new(policy);
-                    let mut theta = vec![0.0; optimizer.params().len()];
-                    let mut built: Option<(u32, u64)> = None;
-                    loop {
-                        let k = next.fetch_add(1, Ordering::Relaxed);
-                        let Some(task) = tasks.get(k) else { break };
-                        let params: &[f64] = match task.perturbation {
-                            None => optimizer.params(),
-                            Some((d, sign)) => {
-                                // Consecutive tasks often share a direction and sign.
-                                if built != Some((d, sign.to_bits())) {
-                                    optimizer.perturbed(d, sign, &mut theta);
-                                    built = Some((d, sign.to_bits()));
-                                }
-                                &theta
-                            }
-                        };
-                        let spec = RolloutSpec {
-                            policy,
-                            params,
-                            normalizer,
-                            latent: &task.latent,
-                            mask,
-                            action_voltage_index: index,
-                            max_steps: length,
-                        };
-                        let mut stats = task
-                            .record_stats
-                            .then(|| RunningStat::new(policy.shape.observation));
-                        let r = rollout(
-                            env,
-                            &scenarios[task.scenario],
-                            &spec,
-                            &mut buffers,
-                            stats.as_mut(),
-                            |_| {},
-                        )
-                        .map(|r| (r, stats));
-                        results.lock().unwrap_or_else(|e| e.into_inner())[k] = Some(r);
-                    }
-                });
-            }
-        });
-        results
-            .into_inner()
-            .unwrap_or_else(|e| e.into_inner())
-            .into_iter()
-            .map(|r| r.expect("every task ran"))
-            .collect()
+    /// The training scenarios, in task index order.
+    pub fn scenarios(&self) -> &[FaultScenario] {
+        &self.scenarios
     }
 
-    /// Mean reward and failures of the current policy over every training scenario.
-    ///
-    /// # Errors
-    /// A scenario the environment cannot run.
-    pub fn evaluate<E: Environment + Send>(
-        &mut self,
-        envs: &mut [E],
-    ) -> Result<(f64, usize), EnvError> {
-        let normalizer = self.checkpoint.stats.snapshot();
-        let tasks: Vec<Task> = (0..self.scenarios.len())
-            .map(|s| Task {
+    /// What every rollout shares.
+    pub fn settings(&self) -> &RolloutSettings {
+        &self.settings
+    }
+
+    /// The policy shape.
+    pub fn shape(&self) -> PolicyShape {
+        self.policy.shape
+    }
+
+    /// The context of the current parameter version: what every task of the next batch runs
+    /// against (the version changes when an iteration's update is applied).
+    pub fn context(&self) -> VersionContext {
+        self.checkpoint
+            .optimizer
+            .context(self.checkpoint.stats.snapshot())
+    }
+
+    /// Whether every iteration has run.
+    pub fn finished(&self) -> bool {
+        matches!(self.phase, Phase::Idle) && self.iteration() >= self.checkpoint.config.iterations
+    }
+
+    /// The next batch to run, or `None` when training is over. Until its outcomes come back
+    /// through [`Trainer::complete`], the same batch is returned again.
+    pub fn next_batch(&mut self) -> Option<Batch> {
+        loop {
+            let version = self.iteration();
+            let tasks = match &mut self.phase {
+                Phase::StartEvaluation => self.evaluation_tasks(),
+                Phase::Idle => {
+                    if self.iteration() >= self.checkpoint.config.iterations {
+                        return None;
+                    }
+                    self.open_iteration();
+                    continue;
+                }
+                Phase::Latents {
+                    searches, asked, ..
+                } => {
+                    let mut tasks = Vec::new();
+                    asked.clear();
+                    for (s, es) in searches.iter().enumerate() {
+                        let cands = es.ask();
+                        for c in &cands {
+                            tasks.push(RolloutTask {
+                                perturbation: None,
+                                scenario: s,
+                                latent: es.clip(c),
+                                record_stats: false,
+                            });
+                        }
+                        asked.push(cands);
+                    }
+                    tasks
+                }
+                Phase::Directions { chosen, latents } => {
+                    // Direction-major, then sign, then scenario.
+                    let directions = self.checkpoint.optimizer.ask().directions;
+                    let mut tasks = Vec::with_capacity(directions as usize * 2 * chosen.len());
+                    for d in 0..directions {
+                        for sign in [1.0, -1.0] {
+                            for &s in chosen.iter() {
+                                tasks.push(RolloutTask {
+                                    perturbation: Some((d, sign)),
+                                    scenario: s,
+                                    latent: latents.get(&self.scenarios[s].id),
+                                    record_stats: true,
+                                });
+                            }
+                        }
+                    }
+                    tasks
+                }
+                Phase::Evaluation { .. } => self.evaluation_tasks(),
+            };
+            self.outstanding = Some(tasks.len());
+            return Some(Batch { version, tasks });
+        }
+    }
+
+    fn evaluation_tasks(&self) -> Vec<RolloutTask> {
+        (0..self.scenarios.len())
+            .map(|s| RolloutTask {
                 perturbation: None,
                 scenario: s,
                 latent: self.checkpoint.latents.get(&self.scenarios[s].id),
                 record_stats: false,
             })
-            .collect();
-        let out = self.run_tasks(envs, &normalizer, &tasks)?;
-        self.checkpoint.episodes += out.len() as u64;
-        let mean = out.iter().map(|(r, _)| r.reward).sum::<f64>() / out.len().max(1) as f64;
-        let failed = out.iter().filter(|(r, _)| r.failed).count();
-        Ok((mean, failed))
+            .collect()
     }
 
-    fn optimize_latents<E: Environment + Send>(
-        &mut self,
-        envs: &mut [E],
-        normalizer: &Normalizer,
-    ) -> Result<(), EnvError> {
-        let cfg = self.checkpoint.config.mso.clone();
-        let seed = self.checkpoint.config.optimizer.seed;
-        let round = self.iteration() / cfg.inner_iterations;
-        for s in 0..self.scenarios.len() {
-            let id = self.scenarios[s].id.clone();
-            let start = self.checkpoint.latents.get(&id);
-            let mut error = None;
-            let mut episodes = 0u64;
-            let stream = ((round as u32) << 12) | s as u32;
-            let (best, _) = search_latent(
-                |cands| {
-                    let tasks: Vec<Task> = cands
-                        .iter()
-                        .map(|c| Task {
-                            perturbation: None,
-                            scenario: s,
-                            latent: c.clone(),
-                            record_stats: false,
-                        })
-                        .collect();
-                    match self.run_tasks(envs, normalizer, &tasks) {
-                        Ok(out) => {
-                            episodes += out.len() as u64;
-                            out.iter().map(|(r, _)| r.reward).collect()
-                        }
-                        Err(e) => {
-                            error = Some(e);
-                            vec![f64::NEG_INFINITY; cands.len()]
-                        }
-                    }
-                },
-                start,
-                &cfg,
-                seed,
-                stream,
-            );
-            if let Some(e) = error {
-                return Err(e);
-            }
-            self.checkpoint.episodes += episodes;
-            self.checkpoint.latents.latents.insert(id, best);
-        }
-        Ok(())
-    }
-
-    /// Runs one iteration. `envs` are the worker environments (one per thread).
-    ///
-    /// # Errors
-    /// A scenario the environment cannot run.
-    pub fn step<E: Environment + Send>(
-        &mut self,
-        envs: &mut [E],
-        started: std::time::Instant,
-    ) -> Result<IterationMetrics, EnvError> {
-        let used = self.threads.min(envs.len()).max(1);
-        let envs = &mut envs[..used];
-        let cfg = self.checkpoint.config.clone();
+    /// Opens the next iteration: samples its scenarios and, on MSO rounds, starts the latent
+    /// searches.
+    fn open_iteration(&mut self) {
+        let cfg = &self.checkpoint.config;
         let it = self.iteration();
-        let normalizer = self.checkpoint.stats.snapshot();
-        if cfg.method.meta() && it.is_multiple_of(cfg.mso.inner_iterations) {
-            self.optimize_latents(envs, &normalizer)?;
-        }
-        // The iteration's scenarios.
         let mut rng = noise::stream(cfg.optimizer.seed, Domain::Scenarios, it, 0);
         let m = cfg.scenarios_per_direction.min(self.scenarios.len());
         let mut pool: Vec<usize> = (0..self.scenarios.len()).collect();
@@ -566,58 +611,270 @@ impl Trainer {
             let k = noise::below(&mut rng, pool.len() as u64) as usize;
             chosen.push(pool.swap_remove(k));
         }
-        // Tasks: direction-major, then sign, then scenario.
-        let ask = self.checkpoint.optimizer.ask();
-        let mut tasks = Vec::with_capacity(ask.directions as usize * 2 * m);
-        for d in 0..ask.directions {
-            for sign in [1.0, -1.0] {
-                for &s in &chosen {
-                    tasks.push(Task {
-                        perturbation: Some((d, sign)),
-                        scenario: s,
-                        latent: self.checkpoint.latents.get(&self.scenarios[s].id),
-                        record_stats: true,
-                    });
+        self.open_episodes = 0;
+        if cfg.method.meta() && it.is_multiple_of(cfg.mso.inner_iterations) {
+            let mso = &cfg.mso;
+            let round = it / mso.inner_iterations;
+            let searches: Vec<Cmaes> = self
+                .scenarios
+                .iter()
+                .enumerate()
+                .map(|(s, sc)| {
+                    let start: Vec<f64> = self
+                        .checkpoint
+                        .latents
+                        .get(&sc.id)
+                        .iter()
+                        .map(|x| x.clamp(mso.bounds.0, mso.bounds.1))
+                        .collect();
+                    let stream = ((round as u32) << 12) | s as u32;
+                    Cmaes::new(start, mso.sigma, mso.bounds, cfg.optimizer.seed, stream)
+                })
+                .collect();
+            // Whole generations within the budget (at least one), as `cmaes::maximize`.
+            let pop = searches[0].population();
+            let generations = (mso.evaluations / pop).max(1);
+            self.phase = Phase::Latents {
+                chosen,
+                searches,
+                generation: 0,
+                generations,
+                asked: Vec::new(),
+            };
+        } else {
+            self.phase = Phase::Directions {
+                chosen,
+                latents: self.checkpoint.latents.clone(),
+            };
+        }
+    }
+
+    /// Takes the outcomes of the outstanding batch, in task order. Returns what closed, if
+    /// anything did (the start evaluation or an iteration).
+    ///
+    /// # Errors
+    /// No batch is out, or the count is wrong.
+    pub fn complete(&mut self, outcomes: &[TaskOutcome]) -> Result<Option<Progress>, BatchError> {
+        let expected = self.outstanding.ok_or(BatchError::NoBatch)?;
+        if outcomes.len() != expected {
+            return Err(BatchError::Count {
+                got: outcomes.len(),
+                expected,
+            });
+        }
+        self.outstanding = None;
+        let n = outcomes.len() as u64;
+        let mean_failed = |o: &[TaskOutcome]| {
+            (
+                o.iter().map(|r| r.reward).sum::<f64>() / o.len().max(1) as f64,
+                o.iter().filter(|r| r.failed).count(),
+            )
+        };
+        match std::mem::replace(&mut self.phase, Phase::Idle) {
+            Phase::StartEvaluation => {
+                self.checkpoint.episodes += n;
+                let (eval_reward, eval_failed) = mean_failed(outcomes);
+                Ok(Some(Progress::Start {
+                    eval_reward,
+                    eval_failed,
+                    episodes: self.checkpoint.episodes,
+                }))
+            }
+            Phase::Idle => Err(BatchError::NoBatch),
+            Phase::Latents {
+                chosen,
+                mut searches,
+                generation,
+                generations,
+                asked,
+            } => {
+                self.open_episodes += n;
+                let mut at = 0;
+                for (es, cands) in searches.iter_mut().zip(&asked) {
+                    let values: Vec<f64> = outcomes[at..at + cands.len()]
+                        .iter()
+                        .map(|o| o.reward)
+                        .collect();
+                    at += cands.len();
+                    es.tell(cands, &values);
+                }
+                if generation + 1 < generations {
+                    self.phase = Phase::Latents {
+                        chosen,
+                        searches,
+                        generation: generation + 1,
+                        generations,
+                        asked: Vec::new(),
+                    };
+                } else {
+                    let mut latents = self.checkpoint.latents.clone();
+                    for (es, sc) in searches.iter().zip(&self.scenarios) {
+                        let (best, _) = es.best().expect("at least one generation ran");
+                        latents.latents.insert(sc.id.clone(), best.to_vec());
+                    }
+                    self.phase = Phase::Directions { chosen, latents };
+                }
+                Ok(None)
+            }
+            Phase::Directions { chosen, latents } => {
+                let m = chosen.len();
+                let directions = self.checkpoint.optimizer.ask().directions as usize;
+                let pairs: Vec<(f64, f64)> = (0..directions)
+                    .map(|d| {
+                        let mean = |sign: usize| {
+                            let base = (2 * d + sign) * m;
+                            outcomes[base..base + m]
+                                .iter()
+                                .map(|o| o.reward)
+                                .sum::<f64>()
+                                / m as f64
+                        };
+                        (mean(0), mean(1))
+                    })
+                    .collect();
+                for o in outcomes {
+                    if let Some(s) = &o.stats {
+                        self.checkpoint.stats.merge(s);
+                    }
+                }
+                let it = self.iteration();
+                let update = self.checkpoint.optimizer.tell(&pairs);
+                self.checkpoint.latents = latents;
+                self.checkpoint.episodes += self.open_episodes + n;
+                self.open_episodes = 0;
+                let cfg = &self.checkpoint.config;
+                let metrics = IterationMetrics {
+                    iteration: it + 1,
+                    mean_reward: update.mean_reward,
+                    max_reward: update.max_reward,
+                    min_reward: update.min_reward,
+                    eval_reward: None,
+                    eval_failed: None,
+                    episodes: self.checkpoint.episodes,
+                    wall_s: self.started.elapsed().as_secs_f64(),
+                    update,
+                };
+                if (it + 1).is_multiple_of(cfg.eval_every) || it + 1 == cfg.iterations {
+                    self.phase = Phase::Evaluation {
+                        metrics: Box::new(metrics),
+                    };
+                    Ok(None)
+                } else {
+                    Ok(Some(Progress::Iteration(metrics)))
                 }
             }
-        }
-        let out = self.run_tasks(envs, &normalizer, &tasks)?;
-        self.checkpoint.episodes += out.len() as u64;
-        let mut pairs = Vec::with_capacity(ask.directions as usize);
-        for d in 0..ask.directions as usize {
-            let mean = |sign: usize| {
-                let base = (2 * d + sign) * m;
-                out[base..base + m]
-                    .iter()
-                    .map(|(r, _)| r.reward)
-                    .sum::<f64>()
-                    / m as f64
-            };
-            pairs.push((mean(0), mean(1)));
-        }
-        for (_, stats) in &out {
-            if let Some(s) = stats {
-                self.checkpoint.stats.merge(s);
+            Phase::Evaluation { mut metrics } => {
+                // The iteration is already in the checkpoint; its evaluation only reports.
+                self.checkpoint.episodes += n;
+                let (r, f) = mean_failed(outcomes);
+                metrics.eval_reward = Some(r);
+                metrics.eval_failed = Some(f);
+                metrics.episodes = self.checkpoint.episodes;
+                metrics.wall_s = self.started.elapsed().as_secs_f64();
+                Ok(Some(Progress::Iteration(*metrics)))
             }
         }
-        let update = self.checkpoint.optimizer.tell(&pairs);
-        let (eval_reward, eval_failed) =
-            if (it + 1).is_multiple_of(cfg.eval_every) || it + 1 == cfg.iterations {
-                let (r, f) = self.evaluate(envs)?;
-                (Some(r), Some(f))
-            } else {
-                (None, None)
-            };
-        Ok(IterationMetrics {
-            iteration: it + 1,
-            mean_reward: update.mean_reward,
-            max_reward: update.max_reward,
-            min_reward: update.min_reward,
-            eval_reward,
-            eval_failed,
-            episodes: self.checkpoint.episodes,
-            wall_s: started.elapsed().as_secs_f64(),
-            update,
-        })
     }
+
+    /// Runs a batch on local threads (one environment each); outcomes in task order.
+    ///
+    /// # Errors
+    /// A scenario the environment cannot run.
+    pub fn run_local<E: Environment + Send>(
+        &self,
+        envs: &mut [E],
+        batch: &Batch,
+    ) -> Result<Vec<TaskOutcome>, EnvError> {
+        let context = self.context();
+        run_tasks(
+            envs,
+            self.threads,
+            self.policy.shape,
+            &context,
+            &self.settings,
+            &self.scenarios,
+            &batch.tasks,
+        )
+    }
+
+    /// Runs local batches until the next iteration closes (the start evaluation included
+    /// when it is due).
+    ///
+    /// # Errors
+    /// A scenario the environment cannot run.
+    ///
+    /// # Panics
+    /// Training is over.
+    pub fn step<E: Environment + Send>(
+        &mut self,
+        envs: &mut [E],
+    ) -> Result<IterationMetrics, EnvError> {
+        loop {
+            let batch = self.next_batch().expect("an iteration is left to run");
+            let out = self.run_local(envs, &batch)?;
+            if let Some(Progress::Iteration(m)) = self.complete(&out).expect("the batch's outcomes")
+            {
+                return Ok(m);
+            }
+        }
+    }
+
+    /// Mean reward and failures of the current policy over every training scenario, run
+    /// outside the iteration schedule (the episodes count).
+    ///
+    /// # Errors
+    /// A scenario the environment cannot run.
+    pub fn evaluate<E: Environment + Send>(
+        &mut self,
+        envs: &mut [E],
+    ) -> Result<(f64, usize), EnvError> {
+        let batch = Batch {
+            version: self.iteration(),
+            tasks: self.evaluation_tasks(),
+        };
+        let out = self.run_local(envs, &batch)?;
+        self.checkpoint.episodes += out.len() as u64;
+        let mean = out.iter().map(|r| r.reward).sum::<f64>() / out.len().max(1) as f64;
+        Ok((mean, out.iter().filter(|r| r.failed).count()))
+    }
+}
+
+/// Runs `tasks` on up to `threads` of `envs` (one thread per environment), outcomes in task
+/// order whatever thread ran what.
+///
+/// # Errors
+/// The first task (in task order) whose scenario the environment cannot run.
+pub fn run_tasks<E: Environment + Send>(
+    envs: &mut [E],
+    threads: usize,
+    shape: PolicyShape,
+    context: &VersionContext,
+    settings: &RolloutSettings,
+    scenarios: &[FaultScenario],
+    tasks: &[RolloutTask],
+) -> Result<Vec<TaskOutcome>, EnvError> {
+    let used = threads.min(envs.len()).max(1);
+    let next = AtomicUsize::new(0);
+    type Slot = Option<Result<TaskOutcome, EnvError>>;
+    let results: Mutex<Vec<Slot>> = Mutex::new((0..tasks.len()).map(|_| None).collect());
+    std::thread::scope(|scope| {
+        for env in envs[..used].iter_mut() {
+            let (next, results) = (&next, &results);
+            scope.spawn(move || {
+                let mut runner = TaskRunner::new(shape);
+                loop {
+                    let k = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(task) = tasks.get(k) else { break };
+                    let r = runner.run(env, context, settings, &scenarios[task.scenario], task);
+                    results.lock().unwrap_or_else(|e| e.into_inner())[k] = Some(r);
+                }
+            });
+        }
+    });
+    results
+        .into_inner()
+        .unwrap_or_else(|e| e.into_inner())
+        .into_iter()
+        .map(|r| r.expect("every task ran"))
+        .collect()
 }

@@ -222,3 +222,39 @@ fn ars_keeps_the_top_directions_and_normalizes_by_their_spread() {
         assert!((p - 2.0 * e).abs() < 1e-12);
     }
 }
+
+#[test]
+fn a_published_version_rebuilds_the_optimizers_perturbations_bit_for_bit() {
+    // What a remote worker computes from the published context equals what the optimizer
+    // computes itself, guided basis included, after a trip through serialization.
+    let n = 300;
+    let config = OptimizerConfig {
+        method: Method::GuidedMetaEs,
+        directions: 6,
+        top_directions: 3,
+        subspace: 3,
+        seed: 11,
+        ..Default::default()
+    };
+    let mut opt = Optimizer::new(config, vec![0.25; n]).unwrap();
+    let mut g = vec![0.0; n];
+    for k in 0..3 {
+        fill_normal(5, Domain::Perturbation, 99, k, &mut g);
+        opt.add_surrogate(&g);
+    }
+    opt.tell(&[(1.0, 0.0), (0.5, 0.2), (0.1, 0.3), (0.0, 0.9), (0.2, 0.2), (0.7, 0.1)]);
+    let ctx = opt.context(es_core::Normalizer::identity(4));
+    assert!(ctx.basis_k > 0, "guided");
+    let json = serde_json::to_string(&ctx).unwrap();
+    let ctx: es_core::work::VersionContext = serde_json::from_str(&json).unwrap();
+    ctx.check(n, 4).unwrap();
+    let (mut a, mut b) = (vec![0.0; n], vec![0.0; n]);
+    for d in 0..6 {
+        for sign in [1.0, -1.0] {
+            opt.perturbed(d, sign, &mut a);
+            ctx.perturbed(d, sign, &mut b);
+            assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()));
+        }
+    }
+    assert!(ctx.check(n + 1, 4).is_err());
+}

@@ -116,10 +116,9 @@ fn train(method: &str, threads: usize, iterations: u64) -> (Trainer, Vec<f64>) {
         _ => {}
     }
     let mut t = Trainer::new(c, 4, 3, vec![0, 1, 2], scenarios(), threads).unwrap();
-    let start = std::time::Instant::now();
     let mut evals = vec![t.evaluate(&mut envs).unwrap().0];
     for _ in 0..iterations {
-        let m = t.step(&mut envs, start).unwrap();
+        let m = t.step(&mut envs).unwrap();
         if let Some(r) = m.eval_reward {
             evals.push(r);
         }
@@ -153,9 +152,8 @@ fn a_checkpoint_resumes_on_the_same_bits() {
     let cp: Checkpoint = serde_json::from_str(&json).unwrap();
     let mut resumed = Trainer::resume(cp, 4, 3, vec![0, 1, 2], scenarios(), 2).unwrap();
     let mut envs = vec![Toy::new(), Toy::new()];
-    let start = std::time::Instant::now();
     for _ in 0..10 {
-        resumed.step(&mut envs, start).unwrap();
+        resumed.step(&mut envs).unwrap();
     }
     assert!(resumed.trained_policy() == full.trained_policy());
     assert!(resumed.checkpoint == full.checkpoint);

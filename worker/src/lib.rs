@@ -1,6 +1,578 @@
-//! # worker: runs episodes for the coordinator
+//! # worker: runs rollout tasks for a coordinator
 //!
-//! Will rebuild perturbations from (job seed, iteration, direction), run full simulations on all
-//! local cores and return antithetic rewards (issue 6). Architecture invariant: it knows
-//! `sim-core`, `es-core` and `proto`, but not the coordinator's internals. Nothing is
-//! implemented yet.
+//! A worker registers, leases tasks (as many as it has free threads), rebuilds each task's
+//! perturbed parameters from the published version (seed, noise scale, guided basis: fetched
+//! once per version, not per task), runs the full episode on its own copy of the environment,
+//! and reports the outcome. Simulation runs on plain OS threads, one episode per thread and
+//! one environment per thread; the async runtime only moves messages, so it never blocks.
+//!
+//! Case files are read from the worker's own working directory (or the embedded defaults);
+//! before it gets any task of a job, the worker declares their digest and the coordinator
+//! refuses a mismatch. When the coordinator goes away the worker reconnects with backoff and
+//! registers again; results it could not deliver are delivered then. On shutdown it stops
+//! leasing, finishes what it runs (up to a drain timeout), reports, and gives back any lease
+//! left.
+//!
+//! Architecture invariant: the worker knows the coordinator only through `proto`.
+
+use std::collections::{HashMap, HashSet, VecDeque};
+use std::sync::{mpsc, Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use es_core::policy::PolicyShape;
+use es_core::work::{RolloutSettings, RolloutTask, TaskRunner, VersionContext};
+use proto::job::JobSpec;
+use proto::v1;
+use proto::v1::workers_client::WorkersClient;
+use sim_core::env::{Environment, FidvrEnv};
+use sim_core::scenario::{FaultScenario, ScenarioSet};
+use tokio::sync::watch;
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint, Identity};
+use tonic::{Code, Status};
+
+/// How a worker runs.
+#[derive(Debug, Clone)]
+pub struct WorkerConfig {
+    /// Coordinator URL (`http://host:port`, or `https://` with TLS).
+    pub coordinator: String,
+    /// Simulation threads (one episode each).
+    pub threads: usize,
+    /// CA (PEM) to verify the coordinator's certificate.
+    pub ca: Option<Vec<u8>>,
+    /// Client certificate and key (PEM).
+    pub identity: Option<(Vec<u8>, Vec<u8>)>,
+    /// Server name to verify (default: the URL's host).
+    pub domain: Option<String>,
+    /// Bearer token of the worker API.
+    pub token: Option<String>,
+    /// On shutdown, wait at most this long for running episodes.
+    pub drain_timeout: Duration,
+    /// Give up when the coordinator has been unreachable this long (none: never).
+    pub give_up_after: Option<Duration>,
+}
+
+impl WorkerConfig {
+    /// Defaults for a coordinator URL.
+    pub fn new(coordinator: impl Into<String>, threads: usize) -> WorkerConfig {
+        WorkerConfig {
+            coordinator: coordinator.into(),
+            threads: threads.max(1),
+            ca: None,
+            identity: None,
+            domain: None,
+            token: None,
+            drain_timeout: Duration::from_secs(30),
+            give_up_after: None,
+        }
+    }
+}
+
+/// A worker that cannot go on.
+#[derive(Debug, thiserror::Error)]
+pub enum WorkerError {
+    /// Bad settings (URL, TLS material).
+    #[error("{0}")]
+    Config(String),
+    /// The coordinator refused the worker for good.
+    #[error("refused by the coordinator: {0}")]
+    Refused(String),
+    /// The coordinator stayed unreachable.
+    #[error("the coordinator at {url} has been unreachable for {seconds:.0} s: {message}")]
+    Unreachable {
+        /// URL.
+        url: String,
+        /// How long.
+        seconds: f64,
+        /// Last error.
+        message: String,
+    },
+}
+
+#[derive(Clone)]
+struct Token(Option<tonic::metadata::MetadataValue<tonic::metadata::Ascii>>);
+
+impl tonic::service::Interceptor for Token {
+    fn call(&mut self, mut req: tonic::Request<()>) -> Result<tonic::Request<()>, Status> {
+        if let Some(t) = &self.0 {
+            req.metadata_mut().insert("authorization", t.clone());
+        }
+        Ok(req)
+    }
+}
+
+type Client = WorkersClient<InterceptedService<Channel, Token>>;
+
+/// Everything a worker knows of one job.
+struct JobData {
+    id: String,
+    digest: String,
+    shape: PolicyShape,
+    settings: RolloutSettings,
+    env: sim_core::env::EnvConfig,
+    scenarios: HashMap<String, FaultScenario>,
+}
+
+impl JobData {
+    fn build(ctx: &v1::JobContext) -> Result<JobData, String> {
+        let spec = JobSpec::from_toml(&ctx.spec_toml, None).map_err(|e| e.to_string())?;
+        let env = FidvrEnv::new(&spec.env).map_err(|e| e.to_string())?;
+        let info = env.info();
+        let index: Vec<usize> = info
+            .action_observation_index
+            .iter()
+            .zip(&info.action_buses)
+            .map(|(i, b)| i.ok_or_else(|| format!("action bus {b} is not observed")))
+            .collect::<Result<_, _>>()?;
+        let shape = spec
+            .train
+            .policy_shape(env.observation_size(), env.action_size());
+        let scenarios = [ScenarioSet::Train, ScenarioSet::Test]
+            .iter()
+            .flat_map(|s| s.scenarios())
+            .map(|s| (s.id.clone(), s))
+            .collect();
+        Ok(JobData {
+            id: ctx.job_id.clone(),
+            digest: info.case_digest.clone(),
+            shape,
+            settings: spec.train.rollout_settings(index),
+            env: spec.env,
+            scenarios,
+        })
+    }
+}
+
+struct Work {
+    task: v1::Task,
+    job: Arc<JobData>,
+    version: Arc<VersionContext>,
+}
+
+/// One simulation thread: its environment and runner, rebuilt when the job changes.
+fn simulation_thread(
+    queue: Arc<Mutex<mpsc::Receiver<Work>>>,
+    results: tokio::sync::mpsc::UnboundedSender<v1::TaskResult>,
+) {
+    let mut current: Option<(String, FidvrEnv, TaskRunner)> = None;
+    loop {
+        let work = {
+            let q = queue.lock().unwrap_or_else(|e| e.into_inner());
+            match q.recv() {
+                Ok(w) => w,
+                Err(_) => return,
+            }
+        };
+        let result = run_one(&mut current, &work);
+        let r = match result {
+            Ok(r) => r,
+            Err(message) => v1::TaskResult {
+                job_id: work.task.job_id.clone(),
+                batch: work.task.batch,
+                index: work.task.index,
+                error: message,
+                ..Default::default()
+            },
+        };
+        if results.send(r).is_err() {
+            return;
+        }
+    }
+}
+
+fn run_one(
+    current: &mut Option<(String, FidvrEnv, TaskRunner)>,
+    work: &Work,
+) -> Result<v1::TaskResult, String> {
+    if current.as_ref().map(|c| &c.0) != Some(&work.job.id) {
+        *current = None;
+        let env = FidvrEnv::new(&work.job.env).map_err(|e| e.to_string())?;
+        *current = Some((work.job.id.clone(), env, TaskRunner::new(work.job.shape)));
+    }
+    let (_, env, runner) = current.as_mut().expect("set above");
+    let t = &work.task;
+    let scenario = work
+        .job
+        .scenarios
+        .get(&t.scenario_id)
+        .ok_or_else(|| format!("unknown scenario '{}'", t.scenario_id))?;
+    if t.latent.len() != work.job.shape.latent {
+        return Err(format!(
+            "latent of {} values, the policy reads {}",
+            t.latent.len(),
+            work.job.shape.latent
+        ));
+    }
+    let task = RolloutTask {
+        perturbation: t.perturbation.as_ref().map(|p| (p.direction, p.sign)),
+        scenario: 0,
+        latent: t.latent.clone(),
+        record_stats: t.record_stats,
+    };
+    let outcome = runner
+        .run(env, &work.version, &work.job.settings, scenario, &task)
+        .map_err(|e| e.to_string())?;
+    Ok(proto::convert::outcome_to_wire(t, &outcome))
+}
+
+async fn connect(config: &WorkerConfig) -> Result<Client, WorkerError> {
+    let mut endpoint = Endpoint::from_shared(config.coordinator.clone())
+        .map_err(|e| WorkerError::Config(format!("coordinator URL: {e}")))?
+        .connect_timeout(Duration::from_secs(5))
+        .tcp_nodelay(true);
+    if config.coordinator.starts_with("https://") || config.ca.is_some() {
+        let mut tls = ClientTlsConfig::new();
+        if let Some(ca) = &config.ca {
+            tls = tls.ca_certificate(Certificate::from_pem(ca));
+        }
+        if let Some((cert, key)) = &config.identity {
+            tls = tls.identity(Identity::from_pem(cert, key));
+        }
+        if let Some(d) = &config.domain {
+            tls = tls.domain_name(d.clone());
+        }
+        endpoint = endpoint
+            .tls_config(tls)
+            .map_err(|e| WorkerError::Config(format!("TLS: {e}")))?;
+    }
+    let token = match &config.token {
+        None => Token(None),
+        Some(t) => {
+            Token(Some(format!("Bearer {t}").parse().map_err(|_| {
+                WorkerError::Config("the token is not ASCII".into())
+            })?))
+        }
+    };
+    let first_failure = Instant::now();
+    let mut delay = Duration::from_millis(100);
+    loop {
+        match endpoint.connect().await {
+            Ok(ch) => {
+                return Ok(WorkersClient::with_interceptor(ch, token)
+                    .max_decoding_message_size(proto::MAX_MESSAGE_BYTES)
+                    .max_encoding_message_size(proto::MAX_MESSAGE_BYTES))
+            }
+            Err(e) => {
+                let waited = first_failure.elapsed();
+                if config.give_up_after.is_some_and(|g| waited > g) {
+                    return Err(WorkerError::Unreachable {
+                        url: config.coordinator.clone(),
+                        seconds: waited.as_secs_f64(),
+                        message: format!("{e:?}"),
+                    });
+                }
+                tracing::warn!(
+                    "cannot reach the coordinator at {} ({e}); retrying in {delay:?}",
+                    config.coordinator
+                );
+                tokio::time::sleep(delay).await;
+                delay = (delay * 2).min(Duration::from_secs(5));
+            }
+        }
+    }
+}
+
+fn hostname() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|h| h.trim().to_string())
+        .unwrap_or_else(|_| "unknown".into())
+}
+
+async fn register(client: &mut Client, threads: usize) -> Result<(String, Duration), Status> {
+    let reply = client
+        .register(v1::RegisterRequest {
+            cores: threads as u32,
+            version: proto::VERSION.into(),
+            hostname: hostname(),
+        })
+        .await?
+        .into_inner();
+    Ok((
+        reply.worker_id,
+        Duration::from_millis(u64::from(reply.heartbeat_ms.max(20))),
+    ))
+}
+
+fn transient(s: &Status) -> bool {
+    matches!(
+        s.code(),
+        Code::Unavailable
+            | Code::Unknown
+            | Code::Cancelled
+            | Code::DeadlineExceeded
+            | Code::Internal
+    )
+}
+
+/// Runs until `shutdown` turns true (then drains) or the coordinator refuses the worker.
+///
+/// # Errors
+/// Bad settings, a refusal, or a coordinator unreachable for longer than allowed.
+pub async fn run(
+    config: WorkerConfig,
+    mut shutdown: watch::Receiver<bool>,
+) -> Result<(), WorkerError> {
+    let threads = config.threads.max(1);
+    let (work_tx, work_rx) = mpsc::channel::<Work>();
+    let work_rx = Arc::new(Mutex::new(work_rx));
+    let (result_tx, mut result_rx) = tokio::sync::mpsc::unbounded_channel();
+    let mut handles = Vec::new();
+    for k in 0..threads {
+        let (q, r) = (work_rx.clone(), result_tx.clone());
+        handles.push(
+            std::thread::Builder::new()
+                .name(format!("fidvr-sim-{k}"))
+                .spawn(move || simulation_thread(q, r))
+                .map_err(|e| WorkerError::Config(format!("cannot start a thread: {e}")))?,
+        );
+    }
+    drop(result_tx);
+    let mut client = connect(&config).await?;
+    let (mut worker_id, mut heartbeat_every) = loop {
+        match register(&mut client, threads).await {
+            Ok(r) => break r,
+            Err(s) if transient(&s) => {
+                tokio::time::sleep(Duration::from_millis(200)).await;
+                client = connect(&config).await?;
+            }
+            Err(s) => return Err(WorkerError::Refused(s.message().to_string())),
+        }
+    };
+    tracing::info!(worker = %worker_id, threads, "registered with {}", config.coordinator);
+    let mut jobs: HashMap<String, Arc<JobData>> = HashMap::new();
+    let mut refused: HashSet<String> = HashSet::new();
+    let mut versions: VecDeque<((String, u64), Arc<VersionContext>)> = VecDeque::new();
+    let mut undelivered: Vec<v1::TaskResult> = Vec::new();
+    let mut in_flight = 0usize;
+    let mut last_heartbeat = Instant::now();
+    let mut draining: Option<Instant> = None;
+    loop {
+        while let Ok(r) = result_rx.try_recv() {
+            in_flight -= 1;
+            undelivered.push(r);
+        }
+        if draining.is_none() && *shutdown.borrow() {
+            tracing::info!(worker = %worker_id, in_flight, "shutting down: finishing running episodes");
+            draining = Some(Instant::now());
+        }
+        // Every RPC below may find the coordinator gone: reconnect and register again.
+        let step: Result<(), Status> = async {
+            if !undelivered.is_empty() {
+                client
+                    .report(v1::ReportRequest {
+                        worker_id: worker_id.clone(),
+                        results: undelivered.clone(),
+                    })
+                    .await?;
+                undelivered.clear();
+                last_heartbeat = Instant::now();
+            }
+            if last_heartbeat.elapsed() >= heartbeat_every {
+                let r = client
+                    .heartbeat(v1::HeartbeatRequest {
+                        worker_id: worker_id.clone(),
+                    })
+                    .await?
+                    .into_inner();
+                last_heartbeat = Instant::now();
+                if r.reregister {
+                    return Err(Status::not_found("re-register"));
+                }
+            }
+            if let Some(since) = draining {
+                if in_flight == 0 || since.elapsed() > config.drain_timeout {
+                    let r = client
+                        .leave(v1::LeaveRequest {
+                            worker_id: worker_id.clone(),
+                        })
+                        .await?
+                        .into_inner();
+                    tracing::info!(worker = %worker_id, returned = r.returned, "left the coordinator");
+                    return Err(Status::aborted("done"));
+                }
+                wait_for_result(&mut result_rx, &mut in_flight, &mut undelivered, heartbeat_every).await;
+                return Ok(());
+            }
+            let free = threads - in_flight;
+            if free == 0 {
+                wait_for_result(&mut result_rx, &mut in_flight, &mut undelivered, heartbeat_every).await;
+                return Ok(());
+            }
+            let ready_jobs = jobs
+                .values()
+                .map(|j| v1::JobDigest {
+                    job_id: j.id.clone(),
+                    case_digest: j.digest.clone(),
+                })
+                .collect();
+            let reply = match client
+                .lease(v1::LeaseRequest {
+                    worker_id: worker_id.clone(),
+                    max_tasks: free as u32,
+                    ready_jobs,
+                })
+                .await
+            {
+                Ok(r) => r.into_inner(),
+                Err(s) if s.code() == Code::FailedPrecondition => {
+                    // Our case files differ for some job: never declare those again.
+                    tracing::error!(worker = %worker_id, "{}", s.message());
+                    for id in jobs.keys() {
+                        if s.message().contains(id.as_str()) {
+                            refused.insert(id.clone());
+                        }
+                    }
+                    jobs.retain(|id, _| !refused.contains(id));
+                    tokio::time::sleep(Duration::from_millis(500)).await;
+                    return Ok(());
+                }
+                Err(s) => return Err(s),
+            };
+            last_heartbeat = Instant::now();
+            if !reply.join_job.is_empty() {
+                let id = reply.join_job;
+                if refused.contains(&id) {
+                    tokio::time::sleep(Duration::from_millis(500)).await;
+                    return Ok(());
+                }
+                let ctx = client
+                    .fetch_job(v1::JobRef { job_id: id.clone() })
+                    .await?
+                    .into_inner();
+                let built = tokio::task::spawn_blocking(move || JobData::build(&ctx))
+                    .await
+                    .map_err(|e| Status::internal(e.to_string()))?;
+                match built {
+                    Ok(j) => {
+                        tracing::info!(worker = %worker_id, job = %id, "joined job");
+                        jobs.insert(id, Arc::new(j));
+                    }
+                    Err(e) => {
+                        tracing::error!(worker = %worker_id, job = %id, "cannot run this job here: {e}");
+                        refused.insert(id);
+                    }
+                }
+                return Ok(());
+            }
+            if reply.tasks.is_empty() {
+                let wait = Duration::from_millis(u64::from(reply.retry_after_ms.clamp(10, 1000)));
+                wait_for_result(&mut result_rx, &mut in_flight, &mut undelivered, wait).await;
+                return Ok(());
+            }
+            for task in reply.tasks {
+                let Some(job) = jobs.get(&task.job_id).cloned() else {
+                    continue;
+                };
+                let key = (task.job_id.clone(), task.version);
+                let version = match versions.iter().find(|(k, _)| *k == key) {
+                    Some((_, v)) => v.clone(),
+                    None => {
+                        let data = match client
+                            .fetch_version(v1::VersionRef {
+                                job_id: task.job_id.clone(),
+                                version: task.version,
+                            })
+                            .await
+                        {
+                            Ok(d) => d.into_inner(),
+                            // A stale task (its iteration closed): drop it.
+                            Err(s) if s.code() == Code::NotFound => continue,
+                            Err(s) => return Err(s),
+                        };
+                        let v = proto::convert::version_from_wire(data);
+                        if let Err(e) = v.check(job.shape.n_params(), job.shape.observation) {
+                            undelivered.push(v1::TaskResult {
+                                job_id: task.job_id.clone(),
+                                batch: task.batch,
+                                index: task.index,
+                                error: format!("parameter version {}: {e}", task.version),
+                                ..Default::default()
+                            });
+                            continue;
+                        }
+                        let v = Arc::new(v);
+                        versions.push_back((key, v.clone()));
+                        if versions.len() > 8 {
+                            versions.pop_front();
+                        }
+                        v
+                    }
+                };
+                if work_tx.send(Work { task, job, version }).is_err() {
+                    return Err(Status::internal("the simulation threads stopped"));
+                }
+                in_flight += 1;
+            }
+            Ok(())
+        }
+        .await;
+        match step {
+            Ok(()) => {}
+            Err(s) if s.code() == Code::Aborted && draining.is_some() => break,
+            Err(s) if s.code() == Code::NotFound && s.message().contains("register") => {
+                tracing::warn!(worker = %worker_id, "the coordinator does not know this worker: registering again");
+                (worker_id, heartbeat_every) = reregister(&config, &mut client, threads).await?;
+            }
+            Err(s) if transient(&s) => {
+                tracing::warn!(worker = %worker_id, "lost the coordinator ({}): reconnecting", s.message());
+                client = connect(&config).await?;
+                (worker_id, heartbeat_every) = reregister(&config, &mut client, threads).await?;
+                versions.clear();
+            }
+            Err(s) => return Err(WorkerError::Refused(s.message().to_string())),
+        }
+        if draining.is_none() {
+            // Wake promptly on shutdown even while idle.
+            if shutdown.has_changed().unwrap_or(false) {
+                let _ = shutdown.borrow_and_update();
+            }
+        }
+    }
+    drop(work_tx);
+    for h in handles {
+        if in_flight == 0 {
+            let _ = h.join();
+        }
+    }
+    Ok(())
+}
+
+async fn reregister(
+    config: &WorkerConfig,
+    client: &mut Client,
+    threads: usize,
+) -> Result<(String, Duration), WorkerError> {
+    let started = Instant::now();
+    loop {
+        match register(client, threads).await {
+            Ok(r) => {
+                tracing::info!(worker = %r.0, "registered again");
+                return Ok(r);
+            }
+            Err(s) if transient(&s) => {
+                if config.give_up_after.is_some_and(|g| started.elapsed() > g) {
+                    return Err(WorkerError::Unreachable {
+                        url: config.coordinator.clone(),
+                        seconds: started.elapsed().as_secs_f64(),
+                        message: s.message().to_string(),
+                    });
+                }
+                tokio::time::sleep(Duration::from_millis(200)).await;
+                *client = connect(config).await?;
+            }
+            Err(s) => return Err(WorkerError::Refused(s.message().to_string())),
+        }
+    }
+}
+
+async fn wait_for_result(
+    rx: &mut tokio::sync::mpsc::UnboundedReceiver<v1::TaskResult>,
+    in_flight: &mut usize,
+    undelivered: &mut Vec<v1::TaskResult>,
+    timeout: Duration,
+) {
+    if let Ok(Some(r)) = tokio::time::timeout(timeout, rx.recv()).await {
+        *in_flight -= 1;
+        undelivered.push(r);
+    }
+}

@@ -135,6 +135,9 @@ pub enum EnvError {
 pub struct EnvInfo {
     /// Config name.
     pub config: String,
+    /// SHA-256 (hex) of the RAW and DYR texts the environment was built from: processes that
+    /// must simulate the same grid (coordinator and workers) compare it.
+    pub case_digest: String,
     /// Observation size.
     pub observation_size: usize,
     /// Action size.
@@ -199,6 +202,18 @@ impl std::fmt::Debug for FidvrEnv {
             .field("action_size", &self.info.action_size)
             .finish()
     }
+}
+
+/// SHA-256 (hex) of a RAW and a DYR text, length-prefixed so that no two pairs collide by
+/// moving bytes from one to the other.
+pub fn case_digest(raw: &str, dyr: &str) -> String {
+    use sha2::{Digest, Sha256};
+    let mut h = Sha256::new();
+    for text in [raw, dyr] {
+        h.update((text.len() as u64).to_le_bytes());
+        h.update(text.as_bytes());
+    }
+    h.finalize().iter().map(|b| format!("{b:02x}")).collect()
 }
 
 impl FidvrEnv {
@@ -354,6 +369,7 @@ impl FidvrEnv {
             .collect();
         let info = EnvInfo {
             config: config.name.clone(),
+            case_digest: case_digest(raw.0, dyr.0),
             observation_size: observed.len() + action_buses.len(),
             action_size: action_buses.len(),
             observation_names,

@@ -1,0 +1,651 @@
+//! The cluster commands: `coordinator`, `worker`, `submit`, `watch`, `jobs`, `fetch-policy`,
+//! `cancel`, and the job-API client they share with local training.
+
+use std::io::IsTerminal;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::{anyhow, Context};
+use proto::v1;
+use proto::v1::jobs_client::JobsClient;
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint};
+
+use crate::Failure;
+
+fn read_file(path: &Path) -> anyhow::Result<Vec<u8>> {
+    std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))
+}
+
+fn read_token(path: Option<&Path>, env: &str) -> anyhow::Result<Option<String>> {
+    if let Some(p) = path {
+        let t =
+            std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?;
+        let t = t.trim().to_string();
+        if t.is_empty() {
+            return Err(anyhow!("{} is empty", p.display()));
+        }
+        return Ok(Some(t));
+    }
+    Ok(std::env::var(env).ok().filter(|t| !t.trim().is_empty()))
+}
+
+/// A tokio runtime for a command.
+pub(crate) fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")
+}
+
+/// Resolves on SIGTERM or Ctrl-C.
+pub(crate) async fn termination() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        match signal(SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = term.recv() => {}
+                    _ = tokio::signal::ctrl_c() => {}
+                }
+            }
+            Err(_) => {
+                let _ = tokio::signal::ctrl_c().await;
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The job API client.
+
+/// How to reach the job API.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ClientArgs {
+    /// Coordinator URL: http://HOST:PORT, or https://HOST:PORT with TLS.
+    #[arg(long, value_name = "URL")]
+    coordinator: String,
+    /// CA certificate (PEM) that signed the coordinator's certificate.
+    #[arg(long, value_name = "FILE")]
+    ca: Option<PathBuf>,
+    /// Server name to verify in its certificate (default: the URL's host).
+    #[arg(long, value_name = "NAME")]
+    tls_domain: Option<String>,
+    /// File with the job API's bearer token (default: $FIDVR_JOB_TOKEN).
+    #[arg(long, value_name = "FILE")]
+    token_file: Option<PathBuf>,
+}
+
+#[derive(Clone)]
+pub(crate) struct Bearer(Option<tonic::metadata::MetadataValue<tonic::metadata::Ascii>>);
+
+impl tonic::service::Interceptor for Bearer {
+    fn call(&mut self, mut req: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
+        if let Some(t) = &self.0 {
+            req.metadata_mut().insert("authorization", t.clone());
+        }
+        Ok(req)
+    }
+}
+
+pub(crate) type Jobs = JobsClient<InterceptedService<Channel, Bearer>>;
+
+/// Connects to the job API.
+pub(crate) async fn jobs_client(
+    url: &str,
+    ca: Option<Vec<u8>>,
+    domain: Option<String>,
+    token: Option<String>,
+) -> anyhow::Result<Jobs> {
+    let mut endpoint = Endpoint::from_shared(url.to_string())
+        .with_context(|| format!("coordinator URL {url:?}"))?
+        .connect_timeout(Duration::from_secs(10));
+    if url.starts_with("https://") || ca.is_some() {
+        let mut tls = ClientTlsConfig::new();
+        if let Some(ca) = ca {
+            tls = tls.ca_certificate(Certificate::from_pem(ca));
+        }
+        if let Some(d) = domain {
+            tls = tls.domain_name(d);
+        }
+        endpoint = endpoint.tls_config(tls).context("TLS")?;
+    }
+    let channel = endpoint
+        .connect()
+        .await
+        .with_context(|| format!("cannot reach the coordinator at {url}"))?;
+    let bearer = Bearer(match token {
+        None => None,
+        Some(t) => Some(
+            format!("Bearer {t}")
+                .parse()
+                .map_err(|_| anyhow!("the token is not ASCII"))?,
+        ),
+    });
+    Ok(JobsClient::with_interceptor(channel, bearer)
+        .max_decoding_message_size(proto::MAX_MESSAGE_BYTES))
+}
+
+impl ClientArgs {
+    async fn connect(&self) -> anyhow::Result<Jobs> {
+        let ca = self.ca.as_deref().map(read_file).transpose()?;
+        let token = read_token(self.token_file.as_deref(), "FIDVR_JOB_TOKEN")?;
+        jobs_client(&self.coordinator, ca, self.tls_domain.clone(), token).await
+    }
+}
+
+fn status_error(s: tonic::Status) -> Failure {
+    let e = anyhow!("{}: {}", code_name(s.code()), s.message());
+    match s.code() {
+        tonic::Code::InvalidArgument
+        | tonic::Code::NotFound
+        | tonic::Code::Unauthenticated
+        | tonic::Code::PermissionDenied
+        | tonic::Code::FailedPrecondition => Failure::Input(e),
+        _ => Failure::Computation(e),
+    }
+}
+
+fn code_name(c: tonic::Code) -> &'static str {
+    match c {
+        tonic::Code::InvalidArgument => "INVALID_ARGUMENT",
+        tonic::Code::NotFound => "NOT_FOUND",
+        tonic::Code::Unauthenticated => "UNAUTHENTICATED",
+        tonic::Code::PermissionDenied => "PERMISSION_DENIED",
+        tonic::Code::FailedPrecondition => "FAILED_PRECONDITION",
+        tonic::Code::Unavailable => "UNAVAILABLE",
+        tonic::Code::Aborted => "ABORTED",
+        _ => "ERROR",
+    }
+}
+
+/// A job's state as a word.
+pub(crate) fn state_name(s: i32) -> &'static str {
+    match v1::JobState::try_from(s).unwrap_or(v1::JobState::Unspecified) {
+        v1::JobState::Queued => "queued",
+        v1::JobState::Running => "running",
+        v1::JobState::Succeeded => "succeeded",
+        v1::JobState::Failed => "failed",
+        v1::JobState::Cancelled => "cancelled",
+        v1::JobState::Unspecified => "unknown",
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// fidvr coordinator
+
+/// Arguments of `fidvr coordinator`.
+#[derive(Debug, clap::Args)]
+pub struct CoordinatorArgs {
+    /// gRPC address (both services), e.g. 0.0.0.0:7070; port 0 picks a free one (written to
+    /// STATE_DIR/endpoints.json).
+    #[arg(long, value_name = "ADDR:PORT")]
+    listen: SocketAddr,
+    /// Jobs, checkpoints and policies; a restart on the same directory resumes running jobs.
+    #[arg(long, value_name = "DIR")]
+    state_dir: PathBuf,
+    /// HTTP address of /metrics, /healthz and /readyz.
+    #[arg(long, value_name = "ADDR:PORT")]
+    http_listen: Option<SocketAddr>,
+    /// Server certificate (PEM): TLS on both services.
+    #[arg(long, value_name = "FILE", requires = "tls_key")]
+    tls_cert: Option<PathBuf>,
+    /// Server key (PEM).
+    #[arg(long, value_name = "FILE", requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
+    /// CA (PEM) that worker client certificates must chain to.
+    #[arg(long, value_name = "FILE", requires = "tls_cert")]
+    client_ca: Option<PathBuf>,
+    /// Workers must present a client certificate signed by --client-ca.
+    #[arg(long, requires = "client_ca")]
+    require_worker_cert: bool,
+    /// File with the job API's bearer token (default: $FIDVR_JOB_TOKEN).
+    #[arg(long, value_name = "FILE")]
+    job_token_file: Option<PathBuf>,
+    /// File with the worker API's bearer token (default: $FIDVR_WORKER_TOKEN).
+    #[arg(long, value_name = "FILE")]
+    worker_token_file: Option<PathBuf>,
+    /// Serve beyond loopback without TLS or a job token.
+    #[arg(long)]
+    allow_insecure: bool,
+    /// A lease is re-issued after this many seconds (heartbeats extend it).
+    #[arg(long, value_name = "S", default_value_t = 600.0)]
+    lease_timeout_s: f64,
+    /// A worker silent for this many seconds is lost and its leases re-issued.
+    #[arg(long, value_name = "S", default_value_t = 10.0)]
+    worker_timeout_s: f64,
+}
+
+/// Runs `fidvr coordinator` until SIGTERM or Ctrl-C.
+pub fn coordinator(args: CoordinatorArgs) -> Result<(), Failure> {
+    let tls = match (&args.tls_cert, &args.tls_key) {
+        (Some(c), Some(k)) => Some((read_file(c)?, read_file(k)?)),
+        _ => None,
+    };
+    let positive = |v: f64, name: &str| {
+        if v.is_finite() && v > 0.0 {
+            Ok(Duration::from_secs_f64(v))
+        } else {
+            Err(Failure::Input(anyhow!(
+                "--{name}: a positive number of seconds"
+            )))
+        }
+    };
+    let config = coordinator::CoordinatorConfig {
+        listen: args.listen,
+        http_listen: args.http_listen,
+        state_dir: args.state_dir.clone(),
+        tls,
+        client_ca: args.client_ca.as_deref().map(read_file).transpose()?,
+        require_worker_cert: args.require_worker_cert,
+        job_token: read_token(args.job_token_file.as_deref(), "FIDVR_JOB_TOKEN")?,
+        worker_token: read_token(args.worker_token_file.as_deref(), "FIDVR_WORKER_TOKEN")?,
+        allow_insecure: args.allow_insecure,
+        lease_timeout: positive(args.lease_timeout_s, "lease-timeout-s")?,
+        worker_timeout: positive(args.worker_timeout_s, "worker-timeout-s")?,
+    };
+    let rt = runtime()?;
+    rt.block_on(async {
+        let running = coordinator::start(config)
+            .await
+            .map_err(|e| Failure::Input(anyhow!(e)))?;
+        eprintln!(
+            "coordinator listening on {}{}; state in {}",
+            running.grpc_addr,
+            running
+                .http_addr
+                .map(|a| format!(", HTTP on {a}"))
+                .unwrap_or_default(),
+            args.state_dir.display()
+        );
+        termination().await;
+        eprintln!("shutting down: checkpointing the running job");
+        running.shutdown().await;
+        Ok(())
+    })
+}
+
+// ---------------------------------------------------------------------------------------------
+// fidvr worker
+
+/// Arguments of `fidvr worker`.
+#[derive(Debug, clap::Args)]
+pub struct WorkerArgs {
+    /// Coordinator URL: http://HOST:PORT, or https://HOST:PORT with TLS.
+    #[arg(long, value_name = "URL")]
+    coordinator: String,
+    /// Simulation threads, one episode each (default: all cores).
+    #[arg(long, value_name = "N")]
+    threads: Option<usize>,
+    /// CA certificate (PEM) that signed the coordinator's certificate.
+    #[arg(long, value_name = "FILE")]
+    ca: Option<PathBuf>,
+    /// Client certificate (PEM).
+    #[arg(long, value_name = "FILE", requires = "key")]
+    cert: Option<PathBuf>,
+    /// Client key (PEM).
+    #[arg(long, value_name = "FILE", requires = "cert")]
+    key: Option<PathBuf>,
+    /// Server name to verify in its certificate (default: the URL's host).
+    #[arg(long, value_name = "NAME")]
+    tls_domain: Option<String>,
+    /// File with the worker API's bearer token (default: $FIDVR_WORKER_TOKEN).
+    #[arg(long, value_name = "FILE")]
+    token_file: Option<PathBuf>,
+    /// On SIGTERM, finish running episodes for at most this many seconds, then give the
+    /// leases back.
+    #[arg(long, value_name = "S", default_value_t = 30.0)]
+    drain_timeout_s: f64,
+    /// Exit when the coordinator has been unreachable this many seconds (default: never).
+    #[arg(long, value_name = "S")]
+    give_up_after_s: Option<f64>,
+}
+
+/// Runs `fidvr worker` until SIGTERM or Ctrl-C.
+pub fn worker(args: WorkerArgs) -> Result<(), Failure> {
+    let threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .max(1);
+    let mut config = worker::WorkerConfig::new(args.coordinator.clone(), threads);
+    config.ca = args.ca.as_deref().map(read_file).transpose()?;
+    config.identity = match (&args.cert, &args.key) {
+        (Some(c), Some(k)) => Some((read_file(c)?, read_file(k)?)),
+        _ => None,
+    };
+    config.domain = args.tls_domain.clone();
+    config.token = read_token(args.token_file.as_deref(), "FIDVR_WORKER_TOKEN")?;
+    config.drain_timeout = Duration::from_secs_f64(args.drain_timeout_s.max(0.0));
+    config.give_up_after = args
+        .give_up_after_s
+        .map(|s| Duration::from_secs_f64(s.max(0.0)));
+    let rt = runtime()?;
+    rt.block_on(async {
+        let (tx, rx) = tokio::sync::watch::channel(false);
+        tokio::spawn(async move {
+            termination().await;
+            tx.send_replace(true);
+        });
+        eprintln!(
+            "worker: {threads} threads, coordinator {}",
+            args.coordinator
+        );
+        worker::run(config, rx)
+            .await
+            .map_err(|e| Failure::Computation(anyhow!(e)))
+    })
+}
+
+// ---------------------------------------------------------------------------------------------
+// submit, watch, jobs, fetch-policy, cancel
+
+/// Arguments of `fidvr submit`.
+#[derive(Debug, clap::Args)]
+pub struct SubmitArgs {
+    #[command(flatten)]
+    client: ClientArgs,
+    /// Job spec: a `fidvr train --config` file (e.g. configs/smoke.toml).
+    #[arg(value_name = "JOB.toml")]
+    spec: PathBuf,
+    /// A name shown by `fidvr jobs` (default: the file's name).
+    #[arg(long)]
+    name: Option<String>,
+}
+
+/// Reads a job file; an `environment` that names a file is read relative to the working
+/// directory and sent inline.
+pub(crate) fn read_spec(path: &Path) -> Result<proto::job::JobSpec, Failure> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let resolve = |name: &str| -> Result<sim_core::env::EnvConfig, String> {
+        let text = std::fs::read_to_string(name).map_err(|e| format!("cannot read {name}: {e}"))?;
+        sim_core::env::EnvConfig::from_toml(&text, name).map_err(|e| e.to_string())
+    };
+    proto::job::JobSpec::from_toml(&text, Some(&resolve))
+        .map_err(|e| Failure::Input(anyhow!("{}: {e}", path.display())))
+}
+
+/// Runs `fidvr submit`: prints the job id alone on its last line.
+pub fn submit(args: SubmitArgs) -> Result<(), Failure> {
+    let spec = read_spec(&args.spec)?;
+    let name = args.name.clone().unwrap_or_else(|| {
+        args.spec
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default()
+    });
+    runtime()?.block_on(async {
+        let mut c = args.client.connect().await?;
+        let reply = c
+            .submit(v1::SubmitRequest {
+                spec_toml: spec.to_toml(),
+                name,
+                resume_checkpoint: Vec::new(),
+            })
+            .await
+            .map_err(status_error)?
+            .into_inner();
+        println!("{}", reply.job_id);
+        Ok(())
+    })
+}
+
+/// Arguments of `fidvr watch`.
+#[derive(Debug, clap::Args)]
+pub struct WatchArgs {
+    #[command(flatten)]
+    client: ClientArgs,
+    /// Job id.
+    job: String,
+}
+
+/// One line of progress.
+pub(crate) fn progress_line(p: &v1::Progress) -> String {
+    let m: serde_json::Value = serde_json::from_str(&p.metrics_json).unwrap_or_default();
+    let eval = match (m["eval_reward"].as_f64(), m["eval_failed"].as_u64()) {
+        (Some(r), Some(f)) => format!(", policy {r:.1} ({f} failed)"),
+        _ => String::new(),
+    };
+    if p.iteration == 0 {
+        format!("start{eval}, {} episodes", m["episodes"])
+    } else {
+        format!(
+            "iteration {}/{}: mean direction reward {:.1}{eval}, {} episodes, {:.1} s",
+            p.iteration,
+            p.iterations,
+            m["mean_reward"].as_f64().unwrap_or(f64::NAN),
+            m["episodes"],
+            m["wall_s"].as_f64().unwrap_or(0.0)
+        )
+    }
+}
+
+/// Follows a job's progress stream; calls `each` per metrics line; returns the final status.
+pub(crate) async fn follow(
+    c: &mut Jobs,
+    job: &str,
+    mut each: impl FnMut(&v1::Progress),
+) -> Result<v1::JobStatus, Failure> {
+    let mut stream = c
+        .watch(v1::JobRef {
+            job_id: job.to_string(),
+        })
+        .await
+        .map_err(status_error)?
+        .into_inner();
+    loop {
+        match stream.message().await.map_err(status_error)? {
+            Some(p) => {
+                if let Some(s) = p.final_status {
+                    return Ok(s);
+                }
+                each(&p);
+            }
+            None => {
+                return Err(Failure::Computation(anyhow!(
+                    "the coordinator closed the stream before job {job} ended"
+                )))
+            }
+        }
+    }
+}
+
+/// Runs `fidvr watch`: exit 0 when the job succeeds, 1 when it fails or is cancelled.
+pub fn watch(args: WatchArgs) -> Result<(), Failure> {
+    runtime()?.block_on(async {
+        let mut c = args.client.connect().await?;
+        let terminal = std::io::stderr().is_terminal();
+        let bar = indicatif::ProgressBar::new(0);
+        if terminal {
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{bar:30} iteration {pos}/{len}, {msg}, eta {eta}",
+                )
+                .map_err(|e| anyhow!(e))?,
+            );
+        } else {
+            bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+        }
+        let status = follow(&mut c, &args.job, |p| {
+            if terminal {
+                bar.set_length(p.iterations);
+                bar.set_position(p.iteration);
+                bar.set_message(progress_line(p));
+            } else {
+                println!("{}", progress_line(p));
+            }
+        })
+        .await?;
+        bar.finish_and_clear();
+        let state = state_name(status.state);
+        println!(
+            "job {} {state} at iteration {}/{}{}",
+            status.job_id,
+            status.iteration,
+            status.iterations,
+            if status.message.is_empty() {
+                String::new()
+            } else {
+                format!(": {}", status.message)
+            }
+        );
+        if status.state == v1::JobState::Succeeded as i32 {
+            Ok(())
+        } else {
+            Err(Failure::Computation(anyhow!(
+                "job {} {state}",
+                status.job_id
+            )))
+        }
+    })
+}
+
+/// Arguments of `fidvr jobs`.
+#[derive(Debug, clap::Args)]
+pub struct JobsArgs {
+    #[command(flatten)]
+    client: ClientArgs,
+}
+
+/// Runs `fidvr jobs`: one line per job.
+pub fn jobs(args: JobsArgs) -> Result<(), Failure> {
+    runtime()?.block_on(async {
+        let mut c = args.client.connect().await?;
+        let list = c
+            .list(v1::ListRequest {})
+            .await
+            .map_err(status_error)?
+            .into_inner();
+        println!(
+            "{:<10} {:<10} {:<20} {:>11} {:>10} {:>12} {:>7}  name",
+            "job", "state", "method", "iteration", "episodes", "eval reward", "failed"
+        );
+        for j in list.jobs {
+            println!(
+                "{:<10} {:<10} {:<20} {:>11} {:>10} {:>12} {:>7}  {}",
+                j.job_id,
+                state_name(j.state),
+                j.method,
+                format!("{}/{}", j.iteration, j.iterations),
+                j.episodes,
+                j.eval_reward.map(|r| format!("{r:.1}")).unwrap_or_default(),
+                j.eval_failed.map(|f| f.to_string()).unwrap_or_default(),
+                j.name
+            );
+        }
+        Ok(())
+    })
+}
+
+/// Arguments of `fidvr fetch-policy`.
+#[derive(Debug, clap::Args)]
+pub struct FetchArgs {
+    #[command(flatten)]
+    client: ClientArgs,
+    /// Job id.
+    job: String,
+    /// Where to write the policy (JSON).
+    #[arg(long, value_name = "FILE")]
+    out: PathBuf,
+}
+
+/// Runs `fidvr fetch-policy`.
+pub fn fetch_policy(args: FetchArgs) -> Result<(), Failure> {
+    runtime()?.block_on(async {
+        let mut c = args.client.connect().await?;
+        let p = c
+            .get_policy(v1::JobRef {
+                job_id: args.job.clone(),
+            })
+            .await
+            .map_err(status_error)?
+            .into_inner();
+        std::fs::write(&args.out, &p.policy_json)
+            .with_context(|| format!("cannot write {}", args.out.display()))?;
+        eprintln!(
+            "{} policy of job {} at iteration {} written to {}",
+            if p.r#final { "final" } else { "latest" },
+            args.job,
+            p.iteration,
+            args.out.display()
+        );
+        Ok(())
+    })
+}
+
+/// Arguments of `fidvr cancel`.
+#[derive(Debug, clap::Args)]
+pub struct CancelArgs {
+    #[command(flatten)]
+    client: ClientArgs,
+    /// Job id.
+    job: String,
+}
+
+/// Runs `fidvr cancel`.
+pub fn cancel(args: CancelArgs) -> Result<(), Failure> {
+    runtime()?.block_on(async {
+        let mut c = args.client.connect().await?;
+        let s = c
+            .cancel(v1::JobRef {
+                job_id: args.job.clone(),
+            })
+            .await
+            .map_err(status_error)?
+            .into_inner();
+        println!("job {}: {}", s.job_id, state_name(s.state));
+        Ok(())
+    })
+}
+
+/// Arguments of `fidvr evaluate-job`.
+#[derive(Debug, clap::Args)]
+pub struct EvaluateJobArgs {
+    #[command(flatten)]
+    client: ClientArgs,
+    /// Job id.
+    job: String,
+    /// Scenario set (train, test) or one scenario id.
+    #[arg(long, default_value = "test")]
+    set: String,
+}
+
+/// Runs `fidvr evaluate-job`: the job's policy on a scenario set, on the workers.
+pub fn evaluate_job(args: EvaluateJobArgs) -> Result<(), Failure> {
+    runtime()?.block_on(async {
+        let mut c = args.client.connect().await?;
+        let r = c
+            .evaluate(v1::EvaluateRequest {
+                job_id: args.job.clone(),
+                scenarios: args.set.clone(),
+            })
+            .await
+            .map_err(status_error)?
+            .into_inner();
+        for s in &r.results {
+            println!(
+                "{:<24} reward {:>10.1}  shed {:>7.1} MW  {}",
+                s.scenario_id,
+                s.reward,
+                s.shed_mw,
+                if s.failed { "FAILED" } else { "recovered" }
+            );
+        }
+        println!(
+            "job {} at iteration {} on {}: mean reward {:.1}, {} of {} failed",
+            args.job,
+            r.iteration,
+            args.set,
+            r.mean_reward,
+            r.failed,
+            r.results.len()
+        );
+        Ok(())
+    })
+}

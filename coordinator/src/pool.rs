@@ -1,0 +1,536 @@
+//! The task pool: open batches of rollout tasks, leases with deadlines, and the collection of
+//! results.
+//!
+//! A job runner opens a batch and awaits it; workers lease its tasks and report outcomes. A
+//! lease that outlives its deadline, or whose worker stops sending heartbeats, goes back to the
+//! front of its batch's queue and is leased again. The first valid result for a task fills its
+//! slot; later ones (a re-issued lease finishing twice, a worker from before a restart) are
+//! counted and ignored. Outcomes are handed to the runner in task order, so the reduction does
+//! not depend on which worker ran what or when.
+//!
+//! Batch ids carry the coordinator's incarnation in their high bits, so a result from before a
+//! restart can never fill a slot of a new batch.
+
+use std::collections::{BTreeMap, HashMap, VecDeque};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use es_core::work::TaskOutcome;
+use proto::v1;
+use tokio::sync::oneshot;
+
+/// Why a batch did not complete.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum BatchFailure {
+    /// A worker could not run a task (the environment refused the scenario, say).
+    #[error("task {index} of batch {batch}: {message}")]
+    Task {
+        /// Batch id.
+        batch: u64,
+        /// Task index.
+        index: u32,
+        /// The worker's message.
+        message: String,
+    },
+    /// The batch was withdrawn (job cancelled, coordinator shutting down).
+    #[error("withdrawn")]
+    Withdrawn,
+}
+
+type Completion = oneshot::Sender<Result<Vec<TaskOutcome>, BatchFailure>>;
+
+struct OpenBatch {
+    job_id: String,
+    tasks: Vec<v1::Task>,
+    /// Indices waiting for a worker, front first.
+    pending: VecDeque<u32>,
+    /// Leased indices: worker and deadline.
+    leased: HashMap<u32, (String, Instant)>,
+    results: Vec<Option<TaskOutcome>>,
+    remaining: usize,
+    observation: usize,
+    done: Option<Completion>,
+}
+
+/// A worker as the pool sees it.
+#[derive(Debug, Clone)]
+pub struct WorkerState {
+    /// Cores it announced.
+    pub cores: u32,
+    /// Host name it announced.
+    pub hostname: String,
+    /// Last message from it.
+    pub last_seen: Instant,
+    /// Case digests it declared, by job.
+    pub digests: HashMap<String, String>,
+}
+
+/// Counters for `/metrics`.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct PoolCounters {
+    /// Results accepted.
+    pub accepted: u64,
+    /// Results ignored (late or duplicate).
+    pub ignored: u64,
+    /// Leases re-issued after a deadline or a lost worker.
+    pub reissued: u64,
+}
+
+#[derive(Default)]
+struct Inner {
+    next_batch: u64,
+    next_worker: u64,
+    batches: BTreeMap<u64, OpenBatch>,
+    workers: HashMap<String, WorkerState>,
+    counters: PoolCounters,
+}
+
+/// What a lease request gets.
+#[derive(Debug, Clone, PartialEq)]
+pub enum LeaseOutcome {
+    /// Tasks (all of one job).
+    Tasks(Vec<v1::Task>),
+    /// Work is waiting in a job the worker has not declared.
+    Join(String),
+    /// Nothing to do now.
+    Idle,
+    /// The worker is unknown (the coordinator restarted, or it timed out): register again.
+    UnknownWorker,
+}
+
+/// The pool (shared; cheap to clone).
+#[derive(Clone)]
+pub struct Pool {
+    inner: Arc<Mutex<Inner>>,
+    /// A lease is re-issued this long after it was handed out.
+    pub lease_timeout: Duration,
+    /// A worker silent this long is lost and its leases re-issued.
+    pub worker_timeout: Duration,
+}
+
+impl std::fmt::Debug for Pool {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Pool")
+            .field("lease_timeout", &self.lease_timeout)
+            .field("worker_timeout", &self.worker_timeout)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Pool {
+    /// An empty pool; `incarnation` distinguishes this coordinator run's batch ids.
+    pub fn new(incarnation: u32, lease_timeout: Duration, worker_timeout: Duration) -> Pool {
+        Pool {
+            inner: Arc::new(Mutex::new(Inner {
+                next_batch: u64::from(incarnation) << 32,
+                ..Default::default()
+            })),
+            lease_timeout,
+            worker_timeout,
+        }
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, Inner> {
+        // A panic while holding the lock leaves consistent data (every update is a few field
+        // writes), so a poisoned lock is taken over.
+        self.inner.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Registers a worker; returns its id.
+    pub fn register(&self, cores: u32, hostname: String) -> String {
+        let mut g = self.lock();
+        g.next_worker += 1;
+        let id = format!("w{}-{}", g.next_batch >> 32, g.next_worker);
+        g.workers.insert(
+            id.clone(),
+            WorkerState {
+                cores,
+                hostname,
+                last_seen: Instant::now(),
+                digests: HashMap::new(),
+            },
+        );
+        id
+    }
+
+    /// Notes a sign of life; `false` when the worker is unknown.
+    pub fn heartbeat(&self, worker: &str) -> bool {
+        let mut g = self.lock();
+        let now = Instant::now();
+        let lease_timeout = self.lease_timeout;
+        let Some(w) = g.workers.get_mut(worker) else {
+            return false;
+        };
+        w.last_seen = now;
+        // Heartbeats extend the worker's leases: a long episode on a live worker is not
+        // re-issued.
+        for b in g.batches.values_mut() {
+            for (owner, deadline) in b.leased.values_mut() {
+                if owner == worker {
+                    *deadline = now + lease_timeout;
+                }
+            }
+        }
+        true
+    }
+
+    /// Records the case digests a worker declared.
+    pub fn declare(&self, worker: &str, digests: &[(String, String)]) {
+        let mut g = self.lock();
+        if let Some(w) = g.workers.get_mut(worker) {
+            for (job, d) in digests {
+                w.digests.insert(job.clone(), d.clone());
+            }
+        }
+    }
+
+    /// Up to `max` tasks for `worker`, from the oldest open batch of a job whose case digest it
+    /// declared equal to `expected_digest(job)`.
+    pub fn lease(
+        &self,
+        worker: &str,
+        max: usize,
+        expected_digest: impl Fn(&str) -> Option<String>,
+    ) -> LeaseOutcome {
+        let mut g = self.lock();
+        let now = Instant::now();
+        let deadline = now + self.lease_timeout;
+        let Some(w) = g.workers.get_mut(worker) else {
+            return LeaseOutcome::UnknownWorker;
+        };
+        w.last_seen = now;
+        let digests = w.digests.clone();
+        let mut join = None;
+        for b in g.batches.values_mut() {
+            if b.pending.is_empty() {
+                continue;
+            }
+            let ready = digests
+                .get(&b.job_id)
+                .is_some_and(|d| expected_digest(&b.job_id).as_deref() == Some(d.as_str()));
+            if !ready {
+                if !digests.contains_key(&b.job_id) {
+                    join.get_or_insert_with(|| b.job_id.clone());
+                }
+                continue;
+            }
+            let mut out = Vec::with_capacity(max.min(b.pending.len()));
+            while out.len() < max {
+                let Some(i) = b.pending.pop_front() else {
+                    break;
+                };
+                b.leased.insert(i, (worker.to_string(), deadline));
+                out.push(b.tasks[i as usize].clone());
+            }
+            return LeaseOutcome::Tasks(out);
+        }
+        match join {
+            Some(j) => LeaseOutcome::Join(j),
+            None => LeaseOutcome::Idle,
+        }
+    }
+
+    /// Takes results; returns `(accepted, ignored)`. A task error fails its batch.
+    pub fn report(&self, worker: &str, results: &[v1::TaskResult]) -> (u32, u32) {
+        let mut g = self.lock();
+        if let Some(w) = g.workers.get_mut(worker) {
+            w.last_seen = Instant::now();
+        }
+        let (mut accepted, mut ignored) = (0u32, 0u32);
+        for r in results {
+            let Some(b) = g.batches.get_mut(&r.batch) else {
+                ignored += 1;
+                continue;
+            };
+            let i = r.index as usize;
+            if b.job_id != r.job_id || i >= b.results.len() || b.results[i].is_some() {
+                ignored += 1;
+                continue;
+            }
+            match proto::convert::outcome_from_wire(r, b.observation) {
+                Ok(o) => {
+                    b.results[i] = Some(o);
+                    b.leased.remove(&r.index);
+                    b.pending.retain(|&p| p != r.index);
+                    b.remaining -= 1;
+                    accepted += 1;
+                    if b.remaining == 0 {
+                        let b = g.batches.remove(&r.batch).expect("present");
+                        let out = b.results.into_iter().map(|o| o.expect("filled")).collect();
+                        if let Some(done) = b.done {
+                            // The runner may have gone (job cancelled): nothing to do then.
+                            let _ = done.send(Ok(out));
+                        }
+                    }
+                }
+                Err(message) => {
+                    let b = g.batches.remove(&r.batch).expect("present");
+                    if let Some(done) = b.done {
+                        let _ = done.send(Err(BatchFailure::Task {
+                            batch: r.batch,
+                            index: r.index,
+                            message,
+                        }));
+                    }
+                    accepted += 1;
+                }
+            }
+        }
+        g.counters.accepted += u64::from(accepted);
+        g.counters.ignored += u64::from(ignored);
+        (accepted, ignored)
+    }
+
+    /// A worker leaves: its leases go back to the front of their queues. Returns how many.
+    pub fn leave(&self, worker: &str) -> u32 {
+        let mut g = self.lock();
+        g.workers.remove(worker);
+        let n = requeue(&mut g, |owner, _| owner == worker);
+        n as u32
+    }
+
+    /// Re-issues expired leases and drops silent workers; returns the leases re-issued.
+    pub fn reap(&self) -> usize {
+        let mut g = self.lock();
+        let now = Instant::now();
+        let timeout = self.worker_timeout;
+        let lost: Vec<String> = g
+            .workers
+            .iter()
+            .filter(|(_, w)| now.duration_since(w.last_seen) > timeout)
+            .map(|(id, _)| id.clone())
+            .collect();
+        for id in &lost {
+            tracing::warn!(worker = %id, "worker lost (no heartbeat for {timeout:?}); its leases are re-issued");
+            g.workers.remove(id);
+        }
+        let n = requeue(&mut g, |owner, deadline| {
+            deadline <= now || lost.iter().any(|l| l == owner)
+        });
+        g.counters.reissued += n as u64;
+        n
+    }
+
+    /// Opens a batch of `tasks` (their `batch` and `index` fields are set here) for `job_id`,
+    /// whose observation has `observation` values; the receiver gets the outcomes in task
+    /// order.
+    pub fn open(
+        &self,
+        job_id: &str,
+        mut tasks: Vec<v1::Task>,
+        observation: usize,
+    ) -> (
+        u64,
+        oneshot::Receiver<Result<Vec<TaskOutcome>, BatchFailure>>,
+    ) {
+        let (tx, rx) = oneshot::channel();
+        let mut g = self.lock();
+        g.next_batch += 1;
+        let id = g.next_batch;
+        for (i, t) in tasks.iter_mut().enumerate() {
+            t.batch = id;
+            t.index = i as u32;
+            t.job_id = job_id.to_string();
+        }
+        let n = tasks.len();
+        if n == 0 {
+            let _ = tx.send(Ok(Vec::new()));
+            return (id, rx);
+        }
+        g.batches.insert(
+            id,
+            OpenBatch {
+                job_id: job_id.to_string(),
+                pending: (0..n as u32).collect(),
+                leased: HashMap::new(),
+                results: (0..n).map(|_| None).collect(),
+                remaining: n,
+                observation,
+                tasks,
+                done: Some(tx),
+            },
+        );
+        (id, rx)
+    }
+
+    /// Withdraws every open batch of `job_id` (its runners see [`BatchFailure::Withdrawn`]).
+    pub fn withdraw(&self, job_id: &str) {
+        let mut g = self.lock();
+        let ids: Vec<u64> = g
+            .batches
+            .iter()
+            .filter(|(_, b)| b.job_id == job_id)
+            .map(|(id, _)| *id)
+            .collect();
+        for id in ids {
+            if let Some(b) = g.batches.remove(&id) {
+                if let Some(done) = b.done {
+                    let _ = done.send(Err(BatchFailure::Withdrawn));
+                }
+            }
+        }
+    }
+
+    /// Workers connected, tasks leased, tasks waiting.
+    pub fn gauges(&self) -> (usize, usize, usize) {
+        let g = self.lock();
+        let leased = g.batches.values().map(|b| b.leased.len()).sum();
+        let pending = g.batches.values().map(|b| b.pending.len()).sum();
+        (g.workers.len(), leased, pending)
+    }
+
+    /// Counters.
+    pub fn counters(&self) -> PoolCounters {
+        self.lock().counters
+    }
+
+    /// The workers, by id.
+    pub fn workers(&self) -> Vec<(String, WorkerState)> {
+        let g = self.lock();
+        let mut v: Vec<_> = g
+            .workers
+            .iter()
+            .map(|(k, w)| (k.clone(), w.clone()))
+            .collect();
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        v
+    }
+}
+
+/// Puts the leases matching `expired(owner, deadline)` back at the front of their queues (in
+/// index order); returns how many.
+fn requeue(g: &mut Inner, expired: impl Fn(&str, Instant) -> bool) -> usize {
+    let mut n = 0;
+    for b in g.batches.values_mut() {
+        let mut back: Vec<u32> = b
+            .leased
+            .iter()
+            .filter(|(_, (owner, deadline))| expired(owner, *deadline))
+            .map(|(i, _)| *i)
+            .collect();
+        back.sort_unstable();
+        for i in back.iter().rev() {
+            b.leased.remove(i);
+            b.pending.push_front(*i);
+        }
+        n += back.len();
+    }
+    n
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn task() -> v1::Task {
+        v1::Task {
+            scenario_id: "train/pf1/bus1".into(),
+            ..Default::default()
+        }
+    }
+
+    fn result(t: &v1::Task, reward: f64) -> v1::TaskResult {
+        v1::TaskResult {
+            job_id: t.job_id.clone(),
+            batch: t.batch,
+            index: t.index,
+            reward,
+            ..Default::default()
+        }
+    }
+
+    fn digest(_: &str) -> Option<String> {
+        Some("d".into())
+    }
+
+    #[tokio::test]
+    async fn outcomes_come_in_task_order_whoever_ran_them() {
+        let pool = Pool::new(1, Duration::from_secs(60), Duration::from_secs(60));
+        let a = pool.register(1, "a".into());
+        let b = pool.register(1, "b".into());
+        assert_eq!(pool.lease(&a, 2, digest), LeaseOutcome::Idle);
+        let (_, rx) = pool.open("j", vec![task(); 4], 0);
+        assert_eq!(pool.lease(&a, 2, digest), LeaseOutcome::Join("j".into()));
+        pool.declare(&a, &[("j".into(), "d".into())]);
+        pool.declare(&b, &[("j".into(), "d".into())]);
+        let LeaseOutcome::Tasks(ta) = pool.lease(&a, 2, digest) else {
+            panic!()
+        };
+        let LeaseOutcome::Tasks(tb) = pool.lease(&b, 2, digest) else {
+            panic!()
+        };
+        assert_eq!(pool.lease(&b, 2, digest), LeaseOutcome::Idle);
+        // b finishes first, and reports one result twice.
+        assert_eq!(
+            pool.report(&b, &[result(&tb[1], 3.0), result(&tb[0], 2.0)]),
+            (2, 0)
+        );
+        assert_eq!(pool.report(&b, &[result(&tb[1], 3.0)]), (0, 1));
+        assert_eq!(
+            pool.report(&a, &[result(&ta[0], 0.0), result(&ta[1], 1.0)]),
+            (2, 0)
+        );
+        let out = rx.await.unwrap().unwrap();
+        let rewards: Vec<f64> = out.iter().map(|o| o.reward).collect();
+        assert_eq!(rewards, [0.0, 1.0, 2.0, 3.0]);
+        // Late results of a closed batch are ignored.
+        assert_eq!(pool.report(&a, &[result(&ta[0], 9.0)]), (0, 1));
+    }
+
+    #[tokio::test]
+    async fn a_lost_workers_leases_are_reissued_and_a_mismatched_digest_gets_nothing() {
+        let pool = Pool::new(1, Duration::from_secs(60), Duration::from_millis(50));
+        let a = pool.register(1, "a".into());
+        pool.declare(&a, &[("j".into(), "d".into())]);
+        let (_, rx) = pool.open("j", vec![task(); 2], 0);
+        let LeaseOutcome::Tasks(ta) = pool.lease(&a, 2, digest) else {
+            panic!()
+        };
+        assert_eq!(ta.len(), 2);
+        std::thread::sleep(Duration::from_millis(80));
+        let b = pool.register(1, "b".into());
+        pool.declare(&b, &[("j".into(), "other".into())]);
+        assert_eq!(pool.reap(), 2);
+        assert_eq!(pool.lease(&a, 2, digest), LeaseOutcome::UnknownWorker);
+        assert_eq!(
+            pool.lease(&b, 2, digest),
+            LeaseOutcome::Idle,
+            "wrong case files"
+        );
+        let c = pool.register(1, "c".into());
+        pool.declare(&c, &[("j".into(), "d".into())]);
+        let LeaseOutcome::Tasks(tc) = pool.lease(&c, 5, digest) else {
+            panic!()
+        };
+        assert_eq!(
+            (tc[0].index, tc[1].index),
+            (0, 1),
+            "re-issued in index order"
+        );
+        // The lost worker's late result still counts once; the re-issued copy is then ignored.
+        assert_eq!(pool.report(&a, &[result(&ta[0], 5.0)]), (1, 0));
+        assert_eq!(
+            pool.report(&c, &[result(&tc[0], 5.0), result(&tc[1], 6.0)]),
+            (1, 1)
+        );
+        assert_eq!(rx.await.unwrap().unwrap().len(), 2);
+    }
+
+    #[tokio::test]
+    async fn a_task_error_fails_the_batch_and_withdraw_ends_it() {
+        let pool = Pool::new(1, Duration::from_secs(60), Duration::from_secs(60));
+        let a = pool.register(1, "a".into());
+        pool.declare(&a, &[("j".into(), "d".into())]);
+        let (_, rx) = pool.open("j", vec![task(); 2], 0);
+        let LeaseOutcome::Tasks(ta) = pool.lease(&a, 1, digest) else {
+            panic!()
+        };
+        let mut r = result(&ta[0], 0.0);
+        r.error = "scenario unknown".into();
+        pool.report(&a, &[r]);
+        assert!(matches!(rx.await.unwrap(), Err(BatchFailure::Task { .. })));
+        let (_, rx) = pool.open("j", vec![task(); 2], 0);
+        pool.withdraw("j");
+        assert_eq!(rx.await.unwrap(), Err(BatchFailure::Withdrawn));
+    }
+}

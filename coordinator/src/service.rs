@@ -1,0 +1,437 @@
+//! The two gRPC services: `Jobs` for users, `Workers` for workers.
+
+use std::pin::Pin;
+use std::sync::Arc;
+
+use es_core::train::{Checkpoint, TrainedPolicy};
+use proto::job::JobSpec;
+use proto::v1;
+use proto::v1::jobs_server::Jobs;
+use proto::v1::workers_server::Workers;
+use sim_core::scenario::{FaultScenario, ScenarioSet};
+use tokio_stream::Stream;
+use tonic::{Request, Response, Status};
+
+use crate::pool::{BatchFailure, LeaseOutcome};
+use crate::runner::environment_info;
+use crate::store::{lock, Job, State};
+use crate::Shared;
+
+/// The user-facing service.
+#[derive(Debug, Clone)]
+pub struct JobsService(pub Arc<Shared>);
+
+/// The worker-facing service.
+#[derive(Debug, Clone)]
+pub struct WorkersService(pub Arc<Shared>);
+
+fn job(shared: &Shared, id: &str) -> Result<Arc<Job>, Status> {
+    if id.is_empty() {
+        return Err(Status::invalid_argument("job_id: empty"));
+    }
+    shared
+        .store
+        .get(id)
+        .ok_or_else(|| Status::not_found(format!("no job '{id}'")))
+}
+
+fn internal(e: impl std::fmt::Display) -> Status {
+    Status::internal(e.to_string())
+}
+
+/// The policy bytes of a job and their iteration: the final file once it succeeded, the last
+/// closed iteration's while it runs.
+fn policy_of(job: &Job) -> Result<(u64, Vec<u8>, bool), Status> {
+    let rec = job.snapshot();
+    if rec.state == State::Succeeded {
+        let bytes = std::fs::read(job.dir.join("policy.json")).map_err(internal)?;
+        return Ok((rec.iteration, bytes, true));
+    }
+    match &*lock(&job.policy) {
+        Some((it, bytes)) => Ok((*it, bytes.to_vec(), false)),
+        None => Err(Status::failed_precondition(format!(
+            "job {} has no closed iteration yet",
+            rec.id
+        ))),
+    }
+}
+
+#[tonic::async_trait]
+impl Jobs for JobsService {
+    async fn submit(
+        &self,
+        request: Request<v1::SubmitRequest>,
+    ) -> Result<Response<v1::SubmitReply>, Status> {
+        let req = request.into_inner();
+        let spec = JobSpec::from_toml(&req.spec_toml, None)
+            .map_err(|e| Status::invalid_argument(e.to_string()))?;
+        let checkpoint = if req.resume_checkpoint.is_empty() {
+            None
+        } else {
+            let mut cp: Checkpoint = serde_json::from_slice(&req.resume_checkpoint)
+                .map_err(|e| Status::invalid_argument(format!("resume_checkpoint: {e}")))?;
+            let mut want = spec.train.clone();
+            want.iterations = cp.config.iterations;
+            if cp.config != want {
+                return Err(Status::invalid_argument(
+                    "resume_checkpoint: its training config differs from the spec's (only the \
+                     iteration count may change)",
+                ));
+            }
+            cp.config.iterations = spec.train.iterations;
+            Some(serde_json::to_vec(&cp).map_err(internal)?)
+        };
+        let spec2 = spec.clone();
+        let (info, _) = tokio::task::spawn_blocking(move || environment_info(&spec2))
+            .await
+            .map_err(internal)?
+            .map_err(|e| Status::invalid_argument(format!("environment: {e}")))?;
+        let method = serde_json::to_value(spec.train.method)
+            .ok()
+            .and_then(|v| v.as_str().map(String::from))
+            .unwrap_or_default();
+        let job = self
+            .0
+            .store
+            .create(
+                req.name,
+                spec.to_toml(),
+                info.case_digest,
+                method,
+                spec.train.iterations,
+                checkpoint.as_deref(),
+            )
+            .map_err(internal)?;
+        let id = job.snapshot().id;
+        tracing::info!(job = %id, "job submitted");
+        self.0.new_job.notify_one();
+        Ok(Response::new(v1::SubmitReply { job_id: id }))
+    }
+
+    async fn get(&self, request: Request<v1::JobRef>) -> Result<Response<v1::JobStatus>, Status> {
+        let j = job(&self.0, &request.into_inner().job_id)?;
+        Ok(Response::new(j.snapshot().to_wire()))
+    }
+
+    async fn list(
+        &self,
+        _request: Request<v1::ListRequest>,
+    ) -> Result<Response<v1::JobList>, Status> {
+        let jobs = self
+            .0
+            .store
+            .all()
+            .iter()
+            .map(|j| j.snapshot().to_wire())
+            .collect();
+        Ok(Response::new(v1::JobList { jobs }))
+    }
+
+    type WatchStream = Pin<Box<dyn Stream<Item = Result<v1::Progress, Status>> + Send>>;
+
+    async fn watch(
+        &self,
+        request: Request<v1::JobRef>,
+    ) -> Result<Response<Self::WatchStream>, Status> {
+        let j = job(&self.0, &request.into_inner().job_id)?;
+        let (tx, rx) = tokio::sync::mpsc::channel(64);
+        let mut changed = j.changed.subscribe();
+        tokio::spawn(async move {
+            let mut sent = 0;
+            loop {
+                // Read the state before the history: a job that just ended has all its lines.
+                let rec = j.snapshot();
+                let lines: Vec<(u64, String)> = lock(&j.history)
+                    .get(sent..)
+                    .map(<[_]>::to_vec)
+                    .unwrap_or_default();
+                for (it, line) in lines {
+                    sent += 1;
+                    let p = v1::Progress {
+                        iteration: it,
+                        iterations: rec.iterations,
+                        metrics_json: line,
+                        final_status: None,
+                    };
+                    if tx.send(Ok(p)).await.is_err() {
+                        return;
+                    }
+                }
+                if rec.state.terminal() {
+                    let _ = tx
+                        .send(Ok(v1::Progress {
+                            iteration: rec.iteration,
+                            iterations: rec.iterations,
+                            metrics_json: String::new(),
+                            final_status: Some(rec.to_wire()),
+                        }))
+                        .await;
+                    return;
+                }
+                if changed.changed().await.is_err() {
+                    return;
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(
+            tokio_stream::wrappers::ReceiverStream::new(rx),
+        )))
+    }
+
+    async fn cancel(
+        &self,
+        request: Request<v1::JobRef>,
+    ) -> Result<Response<v1::JobStatus>, Status> {
+        let j = job(&self.0, &request.into_inner().job_id)?;
+        let rec = j.snapshot();
+        match rec.state {
+            State::Queued => j
+                .update(|r| {
+                    r.state = State::Cancelled;
+                    r.message = "cancelled by a user before it ran".into();
+                })
+                .map_err(internal)?,
+            State::Running => {
+                j.cancel.send_replace(true);
+                self.0.pool.withdraw(&rec.id);
+            }
+            _ => {}
+        }
+        Ok(Response::new(j.snapshot().to_wire()))
+    }
+
+    async fn get_policy(
+        &self,
+        request: Request<v1::JobRef>,
+    ) -> Result<Response<v1::PolicyFile>, Status> {
+        let j = job(&self.0, &request.into_inner().job_id)?;
+        let (iteration, policy_json, final_) = policy_of(&j)?;
+        Ok(Response::new(v1::PolicyFile {
+            policy_json,
+            iteration,
+            r#final: final_,
+        }))
+    }
+
+    async fn evaluate(
+        &self,
+        request: Request<v1::EvaluateRequest>,
+    ) -> Result<Response<v1::EvaluateReply>, Status> {
+        let req = request.into_inner();
+        let j = job(&self.0, &req.job_id)?;
+        let scenarios: Vec<FaultScenario> = match ScenarioSet::from_name(&req.scenarios) {
+            Some(set) => set.scenarios(),
+            None => vec![FaultScenario::by_id(&req.scenarios).ok_or_else(|| {
+                Status::invalid_argument(format!(
+                    "scenarios: '{}' is neither a set (train, test) nor a scenario id",
+                    req.scenarios
+                ))
+            })?],
+        };
+        let (iteration, bytes, _) = policy_of(&j)?;
+        let policy: TrainedPolicy = serde_json::from_slice(&bytes).map_err(internal)?;
+        // An evaluation version: the policy's parameters, unperturbed, under an id no training
+        // version uses.
+        let version = (1u64 << 63) | self.0.next_eval_version();
+        let ctx = es_core::work::VersionContext {
+            version,
+            seed: 0,
+            sigma: 0.0,
+            alpha: 1.0,
+            basis_k: 0,
+            basis: Vec::new(),
+            params: policy.params.clone(),
+            normalizer: policy.normalizer.clone(),
+        };
+        j.publish(proto::convert::version_to_wire(&req.job_id, &ctx));
+        let tasks: Vec<v1::Task> = scenarios
+            .iter()
+            .map(|s| v1::Task {
+                version,
+                scenario_id: s.id.clone(),
+                latent: policy.latents.get(&s.id),
+                ..Default::default()
+            })
+            .collect();
+        let (_, rx) = self
+            .0
+            .pool
+            .open(&req.job_id, tasks, policy.shape.observation);
+        let outcomes = match rx.await {
+            Ok(Ok(o)) => o,
+            Ok(Err(BatchFailure::Withdrawn)) | Err(_) => {
+                return Err(Status::aborted("the evaluation was withdrawn"))
+            }
+            Ok(Err(e)) => return Err(Status::internal(e.to_string())),
+        };
+        let results: Vec<v1::ScenarioResult> = scenarios
+            .iter()
+            .zip(&outcomes)
+            .map(|(s, o)| v1::ScenarioResult {
+                scenario_id: s.id.clone(),
+                reward: o.reward,
+                failed: o.failed,
+                shed_mw: o.shed_mw,
+            })
+            .collect();
+        let mean_reward =
+            outcomes.iter().map(|o| o.reward).sum::<f64>() / outcomes.len().max(1) as f64;
+        Ok(Response::new(v1::EvaluateReply {
+            iteration,
+            failed: outcomes.iter().filter(|o| o.failed).count() as u32,
+            mean_reward,
+            results,
+        }))
+    }
+}
+
+fn worker_auth<T>(shared: &Shared, request: &Request<T>) -> Result<(), Status> {
+    if shared.config.require_worker_cert {
+        let has_cert = request.peer_certs().is_some_and(|c| !c.is_empty());
+        if !has_cert {
+            return Err(Status::unauthenticated(
+                "workers must present a client certificate signed by the coordinator's client CA",
+            ));
+        }
+    }
+    Ok(())
+}
+
+#[tonic::async_trait]
+impl Workers for WorkersService {
+    async fn register(
+        &self,
+        request: Request<v1::RegisterRequest>,
+    ) -> Result<Response<v1::RegisterReply>, Status> {
+        worker_auth(&self.0, &request)?;
+        let req = request.into_inner();
+        if req.version != proto::VERSION {
+            return Err(Status::failed_precondition(format!(
+                "worker version {} differs from the coordinator's {}",
+                req.version,
+                proto::VERSION
+            )));
+        }
+        let id = self.0.pool.register(req.cores, req.hostname.clone());
+        tracing::info!(worker = %id, host = %req.hostname, cores = req.cores, "worker registered");
+        Ok(Response::new(v1::RegisterReply {
+            worker_id: id,
+            heartbeat_ms: (self.0.pool.worker_timeout.as_millis() / 4).max(50) as u32,
+        }))
+    }
+
+    async fn heartbeat(
+        &self,
+        request: Request<v1::HeartbeatRequest>,
+    ) -> Result<Response<v1::HeartbeatReply>, Status> {
+        worker_auth(&self.0, &request)?;
+        let known = self.0.pool.heartbeat(&request.into_inner().worker_id);
+        Ok(Response::new(v1::HeartbeatReply { reregister: !known }))
+    }
+
+    async fn lease(
+        &self,
+        request: Request<v1::LeaseRequest>,
+    ) -> Result<Response<v1::LeaseReply>, Status> {
+        worker_auth(&self.0, &request)?;
+        let req = request.into_inner();
+        if req.max_tasks == 0 || req.max_tasks > 4096 {
+            return Err(Status::invalid_argument("max_tasks: 1 to 4096"));
+        }
+        let mut declared = Vec::new();
+        for d in &req.ready_jobs {
+            let j = job(&self.0, &d.job_id)?;
+            let expected = j.snapshot().case_digest;
+            if d.case_digest != expected {
+                return Err(Status::failed_precondition(format!(
+                    "job {}: the worker's case files have digest {}, the coordinator's {}; \
+                     refusing to mix them",
+                    d.job_id, d.case_digest, expected
+                )));
+            }
+            declared.push((d.job_id.clone(), d.case_digest.clone()));
+        }
+        self.0.pool.declare(&req.worker_id, &declared);
+        let store = &self.0.store;
+        let outcome = self
+            .0
+            .pool
+            .lease(&req.worker_id, req.max_tasks as usize, |id| {
+                store.get(id).map(|j| j.snapshot().case_digest)
+            });
+        let lease_ms = self.0.pool.lease_timeout.as_millis() as u32;
+        let reply = match outcome {
+            LeaseOutcome::Tasks(tasks) => v1::LeaseReply {
+                tasks,
+                lease_ms,
+                ..Default::default()
+            },
+            LeaseOutcome::Join(job_id) => v1::LeaseReply {
+                join_job: job_id,
+                ..Default::default()
+            },
+            LeaseOutcome::Idle => v1::LeaseReply {
+                retry_after_ms: 50,
+                ..Default::default()
+            },
+            LeaseOutcome::UnknownWorker => {
+                return Err(Status::not_found(format!(
+                    "unknown worker '{}': register again",
+                    req.worker_id
+                )))
+            }
+        };
+        Ok(Response::new(reply))
+    }
+
+    async fn report(
+        &self,
+        request: Request<v1::ReportRequest>,
+    ) -> Result<Response<v1::ReportReply>, Status> {
+        worker_auth(&self.0, &request)?;
+        let req = request.into_inner();
+        let (accepted, ignored) = self.0.pool.report(&req.worker_id, &req.results);
+        Ok(Response::new(v1::ReportReply { accepted, ignored }))
+    }
+
+    async fn fetch_job(
+        &self,
+        request: Request<v1::JobRef>,
+    ) -> Result<Response<v1::JobContext>, Status> {
+        worker_auth(&self.0, &request)?;
+        let j = job(&self.0, &request.into_inner().job_id)?;
+        let rec = j.snapshot();
+        Ok(Response::new(v1::JobContext {
+            job_id: rec.id,
+            spec_toml: rec.spec_toml,
+            case_digest: rec.case_digest,
+        }))
+    }
+
+    async fn fetch_version(
+        &self,
+        request: Request<v1::VersionRef>,
+    ) -> Result<Response<v1::VersionData>, Status> {
+        worker_auth(&self.0, &request)?;
+        let req = request.into_inner();
+        let j = job(&self.0, &req.job_id)?;
+        let v = j.version(req.version).ok_or_else(|| {
+            Status::not_found(format!(
+                "job {} has no parameter version {} now",
+                req.job_id, req.version
+            ))
+        })?;
+        Ok(Response::new((*v).clone()))
+    }
+
+    async fn leave(
+        &self,
+        request: Request<v1::LeaveRequest>,
+    ) -> Result<Response<v1::LeaveReply>, Status> {
+        worker_auth(&self.0, &request)?;
+        let id = request.into_inner().worker_id;
+        let returned = self.0.pool.leave(&id);
+        tracing::info!(worker = %id, returned, "worker left");
+        Ok(Response::new(v1::LeaveReply { returned }))
+    }
+}

@@ -1,0 +1,345 @@
+//! Jobs: their records in memory and on disk.
+//!
+//! Layout of the state directory:
+//! ```text
+//! state-dir/
+//!   incarnation            coordinator starts so far (batch ids carry it)
+//!   endpoints.json         the addresses this run listens on
+//!   jobs/<id>/job.json     the record: spec, state, progress
+//!   jobs/<id>/checkpoint.json   the last checkpoint (atomic writes)
+//!   jobs/<id>/metrics.jsonl     one line per closed iteration (0: the start evaluation)
+//!   jobs/<id>/policy.json       the trained policy, once the job succeeded
+//! ```
+//! Every file is written to a temporary name and renamed, so a crash never leaves a torn one.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use proto::v1;
+use serde::{Deserialize, Serialize};
+use tokio::sync::watch;
+
+/// A job's life.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum State {
+    /// Waiting for its turn.
+    Queued,
+    /// Training (resumed from its checkpoint after a restart).
+    Running,
+    /// Done; the policy is in `policy.json`.
+    Succeeded,
+    /// Stopped by an error (in `message`).
+    Failed,
+    /// Stopped by a user.
+    Cancelled,
+}
+
+impl State {
+    /// Whether the job has ended.
+    pub fn terminal(self) -> bool {
+        matches!(self, State::Succeeded | State::Failed | State::Cancelled)
+    }
+
+    /// The wire enum.
+    pub fn to_wire(self) -> v1::JobState {
+        match self {
+            State::Queued => v1::JobState::Queued,
+            State::Running => v1::JobState::Running,
+            State::Succeeded => v1::JobState::Succeeded,
+            State::Failed => v1::JobState::Failed,
+            State::Cancelled => v1::JobState::Cancelled,
+        }
+    }
+}
+
+/// What `job.json` holds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JobRecord {
+    /// Id (`job-0001`).
+    pub id: String,
+    /// Submission order.
+    pub seq: u64,
+    /// User's name for it.
+    pub name: String,
+    /// State.
+    pub state: State,
+    /// Why it failed or was cancelled.
+    pub message: String,
+    /// The self-contained spec (TOML).
+    pub spec_toml: String,
+    /// Digest of the case files, as this coordinator read them.
+    pub case_digest: String,
+    /// Method (for listings).
+    pub method: String,
+    /// Iterations completed and in all.
+    pub iteration: u64,
+    /// In all.
+    pub iterations: u64,
+    /// Episodes run.
+    pub episodes: u64,
+    /// Latest evaluation on the training scenarios.
+    pub eval_reward: Option<f64>,
+    /// Failed scenarios in it.
+    pub eval_failed: Option<u32>,
+}
+
+impl JobRecord {
+    /// The wire status.
+    pub fn to_wire(&self) -> v1::JobStatus {
+        v1::JobStatus {
+            job_id: self.id.clone(),
+            name: self.name.clone(),
+            state: self.state.to_wire() as i32,
+            iteration: self.iteration,
+            iterations: self.iterations,
+            method: self.method.clone(),
+            message: self.message.clone(),
+            episodes: self.episodes,
+            eval_reward: self.eval_reward,
+            eval_failed: self.eval_failed,
+        }
+    }
+}
+
+/// One job in memory.
+#[derive(Debug)]
+pub struct Job {
+    /// The record (persisted on every change of state or progress).
+    pub record: Mutex<JobRecord>,
+    /// The metrics lines so far (what `Watch` replays).
+    pub history: Mutex<Vec<(u64, String)>>,
+    /// Bumped on every change (watchers wait on it).
+    pub changed: watch::Sender<u64>,
+    /// Set to cancel.
+    pub cancel: watch::Sender<bool>,
+    /// The parameter versions workers may fetch (the last few).
+    pub versions: Mutex<Vec<Arc<v1::VersionData>>>,
+    /// The policy at the last closed iteration, with that iteration (what `GetPolicy` and
+    /// `Evaluate` serve while the job runs).
+    pub policy: Mutex<Option<(u64, Arc<Vec<u8>>)>>,
+    /// Its directory.
+    pub dir: PathBuf,
+}
+
+impl Job {
+    fn new(record: JobRecord, dir: PathBuf, history: Vec<(u64, String)>) -> Job {
+        Job {
+            record: Mutex::new(record),
+            history: Mutex::new(history),
+            changed: watch::channel(0).0,
+            cancel: watch::channel(false).0,
+            versions: Mutex::new(Vec::new()),
+            policy: Mutex::new(None),
+            dir,
+        }
+    }
+
+    /// A copy of the record.
+    pub fn snapshot(&self) -> JobRecord {
+        lock(&self.record).clone()
+    }
+
+    /// Changes the record, persists it, and wakes the watchers.
+    ///
+    /// # Errors
+    /// The record could not be written.
+    pub fn update(&self, f: impl FnOnce(&mut JobRecord)) -> std::io::Result<()> {
+        let rec = {
+            let mut r = lock(&self.record);
+            f(&mut r);
+            r.clone()
+        };
+        write_atomic(
+            &self.dir.join("job.json"),
+            serde_json::to_vec_pretty(&rec)?.as_slice(),
+        )?;
+        self.changed.send_modify(|n| *n += 1);
+        Ok(())
+    }
+
+    /// Appends a metrics line (to memory and `metrics.jsonl`).
+    ///
+    /// # Errors
+    /// The file could not be written.
+    pub fn push_metrics(&self, iteration: u64, line: String) -> std::io::Result<()> {
+        use std::io::Write;
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(self.dir.join("metrics.jsonl"))?;
+        writeln!(f, "{line}")?;
+        f.sync_data()?;
+        lock(&self.history).push((iteration, line));
+        self.changed.send_modify(|n| *n += 1);
+        Ok(())
+    }
+
+    /// Keeps the metrics of iterations up to `iteration` (what a resumed run continues from).
+    ///
+    /// # Errors
+    /// The file could not be rewritten.
+    pub fn truncate_metrics(&self, iteration: u64) -> std::io::Result<()> {
+        let mut h = lock(&self.history);
+        h.retain(|(i, _)| *i <= iteration);
+        let text: String = h.iter().map(|(_, l)| format!("{l}\n")).collect();
+        write_atomic(&self.dir.join("metrics.jsonl"), text.as_bytes())
+    }
+
+    /// Publishes a parameter version (keeping the last four).
+    pub fn publish(&self, v: v1::VersionData) {
+        let mut vs = lock(&self.versions);
+        vs.retain(|x| x.version != v.version);
+        vs.push(Arc::new(v));
+        if vs.len() > 4 {
+            vs.remove(0);
+        }
+    }
+
+    /// A published version.
+    pub fn version(&self, version: u64) -> Option<Arc<v1::VersionData>> {
+        lock(&self.versions)
+            .iter()
+            .find(|v| v.version == version)
+            .cloned()
+    }
+}
+
+/// Locks, taking over a poisoned lock (every update leaves consistent data).
+pub fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Writes `bytes` to `path` through a temporary file and a rename.
+///
+/// # Errors
+/// The file could not be written.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    use std::io::Write;
+    let tmp = path.with_extension("tmp");
+    let mut f = std::fs::File::create(&tmp)?;
+    f.write_all(bytes)?;
+    f.sync_all()?;
+    std::fs::rename(&tmp, path)
+}
+
+/// All jobs.
+#[derive(Debug)]
+pub struct Store {
+    /// The state directory.
+    pub dir: PathBuf,
+    jobs: Mutex<BTreeMap<String, Arc<Job>>>,
+    next_seq: Mutex<u64>,
+}
+
+impl Store {
+    /// Opens (or creates) a state directory and loads its jobs.
+    ///
+    /// # Errors
+    /// The directory cannot be read or holds a damaged record.
+    pub fn open(dir: &Path) -> Result<Store, String> {
+        let jobs_dir = dir.join("jobs");
+        std::fs::create_dir_all(&jobs_dir)
+            .map_err(|e| format!("cannot create {}: {e}", jobs_dir.display()))?;
+        let mut jobs = BTreeMap::new();
+        let mut next_seq = 1;
+        let entries = std::fs::read_dir(&jobs_dir)
+            .map_err(|e| format!("cannot read {}: {e}", jobs_dir.display()))?;
+        for entry in entries {
+            let entry = entry.map_err(|e| e.to_string())?;
+            let jdir = entry.path();
+            let path = jdir.join("job.json");
+            if !path.exists() {
+                continue;
+            }
+            let text = std::fs::read_to_string(&path)
+                .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+            let rec: JobRecord = serde_json::from_str(&text)
+                .map_err(|e| format!("{} is damaged: {e}", path.display()))?;
+            let history = std::fs::read_to_string(jdir.join("metrics.jsonl"))
+                .unwrap_or_default()
+                .lines()
+                .filter_map(|l| {
+                    let v: serde_json::Value = serde_json::from_str(l).ok()?;
+                    Some((v.get("iteration")?.as_u64()?, l.to_string()))
+                })
+                .collect();
+            next_seq = next_seq.max(rec.seq + 1);
+            jobs.insert(rec.id.clone(), Arc::new(Job::new(rec, jdir, history)));
+        }
+        Ok(Store {
+            dir: dir.to_path_buf(),
+            jobs: Mutex::new(jobs),
+            next_seq: Mutex::new(next_seq),
+        })
+    }
+
+    /// Adds a job (queued) and persists it.
+    ///
+    /// # Errors
+    /// Its directory cannot be written.
+    pub fn create(
+        &self,
+        name: String,
+        spec_toml: String,
+        case_digest: String,
+        method: String,
+        iterations: u64,
+        checkpoint: Option<&[u8]>,
+    ) -> std::io::Result<Arc<Job>> {
+        let seq = {
+            let mut s = lock(&self.next_seq);
+            let v = *s;
+            *s += 1;
+            v
+        };
+        let id = format!("job-{seq:04}");
+        let dir = self.dir.join("jobs").join(&id);
+        std::fs::create_dir_all(&dir)?;
+        if let Some(cp) = checkpoint {
+            write_atomic(&dir.join("checkpoint.json"), cp)?;
+        }
+        let rec = JobRecord {
+            id: id.clone(),
+            seq,
+            name,
+            state: State::Queued,
+            message: String::new(),
+            spec_toml,
+            case_digest,
+            method,
+            iteration: 0,
+            iterations,
+            episodes: 0,
+            eval_reward: None,
+            eval_failed: None,
+        };
+        let job = Arc::new(Job::new(rec, dir, Vec::new()));
+        job.update(|_| {})?;
+        lock(&self.jobs).insert(id, job.clone());
+        Ok(job)
+    }
+
+    /// A job by id.
+    pub fn get(&self, id: &str) -> Option<Arc<Job>> {
+        lock(&self.jobs).get(id).cloned()
+    }
+
+    /// Every job, in submission order.
+    pub fn all(&self) -> Vec<Arc<Job>> {
+        let mut v: Vec<Arc<Job>> = lock(&self.jobs).values().cloned().collect();
+        v.sort_by_key(|j| lock(&j.record).seq);
+        v
+    }
+
+    /// The job to run next: a running one (interrupted by a restart) first, then the oldest
+    /// queued one.
+    pub fn next_runnable(&self) -> Option<Arc<Job>> {
+        let all = self.all();
+        all.iter()
+            .find(|j| lock(&j.record).state == State::Running)
+            .or_else(|| all.iter().find(|j| lock(&j.record).state == State::Queued))
+            .cloned()
+    }
+}

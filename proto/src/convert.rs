@@ -1,0 +1,104 @@
+//! Conversions between wire messages and the learning core's types. Reals travel as `double`,
+//! so a conversion there and back is exact.
+
+use es_core::normalizer::{Normalizer, RunningStat};
+use es_core::work::{TaskOutcome, VersionContext};
+
+use crate::v1;
+
+/// A parameter version for the wire.
+pub fn version_to_wire(job_id: &str, c: &VersionContext) -> v1::VersionData {
+    v1::VersionData {
+        job_id: job_id.to_string(),
+        version: c.version,
+        seed: c.seed,
+        sigma: c.sigma,
+        alpha: c.alpha,
+        basis_k: c.basis_k as u32,
+        basis: c.basis.clone(),
+        params: c.params.clone(),
+        normalizer_mean: c.normalizer.mean.clone(),
+        normalizer_inv_std: c.normalizer.inv_std.clone(),
+    }
+}
+
+/// A parameter version from the wire (sizes are checked by [`VersionContext::check`]).
+pub fn version_from_wire(v: v1::VersionData) -> VersionContext {
+    VersionContext {
+        version: v.version,
+        seed: v.seed,
+        sigma: v.sigma,
+        alpha: v.alpha,
+        basis_k: v.basis_k as usize,
+        basis: v.basis,
+        params: v.params,
+        normalizer: Normalizer {
+            mean: v.normalizer_mean,
+            inv_std: v.normalizer_inv_std,
+        },
+    }
+}
+
+/// Observation statistics for the wire.
+pub fn stats_to_wire(s: &RunningStat) -> v1::RunningStat {
+    v1::RunningStat {
+        n: s.n,
+        mean: s.mean.clone(),
+        m2: s.m2.clone(),
+    }
+}
+
+/// A task's outcome for the wire.
+pub fn outcome_to_wire(task: &v1::Task, o: &TaskOutcome) -> v1::TaskResult {
+    v1::TaskResult {
+        job_id: task.job_id.clone(),
+        batch: task.batch,
+        index: task.index,
+        reward: o.reward,
+        failed: o.failed,
+        steps: o.steps,
+        shed_mw: o.shed_mw,
+        stats: o.stats.as_ref().map(stats_to_wire),
+        error: String::new(),
+    }
+}
+
+/// A task's outcome from the wire; `observation` is the job's observation size, which the
+/// statistics must match.
+///
+/// # Errors
+/// The worker reported an error, or statistics of the wrong size or non-finite values.
+pub fn outcome_from_wire(r: &v1::TaskResult, observation: usize) -> Result<TaskOutcome, String> {
+    if !r.error.is_empty() {
+        return Err(r.error.clone());
+    }
+    let stats = match &r.stats {
+        None => None,
+        Some(s) => {
+            if s.mean.len() != observation || s.m2.len() != observation {
+                return Err(format!(
+                    "observation statistics of {} values, the observation has {observation}",
+                    s.mean.len()
+                ));
+            }
+            if !s.mean.iter().chain(&s.m2).all(|x| x.is_finite()) {
+                return Err("non-finite observation statistics".into());
+            }
+            Some(RunningStat {
+                n: s.n,
+                mean: s.mean.clone(),
+                m2: s.m2.clone(),
+            })
+        }
+    };
+    if r.reward.is_nan() {
+        return Err("a NaN reward".into());
+    }
+    Ok(TaskOutcome {
+        reward: r.reward,
+        failed: r.failed,
+        steps: r.steps,
+        shed_mw: r.shed_mw,
+        stats,
+    })
+}
