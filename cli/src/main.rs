@@ -21,9 +21,10 @@ use clap::{Parser, Subcommand};
 #[derive(Debug, Parser)]
 #[command(name = "fidvr", version, about, long_about = None)]
 struct Cli {
-    /// Log filter (e.g. `info`, `sim_core=debug`); also read from `RUST_LOG`.
-    #[arg(long, global = true, value_name = "FILTER", default_value = "warn")]
-    log: String,
+    /// Log filter (e.g. `info`, `sim_core=debug`); also read from `RUST_LOG`. Default: `info`
+    /// for the services (coordinator, worker), `warn` otherwise.
+    #[arg(long, global = true, value_name = "FILTER")]
+    log: Option<String>,
     #[command(subcommand)]
     command: Command,
 }
@@ -78,7 +79,12 @@ impl From<anyhow::Error> for Failure {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let filter = std::env::var("RUST_LOG").unwrap_or_else(|_| cli.log.clone());
+    let service = matches!(cli.command, Command::Coordinator(_) | Command::Worker(_));
+    let filter = cli
+        .log
+        .clone()
+        .or_else(|| std::env::var("RUST_LOG").ok())
+        .unwrap_or_else(|| if service { "info" } else { "warn" }.into());
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::new(filter))
         .with_writer(std::io::stderr)

@@ -40,9 +40,9 @@ impl Metrics {
             tasks_waiting: Gauge::default(),
             episodes: Counter::default(),
             episodes_per_second: Gauge::default(),
-            iteration_seconds: Histogram::new(
-                [0.01, 0.1, 0.5, 1.0, 2.0, 5.0, 10.0, 30.0, 60.0, 300.0],
-            ),
+            iteration_seconds: Histogram::new([
+                0.01, 0.1, 0.5, 1.0, 2.0, 5.0, 10.0, 30.0, 60.0, 300.0,
+            ]),
             iterations: Counter::default(),
             results_ignored: Gauge::default(),
             leases_reissued: Gauge::default(),

@@ -139,6 +139,14 @@ pub struct TrainConfig {
     /// MSO (meta methods).
     #[serde(default)]
     pub mso: MsoConfig,
+    /// The job's environment (a built-in config name or a table). Carried so that one file is
+    /// both a training config and a job spec (`proto::job` interprets it); the trainer never
+    /// reads it, and a job spec clears it once resolved.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub environment: Option<toml::Value>,
+    /// The job's scenario set name, carried likewise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scenarios: Option<String>,
 }
 
 fn default_every() -> u64 {

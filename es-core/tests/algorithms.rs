@@ -242,7 +242,14 @@ fn a_published_version_rebuilds_the_optimizers_perturbations_bit_for_bit() {
         fill_normal(5, Domain::Perturbation, 99, k, &mut g);
         opt.add_surrogate(&g);
     }
-    opt.tell(&[(1.0, 0.0), (0.5, 0.2), (0.1, 0.3), (0.0, 0.9), (0.2, 0.2), (0.7, 0.1)]);
+    opt.tell(&[
+        (1.0, 0.0),
+        (0.5, 0.2),
+        (0.1, 0.3),
+        (0.0, 0.9),
+        (0.2, 0.2),
+        (0.7, 0.1),
+    ]);
     let ctx = opt.context(es_core::Normalizer::identity(4));
     assert!(ctx.basis_k > 0, "guided");
     let json = serde_json::to_string(&ctx).unwrap();

@@ -67,9 +67,12 @@ impl JobSpec {
                 format!("{} bytes, at most {}", text.len(), crate::MAX_SPEC_BYTES),
             ));
         }
-        let mut table: toml::Table =
-            toml::from_str(text).map_err(|e| spec_error("(toml)", e.to_string()))?;
-        let env = match table.remove("environment") {
+        // One parse of the whole text, so errors carry the file's own lines.
+        let mut train = TrainConfig::from_toml(text).map_err(|e| SpecError {
+            field: e.field,
+            message: e.message,
+        })?;
+        let env = match train.environment.take() {
             None => {
                 EnvConfig::builtin("rlgc").map_err(|e| spec_error("environment", e.to_string()))?
             }
@@ -89,9 +92,12 @@ impl JobSpec {
                 },
             },
             Some(toml::Value::Table(t)) => {
-                let c: EnvConfig = t
-                    .try_into()
-                    .map_err(|e: toml::de::Error| spec_error("environment", e.to_string()))?;
+                let c: EnvConfig =
+                    toml::Value::Table(t)
+                        .try_into()
+                        .map_err(|e: toml::de::Error| {
+                            spec_error("environment", e.message().to_string())
+                        })?;
                 c.validate()
                     .map_err(|e| spec_error("environment", e.to_string()))?;
                 c
@@ -103,25 +109,11 @@ impl JobSpec {
                 ))
             }
         };
-        let scenarios = match table.remove("scenarios") {
+        let scenarios = match train.scenarios.take() {
             None => ScenarioSet::Train,
-            Some(toml::Value::String(name)) => ScenarioSet::from_name(&name)
+            Some(name) => ScenarioSet::from_name(&name)
                 .ok_or_else(|| spec_error("scenarios", format!("'{name}': train or test")))?,
-            Some(other) => {
-                return Err(spec_error(
-                    "scenarios",
-                    format!("a set name (train, test), not a {}", other.type_str()),
-                ))
-            }
         };
-        let mut train: TrainConfig = toml::Value::Table(table)
-            .try_into()
-            .map_err(|e: toml::de::Error| spec_error("(spec)", e.message().to_string()))?;
-        train.optimizer.method = train.method.optimizer();
-        train.validate().map_err(|e| SpecError {
-            field: e.field,
-            message: e.message,
-        })?;
         Ok(JobSpec {
             train,
             env,
@@ -145,16 +137,11 @@ impl JobSpec {
 
     /// The self-contained TOML of the spec (environment inline). Parsing it gives the same spec.
     pub fn to_toml(&self) -> String {
-        let mut table = toml::Table::try_from(&self.train).expect("a training config is a table");
-        table.insert(
-            "scenarios".into(),
-            toml::Value::String(self.scenarios.name().into()),
-        );
-        table.insert(
-            "environment".into(),
-            toml::Value::try_from(&self.env).expect("an environment config is a table"),
-        );
-        toml::to_string(&table).expect("tables serialize")
+        let mut train = self.train.clone();
+        train.scenarios = Some(self.scenarios.name().into());
+        train.environment =
+            Some(toml::Value::try_from(&self.env).expect("an environment config is a table"));
+        toml::to_string(&train).expect("a training config serializes")
     }
 
     /// The training scenarios, in task index order.
@@ -194,7 +181,7 @@ seed = 5
             ("scenarios = \"nope\"\n", "scenarios"),
             ("environment = \"elsewhere.toml\"\n", "environment"),
             ("environment = 3\n", "environment"),
-            ("bogus = 1\n", "(spec)"),
+            ("bogus = 1\n", "(file)"),
         ];
         for (extra, field) in cases {
             let text = if extra.starts_with("iterations") {

@@ -54,3 +54,191 @@ pub fn readme_commands() -> Vec<String> {
         .map(String::from)
         .collect()
 }
+
+/// A child process killed (SIGKILL) when dropped, so a failing test leaves nothing running.
+#[derive(Debug)]
+pub struct Proc {
+    /// The child.
+    pub child: std::process::Child,
+    /// What it is (for messages).
+    pub name: String,
+    /// Where its stderr goes.
+    pub log: PathBuf,
+}
+
+impl Proc {
+    /// Sends SIGKILL and reaps.
+    pub fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+
+    /// Sends SIGTERM (graceful shutdown) and waits up to `timeout` for the exit status.
+    pub fn terminate(&mut self, timeout: std::time::Duration) -> Option<std::process::ExitStatus> {
+        let _ = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status();
+        let start = std::time::Instant::now();
+        while start.elapsed() < timeout {
+            if let Ok(Some(s)) = self.child.try_wait() {
+                return Some(s);
+            }
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+        None
+    }
+
+    /// Its stderr so far.
+    pub fn log_text(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+/// Starts `fidvr ARGS` in the background from the repository root, stderr to `log`.
+pub fn spawn_fidvr(name: &str, args: &[&str], log: &std::path::Path) -> Proc {
+    let err = std::fs::File::create(log).expect("log file");
+    let child = Command::new(fidvr_bin())
+        .args(args)
+        .current_dir(repo_root())
+        .stdout(std::process::Stdio::null())
+        .stderr(err)
+        .spawn()
+        .expect("spawn fidvr");
+    Proc {
+        child,
+        name: name.into(),
+        log: log.to_path_buf(),
+    }
+}
+
+/// A coordinator process and its gRPC URL.
+#[derive(Debug)]
+pub struct CoordinatorProc {
+    /// The process.
+    pub proc: Proc,
+    /// `http://127.0.0.1:PORT`.
+    pub url: String,
+    /// gRPC address.
+    pub addr: String,
+    /// HTTP address (`/metrics`), when served.
+    pub http: Option<String>,
+}
+
+/// Starts `fidvr coordinator --listen LISTEN --state-dir STATE EXTRA...` and waits until it
+/// has written its endpoints (it is serving then).
+///
+/// # Panics
+/// It does not come up within 30 s.
+pub fn start_coordinator(
+    state: &std::path::Path,
+    listen: &str,
+    extra: &[&str],
+    scheme: &str,
+) -> CoordinatorProc {
+    let endpoints = state.join("endpoints.json");
+    let _ = std::fs::remove_file(&endpoints);
+    std::fs::create_dir_all(state).unwrap();
+    let s = state.to_str().unwrap();
+    let mut args = vec!["coordinator", "--listen", listen, "--state-dir", s];
+    args.extend_from_slice(extra);
+    let log = state.join(format!(
+        "coordinator-{}.log",
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_nanos()
+    ));
+    let mut proc = spawn_fidvr("coordinator", &args, &log);
+    let start = std::time::Instant::now();
+    loop {
+        if let Ok(text) = std::fs::read_to_string(&endpoints) {
+            if let Ok(v) = serde_json::from_str::<serde_json::Value>(&text) {
+                let addr = v["grpc"].as_str().unwrap().to_string();
+                return CoordinatorProc {
+                    url: format!("{scheme}://{addr}"),
+                    http: v["http"].as_str().map(String::from),
+                    addr,
+                    proc,
+                };
+            }
+        }
+        if let Ok(Some(status)) = proc.child.try_wait() {
+            panic!("coordinator exited ({status}): {}", proc.log_text());
+        }
+        assert!(
+            start.elapsed().as_secs() < 30,
+            "coordinator did not start: {}",
+            proc.log_text()
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+}
+
+/// Starts `fidvr worker --coordinator URL --threads N EXTRA...`.
+pub fn start_worker(url: &str, threads: usize, extra: &[&str], log: &std::path::Path) -> Proc {
+    let t = threads.to_string();
+    let mut args = vec!["worker", "--coordinator", url, "--threads", &t];
+    args.extend_from_slice(extra);
+    spawn_fidvr("worker", &args, log)
+}
+
+/// Runs `fidvr submit` and returns the job id (its last stdout line).
+///
+/// # Panics
+/// The submission fails.
+pub fn submit(url: &str, spec: &str, extra: &[&str]) -> String {
+    let mut args = vec!["submit", "--coordinator", url, spec];
+    args.extend_from_slice(extra);
+    let out = fidvr(&args);
+    assert!(
+        out.status.success(),
+        "submit failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .last()
+        .expect("a job id")
+        .trim()
+        .to_string()
+}
+
+/// Writes a job spec into `dir` and returns its path: `configs/smoke.toml` with `changes`
+/// (`key = value` lines replacing the ones with the same key).
+pub fn smoke_spec(dir: &std::path::Path, name: &str, changes: &[&str]) -> String {
+    let mut text = std::fs::read_to_string(repo_root().join("configs/smoke.toml")).unwrap();
+    for c in changes {
+        let key = c.split('=').next().unwrap().trim();
+        let mut replaced = false;
+        text = text
+            .lines()
+            .map(|l| {
+                if !replaced && l.split('=').next().map(str::trim) == Some(key) {
+                    replaced = true;
+                    c.to_string()
+                } else {
+                    l.to_string()
+                }
+            })
+            .collect::<Vec<_>>()
+            .join("\n");
+        assert!(replaced, "no key {key} in configs/smoke.toml");
+    }
+    let path = dir.join(name);
+    std::fs::write(&path, text).unwrap();
+    path.to_str().unwrap().to_string()
+}
+
+/// A fresh temporary directory for a test.
+pub fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("fidvr-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
