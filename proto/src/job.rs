@@ -193,7 +193,7 @@ seed = 5
             assert_eq!(e.field, field, "{extra}: {e}");
         }
         let e = JobSpec::from_toml("method = [", None).unwrap_err();
-        assert_eq!(e.field, "(toml)");
+        assert_eq!(e.field, "(file)");
         assert!(e.message.contains("line 1"), "{}", e.message);
     }
 }
