@@ -233,7 +233,12 @@ pub async fn start(config: CoordinatorConfig) -> Result<Running, StartError> {
         addr: config.listen,
         message: e.to_string(),
     })?;
-    let mut server = Server::builder();
+    // Parameter versions are megabytes: HTTP/2's default 64 KiB windows would make every fetch
+    // wait on flow-control round trips.
+    let mut server = Server::builder()
+        .initial_stream_window_size(Some(8 << 20))
+        .initial_connection_window_size(Some(32 << 20))
+        .tcp_nodelay(true);
     if let Some((cert, key)) = &config.tls {
         let mut tls = ServerTlsConfig::new().identity(Identity::from_pem(cert, key));
         if let Some(ca) = &config.client_ca {

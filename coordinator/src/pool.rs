@@ -231,7 +231,7 @@ impl Pool {
     }
 
     /// Takes results; returns `(accepted, ignored)`. A task error fails its batch.
-    pub fn report(&self, worker: &str, results: &[v1::TaskResult]) -> (u32, u32) {
+    pub fn report(&self, worker: &str, results: Vec<v1::TaskResult>) -> (u32, u32) {
         let mut g = self.lock();
         if let Some(w) = g.workers.get_mut(worker) {
             w.last_seen = Instant::now();
@@ -247,15 +247,17 @@ impl Pool {
                 ignored += 1;
                 continue;
             }
+            let (batch, index) = (r.batch, r.index);
             match proto::convert::outcome_from_wire(r, b.observation) {
                 Ok(o) => {
+                    // A copy re-queued after a lost lease stays in `pending`; leasing skips
+                    // filled slots.
                     b.results[i] = Some(o);
-                    b.leased.remove(&r.index);
-                    b.pending.retain(|&p| p != r.index);
+                    b.leased.remove(&index);
                     b.remaining -= 1;
                     accepted += 1;
                     if b.remaining == 0 {
-                        let b = g.batches.remove(&r.batch).expect("present");
+                        let b = g.batches.remove(&batch).expect("present");
                         let out = b.results.into_iter().map(|o| o.expect("filled")).collect();
                         if let Some(done) = b.done {
                             // The runner may have gone (job cancelled): nothing to do then.
@@ -264,11 +266,11 @@ impl Pool {
                     }
                 }
                 Err(message) => {
-                    let b = g.batches.remove(&r.batch).expect("present");
+                    let b = g.batches.remove(&batch).expect("present");
                     if let Some(done) = b.done {
                         let _ = done.send(Err(BatchFailure::Task {
-                            batch: r.batch,
-                            index: r.index,
+                            batch,
+                            index,
                             message,
                         }));
                     }
@@ -462,19 +464,19 @@ mod tests {
         assert_eq!(pool.lease(&b, 2, digest), LeaseOutcome::Idle);
         // b finishes first, and reports one result twice.
         assert_eq!(
-            pool.report(&b, &[result(&tb[1], 3.0), result(&tb[0], 2.0)]),
+            pool.report(&b, vec![result(&tb[1], 3.0), result(&tb[0], 2.0)]),
             (2, 0)
         );
-        assert_eq!(pool.report(&b, &[result(&tb[1], 3.0)]), (0, 1));
+        assert_eq!(pool.report(&b, vec![result(&tb[1], 3.0)]), (0, 1));
         assert_eq!(
-            pool.report(&a, &[result(&ta[0], 0.0), result(&ta[1], 1.0)]),
+            pool.report(&a, vec![result(&ta[0], 0.0), result(&ta[1], 1.0)]),
             (2, 0)
         );
         let out = rx.await.unwrap().unwrap();
         let rewards: Vec<f64> = out.iter().map(|o| o.reward).collect();
         assert_eq!(rewards, [0.0, 1.0, 2.0, 3.0]);
         // Late results of a closed batch are ignored.
-        assert_eq!(pool.report(&a, &[result(&ta[0], 9.0)]), (0, 1));
+        assert_eq!(pool.report(&a, vec![result(&ta[0], 9.0)]), (0, 1));
     }
 
     #[tokio::test]
@@ -508,9 +510,9 @@ mod tests {
             "re-issued in index order"
         );
         // The lost worker's late result still counts once; the re-issued copy is then ignored.
-        assert_eq!(pool.report(&a, &[result(&ta[0], 5.0)]), (1, 0));
+        assert_eq!(pool.report(&a, vec![result(&ta[0], 5.0)]), (1, 0));
         assert_eq!(
-            pool.report(&c, &[result(&tc[0], 5.0), result(&tc[1], 6.0)]),
+            pool.report(&c, vec![result(&tc[0], 5.0), result(&tc[1], 6.0)]),
             (1, 1)
         );
         assert_eq!(rx.await.unwrap().unwrap().len(), 2);
@@ -527,7 +529,7 @@ mod tests {
         };
         let mut r = result(&ta[0], 0.0);
         r.error = "scenario unknown".into();
-        pool.report(&a, &[r]);
+        pool.report(&a, vec![r]);
         assert!(matches!(rx.await.unwrap(), Err(BatchFailure::Task { .. })));
         let (_, rx) = pool.open("j", vec![task(); 2], 0);
         pool.withdraw("j");

@@ -390,7 +390,7 @@ impl Workers for WorkersService {
     ) -> Result<Response<v1::ReportReply>, Status> {
         worker_auth(&self.0, &request)?;
         let req = request.into_inner();
-        let (accepted, ignored) = self.0.pool.report(&req.worker_id, &req.results);
+        let (accepted, ignored) = self.0.pool.report(&req.worker_id, req.results);
         Ok(Response::new(v1::ReportReply { accepted, ignored }))
     }
 

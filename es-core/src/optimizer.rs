@@ -293,6 +293,81 @@ impl Optimizer {
         }
     }
 
+    /// `sum_d w_d eps_d` over `weights` (sorted by direction). Regenerating the perturbations
+    /// is the update's main cost, so it runs on all cores; the directions are cut into
+    /// [`GRADIENT_CHUNKS`] fixed chunks summed in order, so the bits do not depend on the
+    /// number of cores. With a guided basis, `eps = sqrt(alpha) z + c U zeta`: the `U` part of
+    /// the sum is one product `c U (sum_d w_d zeta_d)` instead of one per direction.
+    fn weighted_perturbations(&self, weights: &[(u32, f64)]) -> Vec<f64> {
+        let n = self.params.len();
+        let guided = self.guided();
+        let k = if guided { self.subspace.k() } else { 0 };
+        let (a, c) = if guided {
+            let alpha = self.config.alpha;
+            (alpha.sqrt(), ((1.0 - alpha) * n as f64 / k as f64).sqrt())
+        } else {
+            (1.0, 0.0)
+        };
+        let chunk = weights.len().div_ceil(GRADIENT_CHUNKS).max(1);
+        let chunks: Vec<&[(u32, f64)]> = weights.chunks(chunk).collect();
+        let partial = |ws: &[(u32, f64)]| -> (Vec<f64>, Vec<f64>) {
+            let mut z_sum = vec![0.0; n];
+            let mut zeta_sum = vec![0.0; k];
+            let mut draw = vec![0.0; n + k];
+            for &(d, w) in ws {
+                fill_normal(
+                    self.config.seed,
+                    Domain::Perturbation,
+                    self.iteration,
+                    d,
+                    &mut draw,
+                );
+                for (s, z) in z_sum.iter_mut().zip(&draw[..n]) {
+                    *s += w * z;
+                }
+                for (s, z) in zeta_sum.iter_mut().zip(&draw[n..]) {
+                    *s += w * z;
+                }
+            }
+            (z_sum, zeta_sum)
+        };
+        let threads = std::thread::available_parallelism()
+            .map_or(1, |t| t.get())
+            .min(chunks.len());
+        let parts: Vec<(Vec<f64>, Vec<f64>)> = if threads <= 1 || weights.len() * n < 1 << 20 {
+            chunks.iter().map(|ws| partial(ws)).collect()
+        } else {
+            let per = chunks.len().div_ceil(threads);
+            std::thread::scope(|scope| {
+                let handles: Vec<_> = chunks
+                    .chunks(per)
+                    .map(|group| {
+                        scope.spawn(move || group.iter().map(|ws| partial(ws)).collect::<Vec<_>>())
+                    })
+                    .collect();
+                handles
+                    .into_iter()
+                    .flat_map(|h| h.join().expect("a gradient thread panicked"))
+                    .collect()
+            })
+        };
+        let mut z = vec![0.0; n];
+        let mut zeta = vec![0.0; k];
+        for (zs, ks) in &parts {
+            for (a, b) in z.iter_mut().zip(zs) {
+                *a += b;
+            }
+            for (a, b) in zeta.iter_mut().zip(ks) {
+                *a += b;
+            }
+        }
+        let mut g: Vec<f64> = z.iter().map(|v| a * v).collect();
+        if k > 0 {
+            self.subspace.add_combination(&zeta, c, &mut g);
+        }
+        g
+    }
+
     /// Takes the reward pairs `(r+, r-)` of directions `0..N` in order and updates.
     ///
     /// # Panics
@@ -304,7 +379,6 @@ impl Optimizer {
             cfg.directions as usize,
             "one pair per direction"
         );
-        let n = self.params.len();
         let all: Vec<f64> = rewards.iter().flat_map(|&(a, b)| [a, b]).collect();
         let mean = all.iter().sum::<f64>() / all.len() as f64;
         let max = all.iter().copied().fold(f64::NEG_INFINITY, f64::max);
@@ -353,14 +427,7 @@ impl Optimizer {
         }
         // g in a fixed order: by direction index.
         weights.sort_by_key(|w| w.0);
-        let mut g = vec![0.0; n];
-        let mut eps = vec![0.0; n];
-        for &(d, w) in &weights {
-            self.perturbation(d, &mut eps);
-            for (gi, e) in g.iter_mut().zip(&eps) {
-                *gi += w * e;
-            }
-        }
+        let g = self.weighted_perturbations(&weights);
         let mut step_sq = 0.0;
         for (p, gi) in self.params.iter_mut().zip(&g) {
             let d = self.step_size * gi;
@@ -386,6 +453,11 @@ impl Optimizer {
         report
     }
 }
+
+/// Directions of an update are summed in this many fixed chunks (see
+/// `Optimizer::weighted_perturbations`): more than any coordinator's cores, few enough that
+/// the partial sums stay cheap.
+pub const GRADIENT_CHUNKS: usize = 16;
 
 /// The perturbation of `(seed, iteration, direction)`, guided by `subspace` with weight
 /// `alpha` when given.

@@ -56,10 +56,10 @@ impl Subspace {
     fn rebuild(&mut self) {
         let k = self.gradients.len();
         let a = Mat::<f64>::from_fn(self.n, k, |i, j| self.gradients[j][i]);
-        let q = a.qr().compute_thin_Q();
+        let qr = a.qr();
+        let q = qr.compute_thin_Q();
         // Drop directions that the others already span (rank deficiency): R's diagonal tells.
-        let r = a.qr();
-        let r = r.thin_R();
+        let r = qr.thin_R();
         let scale = (0..k).map(|j| r[(j, j)].abs()).fold(0.0, f64::max);
         let keep: Vec<usize> = (0..k)
             .filter(|&j| r[(j, j)].abs() > 1e-10 * scale)

@@ -68,11 +68,11 @@ pub fn outcome_to_wire(task: &v1::Task, o: &TaskOutcome) -> v1::TaskResult {
 ///
 /// # Errors
 /// The worker reported an error, or statistics of the wrong size or non-finite values.
-pub fn outcome_from_wire(r: &v1::TaskResult, observation: usize) -> Result<TaskOutcome, String> {
+pub fn outcome_from_wire(r: v1::TaskResult, observation: usize) -> Result<TaskOutcome, String> {
     if !r.error.is_empty() {
-        return Err(r.error.clone());
+        return Err(r.error);
     }
-    let stats = match &r.stats {
+    let stats = match r.stats {
         None => None,
         Some(s) => {
             if s.mean.len() != observation || s.m2.len() != observation {
@@ -86,8 +86,8 @@ pub fn outcome_from_wire(r: &v1::TaskResult, observation: usize) -> Result<TaskO
             }
             Some(RunningStat {
                 n: s.n,
-                mean: s.mean.clone(),
-                m2: s.m2.clone(),
+                mean: s.mean,
+                m2: s.m2,
             })
         }
     };

@@ -219,7 +219,9 @@ async fn connect(config: &WorkerConfig) -> Result<Client, WorkerError> {
     let mut endpoint = Endpoint::from_shared(config.coordinator.clone())
         .map_err(|e| WorkerError::Config(format!("coordinator URL: {e}")))?
         .connect_timeout(Duration::from_secs(5))
-        .tcp_nodelay(true);
+        .tcp_nodelay(true)
+        .initial_stream_window_size(Some(8 << 20))
+        .initial_connection_window_size(Some(32 << 20));
     if config.coordinator.starts_with("https://") || config.ca.is_some() {
         let mut tls = ClientTlsConfig::new();
         if let Some(ca) = &config.ca {
