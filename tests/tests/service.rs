@@ -553,3 +553,43 @@ fn tls_tokens_and_worker_certificates_guard_the_two_apis() {
     );
     assert!(policy.starts_with(b"{\"shape\""));
 }
+
+#[test]
+fn sigterm_makes_a_worker_give_back_its_leases_and_the_coordinator_checkpoint() {
+    let _serial = serial();
+    let one = reference();
+    let dir = temp_dir("sigterm");
+    let state = dir.join("state");
+    // Lost workers would only be noticed after two minutes: progress within that proves the
+    // leases came back on shutdown.
+    let extra = ["--worker-timeout-s", "120"];
+    let mut c = start_coordinator(&state, "127.0.0.1:0", &extra, "http");
+    let addr = c.addr.clone();
+    let mut a = start_worker(&c.url, 1, &[], &dir.join("a.log"));
+    let _b = start_worker(&c.url, 1, &[], &dir.join("b.log"));
+    let job = submit(&c.url, "configs/smoke.toml", &[]);
+    wait_for_iteration(&state, &job, 0, Duration::from_secs(120));
+    let status = a
+        .terminate(Duration::from_secs(40))
+        .expect("the worker exits on SIGTERM");
+    assert!(status.success(), "{}", a.log_text());
+    assert!(
+        a.log_text().contains("left the coordinator"),
+        "{}",
+        a.log_text()
+    );
+    wait_for_iteration(&state, &job, 2, Duration::from_secs(90));
+    let status = c
+        .proc
+        .terminate(Duration::from_secs(30))
+        .expect("the coordinator exits");
+    assert!(status.success(), "{}", c.proc.log_text());
+    assert!(
+        c.proc.log_text().contains("checkpointed for shutdown"),
+        "{}",
+        c.proc.log_text()
+    );
+    let c2 = start_coordinator(&state, &addr, &extra, "http");
+    watch_ok(&c2.url, &job, &[]);
+    assert!(one == fetch(&c2.url, &job, &dir.join("policy.json"), &[]).as_slice());
+}
