@@ -593,3 +593,66 @@ fn sigterm_makes_a_worker_give_back_its_leases_and_the_coordinator_checkpoint() 
     watch_ok(&c2.url, &job, &[]);
     assert!(one == fetch(&c2.url, &job, &dir.join("policy.json"), &[]).as_slice());
 }
+
+#[test]
+fn a_cancelled_job_ends_cancelled_and_evaluate_runs_the_policy_on_the_workers() {
+    let _serial = serial();
+    let dir = temp_dir("cancel-evaluate");
+    let state = dir.join("state");
+    let c = start_coordinator(&state, "127.0.0.1:0", &[], "http");
+    let _w = start_worker(&c.url, 2, &[], &dir.join("w.log"));
+    let long = smoke_spec(&dir, "long.toml", &["iterations = 50"]);
+    let job = submit(&c.url, &long, &[]);
+    let tiny = smoke_spec(
+        &dir,
+        "tiny.toml",
+        &["method = \"ars\"", "iterations = 1", "eval_every = 1"],
+    );
+    let queued = submit(&c.url, &tiny, &[]);
+    wait_for_iteration(&state, &job, 1, Duration::from_secs(120));
+    let out = fidvr(&["cancel", "--coordinator", &c.url, &job]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = fidvr(&["watch", "--coordinator", &c.url, &job]);
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "watch fails for a cancelled job"
+    );
+    assert!(
+        String::from_utf8_lossy(&out.stdout).contains("cancelled"),
+        "{out:?}"
+    );
+    // The queued job runs next; its final evaluation and the Evaluate RPC (run by the
+    // workers) agree on the training scenarios.
+    watch_ok(&c.url, &queued, &[]);
+    let last = metrics_lines(&state, &queued).pop().unwrap();
+    let eval = last["eval_reward"].as_f64().unwrap();
+    let out = fidvr(&[
+        "evaluate-job",
+        "--coordinator",
+        &c.url,
+        &queued,
+        "--set",
+        "train",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains(&format!("mean reward {eval:.1}")),
+        "{eval}: {text}"
+    );
+    let listed =
+        String::from_utf8_lossy(&fidvr(&["jobs", "--coordinator", &c.url]).stdout).into_owned();
+    assert!(
+        listed.contains("cancelled") && listed.contains("succeeded"),
+        "{listed}"
+    );
+}
