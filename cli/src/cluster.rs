@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::{anyhow, Context};
+use proto::auth::BearerToken;
 use proto::v1;
 use proto::v1::jobs_client::JobsClient;
 use tonic::service::interceptor::InterceptedService;
@@ -82,19 +83,7 @@ pub struct ClientArgs {
     token_file: Option<PathBuf>,
 }
 
-#[derive(Clone)]
-pub(crate) struct Bearer(Option<tonic::metadata::MetadataValue<tonic::metadata::Ascii>>);
-
-impl tonic::service::Interceptor for Bearer {
-    fn call(&mut self, mut req: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
-        if let Some(t) = &self.0 {
-            req.metadata_mut().insert("authorization", t.clone());
-        }
-        Ok(req)
-    }
-}
-
-pub(crate) type Jobs = JobsClient<InterceptedService<Channel, Bearer>>;
+pub(crate) type Jobs = JobsClient<InterceptedService<Channel, BearerToken>>;
 
 /// Connects to the job API.
 pub(crate) async fn jobs_client(
@@ -120,14 +109,7 @@ pub(crate) async fn jobs_client(
         .connect()
         .await
         .with_context(|| format!("cannot reach the coordinator at {url}"))?;
-    let bearer = Bearer(match token {
-        None => None,
-        Some(t) => Some(
-            format!("Bearer {t}")
-                .parse()
-                .map_err(|_| anyhow!("the token is not ASCII"))?,
-        ),
-    });
+    let bearer = BearerToken::new(token.as_deref()).map_err(|e| anyhow!(e))?;
     Ok(JobsClient::with_interceptor(channel, bearer)
         .max_decoding_message_size(proto::MAX_MESSAGE_BYTES))
 }

@@ -107,11 +107,7 @@ pub(crate) fn load_learned(
     scenario: &FaultScenario,
 ) -> Result<Box<dyn Policy>, Failure> {
     let tp = read_trained_policy(path, info)?;
-    let index = info
-        .action_observation_index
-        .iter()
-        .map(|i| i.ok_or_else(|| anyhow!("an action bus is not observed")))
-        .collect::<anyhow::Result<Vec<usize>>>()?;
+    let index = info.action_voltage_index().map_err(|e| anyhow!(e))?;
     let dim = tp.latents.dim;
     let latent = tp
         .latents

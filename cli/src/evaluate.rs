@@ -143,11 +143,7 @@ fn learned_episode(
 ) -> Result<Outcome, Failure> {
     use es_core::rollout::{rollout, RolloutBuffers, RolloutSpec};
     let policy = es_core::LstmPolicy::new(tp.shape);
-    let index: Vec<usize> = info
-        .action_observation_index
-        .iter()
-        .map(|i| i.ok_or_else(|| anyhow!("an action bus is not observed")))
-        .collect::<anyhow::Result<_>>()?;
+    let index = info.action_voltage_index().map_err(|e| anyhow!(e))?;
     let dim = tp.latents.dim;
     let mean_latent: Vec<f64> = if tp.latents.latents.is_empty() {
         vec![0.0; dim]

@@ -28,20 +28,8 @@ use crate::Shared;
 pub fn environment_info(spec: &JobSpec) -> Result<(EnvInfo, Vec<usize>), String> {
     let env = FidvrEnv::new(&spec.env).map_err(|e| e.to_string())?;
     let info = env.info().clone();
-    let index = action_index(&info)?;
+    let index = info.action_voltage_index()?;
     Ok((info, index))
-}
-
-/// Per action, the position of its bus voltage in the observation (what the masks read).
-///
-/// # Errors
-/// An action bus that is not observed.
-pub fn action_index(info: &EnvInfo) -> Result<Vec<usize>, String> {
-    info.action_observation_index
-        .iter()
-        .zip(&info.action_buses)
-        .map(|(i, b)| i.ok_or_else(|| format!("action bus {b} is not observed; masks need it")))
-        .collect()
 }
 
 /// Runs jobs until shutdown.

@@ -8,6 +8,7 @@
 //! `sim-core` and `es-core` for the types it converts, never the other way round; coordinator
 //! and worker talk to each other only through what is defined here.
 
+pub mod auth;
 pub mod convert;
 pub mod job;
 

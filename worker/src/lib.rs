@@ -21,6 +21,7 @@ use std::time::{Duration, Instant};
 
 use es_core::policy::PolicyShape;
 use es_core::work::{RolloutSettings, RolloutTask, TaskRunner, VersionContext};
+use proto::auth::BearerToken;
 use proto::job::JobSpec;
 use proto::v1;
 use proto::v1::workers_client::WorkersClient;
@@ -89,19 +90,7 @@ pub enum WorkerError {
     },
 }
 
-#[derive(Clone)]
-struct Token(Option<tonic::metadata::MetadataValue<tonic::metadata::Ascii>>);
-
-impl tonic::service::Interceptor for Token {
-    fn call(&mut self, mut req: tonic::Request<()>) -> Result<tonic::Request<()>, Status> {
-        if let Some(t) = &self.0 {
-            req.metadata_mut().insert("authorization", t.clone());
-        }
-        Ok(req)
-    }
-}
-
-type Client = WorkersClient<InterceptedService<Channel, Token>>;
+type Client = WorkersClient<InterceptedService<Channel, BearerToken>>;
 
 /// Everything a worker knows of one job.
 struct JobData {
@@ -118,12 +107,7 @@ impl JobData {
         let spec = JobSpec::from_toml(&ctx.spec_toml, None).map_err(|e| e.to_string())?;
         let env = FidvrEnv::new(&spec.env).map_err(|e| e.to_string())?;
         let info = env.info();
-        let index: Vec<usize> = info
-            .action_observation_index
-            .iter()
-            .zip(&info.action_buses)
-            .map(|(i, b)| i.ok_or_else(|| format!("action bus {b} is not observed")))
-            .collect::<Result<_, _>>()?;
+        let index = info.action_voltage_index()?;
         let shape = spec
             .train
             .policy_shape(env.observation_size(), env.action_size());
@@ -237,14 +221,7 @@ async fn connect(config: &WorkerConfig) -> Result<Client, WorkerError> {
             .tls_config(tls)
             .map_err(|e| WorkerError::Config(format!("TLS: {e}")))?;
     }
-    let token = match &config.token {
-        None => Token(None),
-        Some(t) => {
-            Token(Some(format!("Bearer {t}").parse().map_err(|_| {
-                WorkerError::Config("the token is not ASCII".into())
-            })?))
-        }
-    };
+    let token = BearerToken::new(config.token.as_deref()).map_err(WorkerError::Config)?;
     let first_failure = Instant::now();
     let mut delay = Duration::from_millis(100);
     loop {

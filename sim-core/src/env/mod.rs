@@ -166,6 +166,21 @@ pub struct EnvInfo {
     pub composite_loads: Vec<CompositeLoad>,
 }
 
+impl EnvInfo {
+    /// Per action, the position of its bus voltage in the observation (what the masks and
+    /// UVLS read).
+    ///
+    /// # Errors
+    /// The first action bus whose voltage is not observed.
+    pub fn action_voltage_index(&self) -> Result<Vec<usize>, String> {
+        self.action_observation_index
+            .iter()
+            .zip(&self.action_buses)
+            .map(|(i, b)| i.ok_or_else(|| format!("action bus {b} is not observed")))
+            .collect()
+    }
+}
+
 /// One prepared operating point.
 struct Prepared {
     name: String,

@@ -90,11 +90,8 @@ impl Uvls {
     /// An action bus whose voltage is not observed, or stages out of range.
     pub fn new(info: &EnvInfo, stages: &[UvlsStage]) -> Result<Uvls, String> {
         let obs_index = info
-            .action_observation_index
-            .iter()
-            .zip(&info.action_buses)
-            .map(|(i, b)| i.ok_or_else(|| format!("UVLS: action bus {b} is not observed")))
-            .collect::<Result<Vec<_>, _>>()?;
+            .action_voltage_index()
+            .map_err(|e| format!("UVLS: {e}"))?;
         for (k, s) in stages.iter().enumerate() {
             let usable = s.level_pu > 0.0
                 && s.level_pu < 1.5
