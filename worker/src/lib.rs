@@ -78,6 +78,9 @@ pub enum WorkerError {
     /// The coordinator refused the worker for good.
     #[error("refused by the coordinator: {0}")]
     Refused(String),
+    /// Shut down while the coordinator was unreachable (not an error for `run`).
+    #[error("stopped while the coordinator was unreachable")]
+    Stopped,
     /// The coordinator stayed unreachable.
     #[error("the coordinator at {url} has been unreachable for {seconds:.0} s: {message}")]
     Unreachable {
@@ -199,7 +202,11 @@ fn run_one(
     Ok(proto::convert::outcome_to_wire(t, &outcome))
 }
 
-async fn connect(config: &WorkerConfig) -> Result<Client, WorkerError> {
+async fn connect(
+    config: &WorkerConfig,
+    stop: &watch::Receiver<bool>,
+) -> Result<Client, WorkerError> {
+    let mut stop = stop.clone();
     let mut endpoint = Endpoint::from_shared(config.coordinator.clone())
         .map_err(|e| WorkerError::Config(format!("coordinator URL: {e}")))?
         .connect_timeout(Duration::from_secs(5))
@@ -240,11 +247,18 @@ async fn connect(config: &WorkerConfig) -> Result<Client, WorkerError> {
                         message: format!("{e:?}"),
                     });
                 }
+                if *stop.borrow() {
+                    return Err(WorkerError::Stopped);
+                }
                 tracing::warn!(
                     "cannot reach the coordinator at {} ({e}); retrying in {delay:?}",
                     config.coordinator
                 );
-                tokio::time::sleep(delay).await;
+                // A shutdown while the coordinator is away ends the wait (and the worker).
+                tokio::select! {
+                    _ = tokio::time::sleep(delay) => {}
+                    _ = stop.changed() => {}
+                }
                 delay = (delay * 2).min(Duration::from_secs(5));
             }
         }
@@ -287,7 +301,14 @@ fn transient(s: &Status) -> bool {
 ///
 /// # Errors
 /// Bad settings, a refusal, or a coordinator unreachable for longer than allowed.
-pub async fn run(
+pub async fn run(config: WorkerConfig, shutdown: watch::Receiver<bool>) -> Result<(), WorkerError> {
+    match run_until_stopped(config, shutdown).await {
+        Err(WorkerError::Stopped) => Ok(()),
+        other => other,
+    }
+}
+
+async fn run_until_stopped(
     config: WorkerConfig,
     mut shutdown: watch::Receiver<bool>,
 ) -> Result<(), WorkerError> {
@@ -306,13 +327,13 @@ pub async fn run(
         );
     }
     drop(result_tx);
-    let mut client = connect(&config).await?;
+    let mut client = connect(&config, &shutdown).await?;
     let (mut worker_id, mut heartbeat_every) = loop {
         match register(&mut client, threads).await {
             Ok(r) => break r,
             Err(s) if transient(&s) => {
                 tokio::time::sleep(Duration::from_millis(200)).await;
-                client = connect(&config).await?;
+                client = connect(&config, &shutdown).await?;
             }
             Err(s) => return Err(WorkerError::Refused(s.message().to_string())),
         }
@@ -490,12 +511,20 @@ pub async fn run(
             Err(s) if s.code() == Code::Aborted && draining.is_some() => break,
             Err(s) if s.code() == Code::NotFound && s.message().contains("register") => {
                 tracing::warn!(worker = %worker_id, "the coordinator does not know this worker: registering again");
-                (worker_id, heartbeat_every) = reregister(&config, &mut client, threads).await?;
+                (worker_id, heartbeat_every) =
+                    reregister(&config, &mut client, threads, &shutdown).await?;
+            }
+            Err(s) if transient(&s) && draining.is_some() => {
+                // Nobody to give the leases back to: the coordinator re-issues them when it
+                // notices this worker is gone.
+                tracing::warn!(worker = %worker_id, "the coordinator is gone while shutting down ({}): exiting", s.message());
+                break;
             }
             Err(s) if transient(&s) => {
                 tracing::warn!(worker = %worker_id, "lost the coordinator ({}): reconnecting", s.message());
-                client = connect(&config).await?;
-                (worker_id, heartbeat_every) = reregister(&config, &mut client, threads).await?;
+                client = connect(&config, &shutdown).await?;
+                (worker_id, heartbeat_every) =
+                    reregister(&config, &mut client, threads, &shutdown).await?;
                 versions.clear();
             }
             Err(s) => return Err(WorkerError::Refused(s.message().to_string())),
@@ -520,6 +549,7 @@ async fn reregister(
     config: &WorkerConfig,
     client: &mut Client,
     threads: usize,
+    stop: &watch::Receiver<bool>,
 ) -> Result<(String, Duration), WorkerError> {
     let started = Instant::now();
     loop {
@@ -537,7 +567,7 @@ async fn reregister(
                     });
                 }
                 tokio::time::sleep(Duration::from_millis(200)).await;
-                *client = connect(config).await?;
+                *client = connect(config, stop).await?;
             }
             Err(s) => return Err(WorkerError::Refused(s.message().to_string())),
         }
