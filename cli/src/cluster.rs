@@ -438,22 +438,28 @@ pub(crate) async fn follow(
     }
 }
 
+/// A bar of iterations on stderr when it is a terminal, hidden otherwise.
+pub(crate) fn iteration_bar(len: u64, terminal: bool) -> anyhow::Result<indicatif::ProgressBar> {
+    let bar = indicatif::ProgressBar::new(len);
+    if terminal {
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{bar:30} iteration {pos}/{len}, {msg}, eta {eta}",
+            )
+            .map_err(|e| anyhow!(e))?,
+        );
+    } else {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    Ok(bar)
+}
+
 /// Runs `fidvr watch`: exit 0 when the job succeeds, 1 when it fails or is cancelled.
 pub fn watch(args: WatchArgs) -> Result<(), Failure> {
     runtime()?.block_on(async {
         let mut c = args.client.connect().await?;
         let terminal = std::io::stderr().is_terminal();
-        let bar = indicatif::ProgressBar::new(0);
-        if terminal {
-            bar.set_style(
-                indicatif::ProgressStyle::with_template(
-                    "{bar:30} iteration {pos}/{len}, {msg}, eta {eta}",
-                )
-                .map_err(|e| anyhow!(e))?,
-            );
-        } else {
-            bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-        }
+        let bar = iteration_bar(0, terminal)?;
         let status = follow(&mut c, &args.job, |p| {
             if terminal {
                 bar.set_length(p.iterations);

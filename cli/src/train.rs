@@ -169,17 +169,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
             .into_inner()
             .job_id;
         let job_dir = state.join("jobs").join(&id);
-        let bar = indicatif::ProgressBar::new(total);
-        if std::io::stderr().is_terminal() {
-            bar.set_style(
-                indicatif::ProgressStyle::with_template(
-                    "{bar:30} iteration {pos}/{len}, {msg}, eta {eta}",
-                )
-                .map_err(|e| anyhow!(e))?,
-            );
-        } else {
-            bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-        }
+        let bar = crate::cluster::iteration_bar(total, std::io::stderr().is_terminal())?;
         let mut first_eval = None;
         let mut last_eval = None;
         let mut write_error = None;

@@ -83,17 +83,7 @@ fn service_round(
     let tasks: Vec<v1::Task> = batch
         .tasks
         .iter()
-        .map(|t| v1::Task {
-            version: batch.version,
-            perturbation: t.perturbation.map(|(d, s)| v1::Perturbation {
-                direction: d,
-                sign: s,
-            }),
-            scenario_id: ids[t.scenario].clone(),
-            latent: t.latent.clone(),
-            record_stats: t.record_stats,
-            ..Default::default()
-        })
+        .map(|t| proto::convert::task_to_wire(t, batch.version, &ids[t.scenario]))
         .collect();
     let (_, mut rx) = pool.open("job-0001", tasks, OBSERVATION);
     let digest = |_: &str| Some("d".to_string());

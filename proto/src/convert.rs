@@ -2,7 +2,7 @@
 //! so a conversion there and back is exact.
 
 use es_core::normalizer::{Normalizer, RunningStat};
-use es_core::work::{TaskOutcome, VersionContext};
+use es_core::work::{RolloutTask, TaskOutcome, VersionContext};
 
 use crate::v1;
 
@@ -36,6 +36,20 @@ pub fn version_from_wire(v: v1::VersionData) -> VersionContext {
             mean: v.normalizer_mean,
             inv_std: v.normalizer_inv_std,
         },
+    }
+}
+
+/// A rollout task for the wire (job, batch and index are set when its batch opens).
+pub fn task_to_wire(t: &RolloutTask, version: u64, scenario_id: &str) -> v1::Task {
+    v1::Task {
+        version,
+        perturbation: t
+            .perturbation
+            .map(|(direction, sign)| v1::Perturbation { direction, sign }),
+        scenario_id: scenario_id.to_string(),
+        latent: t.latent.clone(),
+        record_stats: t.record_stats,
+        ..Default::default()
     }
 }
 
