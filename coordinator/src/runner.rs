@@ -125,11 +125,21 @@ async fn run_job(
         Trainer::new(spec.train.clone(), obs, act, index, scenarios, 1)
             .map_err(|e| e.to_string())?
     };
+    // A user may have cancelled the job while it was being prepared (it was still queued
+    // then): the state change and that check happen under one lock.
+    let mut cancelled_early = false;
     job.update(|r| {
-        r.state = State::Running;
-        r.iteration = trainer.iteration();
+        if r.state.terminal() {
+            cancelled_early = true;
+        } else {
+            r.state = State::Running;
+            r.iteration = trainer.iteration();
+        }
     })
     .map_err(|e| e.to_string())?;
+    if cancelled_early {
+        return Ok(Ended::Cancelled);
+    }
     let mut safe = trainer.checkpoint.clone();
     let mut cancel = job.cancel.subscribe();
     let started = Instant::now();

@@ -183,19 +183,20 @@ impl Jobs for JobsService {
         request: Request<v1::JobRef>,
     ) -> Result<Response<v1::JobStatus>, Status> {
         let j = job(&self.0, &request.into_inner().job_id)?;
-        let rec = j.snapshot();
-        match rec.state {
-            State::Queued => j
-                .update(|r| {
-                    r.state = State::Cancelled;
-                    r.message = "cancelled by a user before it ran".into();
-                })
-                .map_err(internal)?,
-            State::Running => {
-                j.cancel.send_replace(true);
-                self.0.pool.withdraw(&rec.id);
+        // Decide under the record's lock: the runner moves Queued to Running under it too.
+        let mut running = false;
+        j.update(|r| match r.state {
+            State::Queued => {
+                r.state = State::Cancelled;
+                r.message = "cancelled by a user before it ran".into();
             }
+            State::Running => running = true,
             _ => {}
+        })
+        .map_err(internal)?;
+        if running {
+            j.cancel.send_replace(true);
+            self.0.pool.withdraw(&j.snapshot().id);
         }
         Ok(Response::new(j.snapshot().to_wire()))
     }

@@ -146,15 +146,16 @@ impl Job {
     /// # Errors
     /// The record could not be written.
     pub fn update(&self, f: impl FnOnce(&mut JobRecord)) -> std::io::Result<()> {
-        let rec = {
+        {
+            // Written under the lock, so the file never ends older than memory when two
+            // updates race (the runner's and a user's cancel).
             let mut r = lock(&self.record);
             f(&mut r);
-            r.clone()
-        };
-        write_atomic(
-            &self.dir.join("job.json"),
-            serde_json::to_vec_pretty(&rec)?.as_slice(),
-        )?;
+            write_atomic(
+                &self.dir.join("job.json"),
+                serde_json::to_vec_pretty(&*r)?.as_slice(),
+            )?;
+        }
         self.changed.send_modify(|n| *n += 1);
         Ok(())
     }
