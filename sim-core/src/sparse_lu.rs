@@ -46,6 +46,23 @@ pub trait LuScalar:
     const ONE: Self;
     /// Magnitude.
     fn modulus(self) -> f64;
+
+    /// Runs the updates `z[target] -= value * z[source]` in order (the triangular solves).
+    ///
+    /// # Safety
+    /// Every `target` and `source` must be below `z.len()`.
+    #[doc(hidden)]
+    #[allow(unsafe_code)]
+    #[inline]
+    unsafe fn apply_updates(z: &mut [Self], updates: &[Update<Self>]) {
+        for op in updates {
+            // SAFETY: the caller guarantees the indices are in range.
+            unsafe {
+                let zs = *z.get_unchecked(op.source as usize);
+                *z.get_unchecked_mut(op.target as usize) -= op.value * zs;
+            }
+        }
+    }
 }
 
 impl LuScalar for f64 {
@@ -62,6 +79,37 @@ impl LuScalar for num_complex::Complex64 {
     fn modulus(self) -> f64 {
         self.norm()
     }
+
+    /// The complex kernel with SSE2 (part of every x86-64): one 128-bit register per complex
+    /// number instead of the shuffles the compiler generates for `Complex64` arithmetic. The
+    /// operations are those of `z_t - v * z_s` in `num_complex` (`re = vr zr - vi zi`,
+    /// `im = vr zi + vi zr`, then the subtraction), so the bits are the same as elsewhere.
+    #[cfg(target_arch = "x86_64")]
+    #[allow(unsafe_code)]
+    #[inline]
+    unsafe fn apply_updates(z: &mut [Self], updates: &[Update<Self>]) {
+        use std::arch::x86_64::{
+            _mm_add_pd, _mm_loadu_pd, _mm_mul_pd, _mm_set_pd, _mm_shuffle_pd, _mm_storeu_pd,
+            _mm_sub_pd, _mm_unpackhi_pd, _mm_unpacklo_pd, _mm_xor_pd,
+        };
+        let zp = z.as_mut_ptr().cast::<f64>();
+        // SAFETY: SSE2 is always present on x86-64; `Complex64` is two f64 (re, im) in this
+        // order (`repr(C)`); the caller guarantees the indices are in range.
+        unsafe {
+            // Flips the sign of the low lane: (-a, b).
+            let flip_low = _mm_set_pd(0.0, -0.0);
+            for op in updates {
+                let zs = _mm_loadu_pd(zp.add(2 * op.source as usize));
+                let v = _mm_loadu_pd((&raw const op.value).cast::<f64>());
+                let v_re = _mm_unpacklo_pd(v, v);
+                let v_im = _mm_xor_pd(_mm_unpackhi_pd(v, v), flip_low);
+                let zs_swapped = _mm_shuffle_pd::<1>(zs, zs);
+                let product = _mm_add_pd(_mm_mul_pd(v_re, zs), _mm_mul_pd(v_im, zs_swapped));
+                let t = zp.add(2 * op.target as usize);
+                _mm_storeu_pd(t, _mm_sub_pd(_mm_loadu_pd(t), product));
+            }
+        }
+    }
 }
 
 /// L and U in pivot order, as plain CSC arrays, for the refactorization fast path.
@@ -77,6 +125,161 @@ struct Factors<T> {
     diag: Vec<T>,
     /// Its reciprocals, for the solves.
     diag_inv: Vec<T>,
+    /// The solves as flat update lists `z[target] -= value * z[source]`: the entries of L in
+    /// column order, then those of U in descending column order, each scaled by its column's
+    /// `1 / U_jj` (the division of `z_j` itself waits for the final scatter). Network factors
+    /// have about two entries per column, so a loop over columns spends most of its time on
+    /// column bookkeeping; one loop over entries does not.
+    forward: Vec<Update<T>>,
+    backward: Vec<Update<T>>,
+    /// For each update, its entry in `l` / `u` (to refresh the values after a refactorization).
+    forward_entry: Vec<u32>,
+    backward_entry: Vec<u32>,
+}
+
+/// One entry of a triangular solve: `z[target] -= value * z[source]`.
+#[doc(hidden)]
+#[derive(Debug, Clone, Copy)]
+pub struct Update<T> {
+    target: u32,
+    source: u32,
+    value: T,
+}
+
+/// The plan of a partial solve (see [`SparseLu::set_partial_pattern`]), in pivot positions.
+#[derive(Debug, Clone)]
+struct Partial<T> {
+    /// The pattern as given: rows where the right-hand side may be non-zero, and the solution
+    /// entries wanted.
+    rhs_rows: Vec<bool>,
+    wanted: Vec<bool>,
+    /// Positions the forward solve can reach from `rhs_rows`, and the positions the wanted
+    /// entries depend on in the back substitution (work space while planning).
+    reach: Vec<bool>,
+    needed: Vec<bool>,
+    /// Positions to load from the right-hand side (reach and needed: the needed ones outside
+    /// the reach load zeros).
+    gather: Vec<u32>,
+    /// The forward updates whose source is in the reach, the backward updates whose target is
+    /// needed, and the remaining backward updates (for completing the solution), each with
+    /// its index in the full lists.
+    forward: Vec<Update<T>>,
+    forward_from: Vec<u32>,
+    backward: Vec<Update<T>>,
+    backward_from: Vec<u32>,
+    rest: Vec<Update<T>>,
+    rest_from: Vec<u32>,
+    /// Needed positions, and the others.
+    scatter: Vec<u32>,
+    scatter_rest: Vec<u32>,
+    /// Whether a pattern is set, and whether the lists match the present factors' pattern.
+    set: bool,
+    planned: bool,
+}
+
+impl<T: Copy> Partial<T> {
+    fn new(n: usize) -> Self {
+        Partial {
+            rhs_rows: vec![false; n],
+            wanted: vec![false; n],
+            reach: vec![false; n],
+            needed: vec![false; n],
+            gather: Vec::new(),
+            forward: Vec::new(),
+            forward_from: Vec::new(),
+            backward: Vec::new(),
+            backward_from: Vec::new(),
+            rest: Vec::new(),
+            rest_from: Vec::new(),
+            scatter: Vec::new(),
+            scatter_rest: Vec::new(),
+            set: false,
+            planned: false,
+        }
+    }
+
+    /// Builds the lists for factors `f` with row and column permutations (inverse form).
+    /// Allocates only the first time (every list gets the capacity of its full counterpart).
+    fn plan(&mut self, f: &Factors<T>, row_perm_inv: &[usize], col_perm_inv: &[usize]) {
+        let n = self.reach.len();
+        self.reach.iter_mut().for_each(|r| *r = false);
+        self.needed.iter_mut().for_each(|r| *r = false);
+        for (row, _) in self.rhs_rows.iter().enumerate().filter(|(_, &on)| on) {
+            self.reach[row_perm_inv[row]] = true;
+        }
+        for (col, _) in self.wanted.iter().enumerate().filter(|(_, &on)| on) {
+            self.needed[col_perm_inv[col]] = true;
+        }
+        // The forward list runs by level, so a source's own updates all come before it is
+        // used: one pass closes the reach.
+        self.forward.clear();
+        self.forward.reserve(f.forward.len());
+        self.forward_from.clear();
+        self.forward_from.reserve(f.forward.len());
+        for (k, op) in f.forward.iter().enumerate() {
+            if self.reach[op.source as usize] {
+                self.reach[op.target as usize] = true;
+                self.forward.push(*op);
+                self.forward_from.push(k as u32);
+            }
+        }
+        // The back substitution of a needed position reads the positions of its row of U.
+        // The backward list runs by level from the last position, and an update's source is
+        // a level above its target, so one pass over the list in reverse marks a position
+        // needed before any update that reads from it is visited.
+        for op in f.backward.iter().rev() {
+            if self.needed[op.target as usize] {
+                self.needed[op.source as usize] = true;
+            }
+        }
+        self.backward.clear();
+        self.backward.reserve(f.backward.len());
+        self.backward_from.clear();
+        self.backward_from.reserve(f.backward.len());
+        self.rest.clear();
+        self.rest.reserve(f.backward.len());
+        self.rest_from.clear();
+        self.rest_from.reserve(f.backward.len());
+        for (k, op) in f.backward.iter().enumerate() {
+            if self.needed[op.target as usize] {
+                self.backward.push(*op);
+                self.backward_from.push(k as u32);
+            } else {
+                self.rest.push(*op);
+                self.rest_from.push(k as u32);
+            }
+        }
+        self.gather.clear();
+        self.gather.reserve(n);
+        self.scatter.clear();
+        self.scatter.reserve(n);
+        self.scatter_rest.clear();
+        self.scatter_rest.reserve(n);
+        for j in 0..n {
+            if self.reach[j] || self.needed[j] {
+                self.gather.push(j as u32);
+            }
+            if self.needed[j] {
+                self.scatter.push(j as u32);
+            } else {
+                self.scatter_rest.push(j as u32);
+            }
+        }
+        self.planned = true;
+    }
+
+    /// Copies the values of refactorized factors into the lists (same pattern).
+    fn refresh(&mut self, f: &Factors<T>) {
+        for (op, &k) in self.forward.iter_mut().zip(&self.forward_from) {
+            op.value = f.forward[k as usize].value;
+        }
+        for (op, &k) in self.backward.iter_mut().zip(&self.backward_from) {
+            op.value = f.backward[k as usize].value;
+        }
+        for (op, &k) in self.rest.iter_mut().zip(&self.rest_from) {
+            op.value = f.backward[k as usize].value;
+        }
+    }
 }
 
 /// Failure of the linear solver.
@@ -103,6 +306,10 @@ impl<T> Factors<T> {
             u: Vec::new(),
             diag: Vec::new(),
             diag_inv: Vec::new(),
+            forward: Vec::new(),
+            backward: Vec::new(),
+            forward_entry: Vec::new(),
+            backward_entry: Vec::new(),
         }
     }
 }
@@ -125,6 +332,10 @@ pub struct SparseLu<T: LuScalar> {
     factors: Factors<T>,
     /// Dense work vector, all zero between uses.
     work: Vec<T>,
+    /// The solves' vector (overwritten by every solve; after a partial solve it holds what
+    /// completing it needs).
+    solve_work: Vec<T>,
+    partial: Partial<T>,
     /// For each pivot column, the positions in `values` of its entries and their pivot rows.
     a_rows: Vec<usize>,
 }
@@ -174,6 +385,8 @@ impl<T: LuScalar> SparseLu<T> {
             n_pivoting: 0,
             factors: Factors::new(),
             work: vec![T::ZERO; n],
+            solve_work: vec![T::ZERO; n],
+            partial: Partial::new(n),
             a_rows: vec![0; row_idx.len()],
         })
     }
@@ -306,6 +519,82 @@ impl<T: LuScalar> SparseLu<T> {
         );
         f.diag_inv.clear();
         f.diag_inv.extend(f.diag.iter().map(|d| T::ONE / *d));
+        assert!(
+            u32::try_from(n).is_ok(),
+            "matrix too large for the solve lists"
+        );
+        // Level scheduling: an update can run once its source is final, which takes one level
+        // more than the last update of that source. Sorting the updates by the level of their
+        // source puts independent updates next to each other, so the processor overlaps them
+        // instead of waiting on each store in turn (with AMD's post-order, the parent of
+        // column j is usually j + 1, and column order is one long dependency chain).
+        let mut level = vec![0u32; n];
+        let mut order: Vec<(u32, u32, u32)> = Vec::with_capacity(f.l.len());
+        for j in 0..n {
+            for q in f.l_ptr[j]..f.l_ptr[j + 1] {
+                let r = f.l[q].0;
+                level[r] = level[r].max(level[j] + 1);
+                order.push((level[j], j as u32, q as u32));
+            }
+        }
+        order.sort_unstable();
+        f.forward.clear();
+        f.forward_entry.clear();
+        for &(_, j, q) in &order {
+            let (r, v) = f.l[q as usize];
+            f.forward.push(Update {
+                target: r as u32,
+                source: j,
+                value: v,
+            });
+            f.forward_entry.push(q);
+        }
+        level.iter_mut().for_each(|l| *l = 0);
+        order.clear();
+        for j in (0..n).rev() {
+            for q in f.u_ptr[j]..f.u_ptr[j + 1] {
+                let r = f.u[q].0;
+                level[r] = level[r].max(level[j] + 1);
+                // Descending columns within a level, as the column-oriented solve would go.
+                order.push((level[j], (n - 1 - j) as u32, q as u32));
+            }
+        }
+        order.sort_unstable();
+        f.backward.clear();
+        f.backward_entry.clear();
+        for &(_, jr, q) in &order {
+            let j = n - 1 - jr as usize;
+            let (r, v) = f.u[q as usize];
+            f.backward.push(Update {
+                target: r as u32,
+                source: j as u32,
+                value: v * f.diag_inv[j],
+            });
+            f.backward_entry.push(q);
+        }
+        self.partial.planned = false;
+        if self.partial.set {
+            self.partial
+                .plan(&self.factors, &self.row_perm_inv, &self.col_perm_inv);
+        }
+    }
+
+    /// Writes the values of the present factors into the solve lists (same pattern).
+    fn refresh_updates(&mut self) {
+        self.refresh_full_updates();
+        if self.partial.planned {
+            self.partial.refresh(&self.factors);
+        }
+    }
+
+    fn refresh_full_updates(&mut self) {
+        let f = &mut self.factors;
+        for (op, &q) in f.forward.iter_mut().zip(&f.forward_entry) {
+            op.value = f.l[q as usize].1;
+        }
+        for (op, &q) in f.backward.iter_mut().zip(&f.backward_entry) {
+            op.value = f.u[q as usize].1 * f.diag_inv[op.source as usize];
+        }
     }
 
     /// Recomputes L and U with the current pattern and pivots. Returns false (leaving the
@@ -352,6 +641,7 @@ impl<T: LuScalar> SparseLu<T> {
                 x[r] = T::ZERO;
             }
         }
+        self.refresh_updates();
         true
     }
 
@@ -363,42 +653,121 @@ impl<T: LuScalar> SparseLu<T> {
     pub fn solve_in_place(&mut self, rhs: &mut [T]) {
         assert!(self.factored, "solve before a successful factorization");
         assert_eq!(rhs.len(), self.n);
-        let n = self.n;
         let f = &self.factors;
-        let z = &mut self.work;
+        let z = &mut self.solve_work;
         // P A Q = L U: z = P b, L U z' = z, x = Q z'.
         for (zj, &r) in z.iter_mut().zip(&self.row_perm) {
             *zj = rhs[r];
         }
-        // SAFETY: every row index stored in `f.l` and `f.u` is below `n` (they come from faer's
-        // factors of an n x n matrix, see `extract_factors`), `z.len() == n`, and the pointer
-        // arrays have n + 1 entries bounding `f.l` / `f.u`. This loop is the simulator's hot
-        // path, where the bounds checks cost about a third of the time.
+        // SAFETY: every target and source in the update lists is below `n` (they come from
+        // faer's factors of an n x n matrix, see `extract_factors`) and `z.len() == n`. This
+        // loop is the simulator's hot path, where the bounds checks cost about a third of the
+        // time.
         #[allow(unsafe_code)]
         unsafe {
-            for j in 0..n {
-                let zj = *z.get_unchecked(j);
-                // Right-hand sides are often sparse (network injections at generator buses only).
-                if zj == T::ZERO {
-                    continue;
-                }
-                let (a, b) = (*f.l_ptr.get_unchecked(j), *f.l_ptr.get_unchecked(j + 1));
-                for &(r, l) in f.l.get_unchecked(a..b) {
-                    *z.get_unchecked_mut(r) -= l * zj;
-                }
-            }
-            for j in (0..n).rev() {
-                let zj = *z.get_unchecked(j) * *f.diag_inv.get_unchecked(j);
-                *z.get_unchecked_mut(j) = zj;
-                let (a, b) = (*f.u_ptr.get_unchecked(j), *f.u_ptr.get_unchecked(j + 1));
-                for &(r, u) in f.u.get_unchecked(a..b) {
-                    *z.get_unchecked_mut(r) -= u * zj;
-                }
+            T::apply_updates(z, &f.forward);
+            T::apply_updates(z, &f.backward);
+        }
+        for ((zj, &c), &d) in z.iter().zip(&self.col_perm).zip(&f.diag_inv) {
+            rhs[c] = *zj * d;
+        }
+    }
+
+    /// Sets the pattern of [`SparseLu::solve_partial`]: right-hand sides that vanish outside
+    /// `rhs_rows`, of which only the solution entries `wanted` are needed at once. Planning
+    /// allocates only the first time.
+    ///
+    /// # Panics
+    /// An index out of range.
+    pub fn set_partial_pattern(
+        &mut self,
+        rhs_rows: impl IntoIterator<Item = usize>,
+        wanted: impl IntoIterator<Item = usize>,
+    ) {
+        let p = &mut self.partial;
+        p.rhs_rows.iter_mut().for_each(|r| *r = false);
+        p.wanted.iter_mut().for_each(|r| *r = false);
+        for r in rhs_rows {
+            p.rhs_rows[r] = true;
+        }
+        for c in wanted {
+            p.wanted[c] = true;
+        }
+        p.set = true;
+        p.planned = false;
+        if self.factored {
+            p.plan(&self.factors, &self.row_perm_inv, &self.col_perm_inv);
+        }
+    }
+
+    /// Whether row `r` is in the right-hand-side pattern and entry `c` among the wanted ones.
+    pub fn in_partial_pattern(&self, r: usize, c: usize) -> bool {
+        self.partial.set && self.partial.rhs_rows[r] && self.partial.wanted[c]
+    }
+
+    /// Solves `A x = rhs` for a right-hand side that vanishes outside the pattern's rows,
+    /// writing only the wanted entries of `x` (and those they depend on) into `rhs`; the
+    /// others keep their input values until [`SparseLu::complete_partial`]. On the 300-bus
+    /// network with generator injections this does about two thirds of a full solve's work.
+    ///
+    /// # Panics
+    /// Without a pattern or a successful factorization, or if `rhs.len() != n`.
+    #[track_caller]
+    pub fn solve_partial(&mut self, rhs: &mut [T]) {
+        assert!(self.factored, "solve before a successful factorization");
+        assert!(self.partial.planned, "partial solve without a pattern");
+        assert_eq!(rhs.len(), self.n);
+        let p = &self.partial;
+        let z = &mut self.solve_work;
+        debug_assert!(
+            (0..self.n).all(|r| p.rhs_rows[r] || rhs[r] == T::ZERO),
+            "right-hand side outside the partial pattern"
+        );
+        for &j in &p.gather {
+            z[j as usize] = rhs[self.row_perm[j as usize]];
+        }
+        // SAFETY: the partial lists are subsets of the full ones (indices below n), and
+        // `z.len() == n`.
+        #[allow(unsafe_code)]
+        unsafe {
+            T::apply_updates(z, &p.forward);
+            T::apply_updates(z, &p.backward);
+        }
+        let d = &self.factors.diag_inv;
+        for &j in &p.scatter {
+            let j = j as usize;
+            rhs[self.col_perm[j]] = z[j] * d[j];
+        }
+    }
+
+    /// Writes the remaining entries of the last [`SparseLu::solve_partial`] into `x` (the
+    /// wanted ones are left alone): `x` then holds the full solution, bit for bit what
+    /// [`SparseLu::solve_in_place`] gives.
+    ///
+    /// # Panics
+    /// Without a pattern or a successful factorization, or if `x.len() != n`.
+    #[track_caller]
+    pub fn complete_partial(&mut self, x: &mut [T]) {
+        assert!(self.factored, "solve before a successful factorization");
+        assert!(self.partial.planned, "partial solve without a pattern");
+        assert_eq!(x.len(), self.n);
+        let p = &self.partial;
+        let z = &mut self.solve_work;
+        // Positions outside the reach and the needed set were not loaded: they are zero.
+        for &j in &p.scatter_rest {
+            if !p.reach[j as usize] {
+                z[j as usize] = T::ZERO;
             }
         }
-        for (zj, &c) in z.iter_mut().zip(&self.col_perm) {
-            rhs[c] = *zj;
-            *zj = T::ZERO;
+        // SAFETY: as in `solve_partial`.
+        #[allow(unsafe_code)]
+        unsafe {
+            T::apply_updates(z, &p.rest);
+        }
+        let d = &self.factors.diag_inv;
+        for &j in &p.scatter_rest {
+            let j = j as usize;
+            x[self.col_perm[j]] = z[j] * d[j];
         }
     }
 
@@ -593,5 +962,65 @@ mod tests {
         lu.solve_in_place(&mut b);
         assert!((b[0] - x[0]).norm() < 1e-12 && (b[1] - x[1]).norm() < 1e-12);
         assert_eq!(lu.n_pivoting_factorizations(), 1);
+    }
+
+    #[test]
+    fn partial_solves_match_the_full_solve() {
+        use num_complex::Complex64 as C;
+        let n = 60;
+        let (col_ptr, row_idx, re) = random_matrix(n, 7);
+        let mut s = 99;
+        let a: Vec<C> = re.iter().map(|&v| C::new(v, lcg(&mut s))).collect();
+        let mut lu = SparseLu::<C>::new(n, &col_ptr, &row_idx).unwrap();
+        // A pattern set before the first factorization is planned by it.
+        let rows = [3usize, 17, 40];
+        let wanted = [3usize, 5, 17, 59];
+        lu.set_partial_pattern(rows, wanted);
+        lu.factor(&a).unwrap();
+        let mut b = vec![C::new(0.0, 0.0); n];
+        for (k, &r) in rows.iter().enumerate() {
+            b[r] = C::new(1.0 + k as f64, -0.5);
+        }
+        let mut full = b.clone();
+        lu.solve_in_place(&mut full);
+        let mut part = b.clone();
+        lu.solve_partial(&mut part);
+        for &c in &wanted {
+            assert_eq!(part[c], full[c], "wanted entry {c}");
+        }
+        lu.complete_partial(&mut part);
+        assert_eq!(part, full);
+        // After a refactorization with other values (same pattern), and a new pattern.
+        let a2: Vec<C> = a.iter().map(|v| v * C::new(1.1, 0.2)).collect();
+        lu.factor(&a2).unwrap();
+        assert_eq!(lu.n_pivoting_factorizations(), 1);
+        lu.set_partial_pattern([8usize], [8usize, 30]);
+        assert!(lu.in_partial_pattern(8, 30) && !lu.in_partial_pattern(3, 3));
+        let mut b = vec![C::new(0.0, 0.0); n];
+        b[8] = C::new(0.3, 2.0);
+        let mut full = b.clone();
+        lu.solve_in_place(&mut full);
+        let mut part = b.clone();
+        lu.solve_partial(&mut part);
+        assert_eq!((part[8], part[30]), (full[8], full[30]));
+        lu.complete_partial(&mut part);
+        assert_eq!(part, full);
+        assert!(residual_c(&col_ptr, &row_idx, &a2, &full, &b) < 1e-12);
+    }
+
+    fn residual_c(
+        col_ptr: &[usize],
+        row_idx: &[usize],
+        values: &[num_complex::Complex64],
+        x: &[num_complex::Complex64],
+        b: &[num_complex::Complex64],
+    ) -> f64 {
+        let mut r = b.to_vec();
+        for c in 0..x.len() {
+            for p in col_ptr[c]..col_ptr[c + 1] {
+                r[row_idx[p]] -= values[p] * x[c];
+            }
+        }
+        r.iter().map(|v| v.norm()).fold(0.0, f64::max)
     }
 }

@@ -766,9 +766,10 @@ impl Simulator {
             resolve_pending: false,
         };
         sim.sources = vec![(C64::new(0.0, 0.0), C64::new(0.0, 0.0)); sim.machines.len()];
+        sim.set_partial_pattern();
         sim.factor_initial()?;
         let x0 = std::mem::take(&mut sim.x);
-        sim.solve_network(&x0);
+        sim.solve_network(&x0, true);
         // The driving points of the event-free matrix, kept for resets.
         sim.zdiag_base.copy_from_slice(&sim.zdiag);
         sim.x = x0;
@@ -873,7 +874,7 @@ impl Simulator {
     }
 
     /// Field voltage, mechanical power and electrical quantities of a machine at states `x`.
-    #[inline]
+    #[inline(always)]
     fn controls(&self, m: &Machine, x: &[f64]) -> (f64, f64, Electrical) {
         let v = self.v[m.bus];
         let xg = &x[m.x_gen..m.x_gen + m.model.n_states()];
@@ -1119,8 +1120,29 @@ impl Simulator {
         }
     }
 
+    /// Tells the solver where network right-hand sides can be non-zero (machine buses and
+    /// the buses of voltage-dependent injections) and which voltages the integration stages
+    /// need (those, and the buses whose frequency is tracked). Called whenever those sets grow.
+    fn set_partial_pattern(&mut self) {
+        let rows = self
+            .machines
+            .iter()
+            .map(|m| m.bus)
+            .chain(self.motors.iter().map(|m| m.bus))
+            .chain(self.rhs_loads.iter().copied())
+            .chain(self.shed_buses.iter().copied());
+        let wanted = rows.clone().chain(self.freq_buses.iter().copied());
+        self.lu.set_partial_pattern(rows, wanted);
+    }
+
     /// Solves the network for states `x` into `self.v`, starting the iteration (if any) from
-    /// the voltages already in `self.v`.
+    /// the voltages already in `self.v`. With `full` false only the voltages of the partial
+    /// pattern are written (machine, injection and frequency-tracking buses: all a derivative
+    /// evaluation reads); the others are left as they were.
+    ///
+    /// The solves are partial (see [`SparseLu::solve_partial`]); a full solution completes the
+    /// last one, which is the same work as a full solve but skips it for every iteration
+    /// before the last and for the intermediate stage.
     ///
     /// The iteration stops when the injections evaluated at the new voltages differ from
     /// those the solve used by less than the tolerance, measured as the voltage error each
@@ -1128,7 +1150,7 @@ impl Simulator {
     /// largest entry of its column in a passive network; the mutual effects of several slots
     /// are not added up). Unlike a test on the change between two solves, it needs no extra
     /// solve to confirm convergence.
-    fn solve_network(&mut self, x: &[f64]) {
+    fn solve_network(&mut self, x: &[f64], full: bool) {
         let iterate = self.iterates();
         // Machine sources for these states, kept for the derivative evaluation that follows.
         for (m, src) in self.machines.iter().zip(self.sources.iter_mut()) {
@@ -1144,10 +1166,13 @@ impl Simulator {
         }
         if !iterate {
             self.rhs.copy_from_slice(&self.rhs_base);
-            self.lu.solve_in_place(&mut self.rhs);
+            self.lu.solve_partial(&mut self.rhs);
             self.stats.network_solves += 1;
             // The old voltages are not needed: the right-hand side is rebuilt every time.
             std::mem::swap(&mut self.v, &mut self.rhs);
+            if full {
+                self.lu.complete_partial(&mut self.v);
+            }
             return;
         }
         let n_slots = self.motors.len() + self.rhs_loads.len() + self.shed_buses.len();
@@ -1170,7 +1195,7 @@ impl Simulator {
                 let b = self.slot_bus(k);
                 self.rhs[b] += used[k];
             }
-            self.lu.solve_in_place(&mut self.rhs);
+            self.lu.solve_partial(&mut self.rhs);
             self.stats.network_solves += 1;
             if iteration > 0 {
                 self.stats.extra_network_iterations += 1;
@@ -1211,6 +1236,9 @@ impl Simulator {
         }
         self.inj_a = used;
         self.inj_b = fresh;
+        if full {
+            self.lu.complete_partial(&mut self.v);
+        }
     }
 
     /// Derivatives of all states for `x` with the network voltages in `self.v`.
@@ -1287,6 +1315,7 @@ impl Simulator {
             })
             .collect();
         self.freq_buses = idx?;
+        self.set_partial_pattern();
         self.freq_angle = self.freq_buses.iter().map(|&i| self.v[i].arg()).collect();
         self.freq = vec![1.0; self.freq_buses.len()];
         Ok(())
@@ -1333,6 +1362,9 @@ impl Simulator {
         let listed = self.shed_buses.contains(&i);
         if f != 1.0 && !listed && self.load_y[i] != C64::new(0.0, 0.0) {
             self.shed_buses.push(i);
+            if !self.lu.in_partial_pattern(i, i) {
+                self.set_partial_pattern();
+            }
         } else if f == 1.0 && listed {
             self.shed_buses.retain(|&b| b != i);
         }
@@ -1375,7 +1407,7 @@ impl Simulator {
         if event || self.resolve_pending {
             self.resolve_pending = false;
             let x = std::mem::take(&mut self.x);
-            self.solve_network(&x);
+            self.solve_network(&x, true);
             self.x = x;
             // Voltages jump at a discontinuity: no extrapolation across it.
             self.history = false;
@@ -1413,14 +1445,15 @@ impl Simulator {
                 *v = a + (a - b) * r;
             }
         }
-        self.solve_network(&x1);
+        // The intermediate stage needs only what the derivatives read.
+        self.solve_network(&x1, false);
         self.derivatives(&x1, &mut f1);
         for ((x, a), b) in self.x.iter_mut().zip(&f0).zip(&f1) {
             *x += 0.5 * h * (a + b);
         }
         let mut x = std::mem::take(&mut self.x);
         self.enforce_limits(&mut x);
-        self.solve_network(&x);
+        self.solve_network(&x, true);
         self.x = x;
         self.f0 = f0;
         self.f1 = f1;
@@ -1511,7 +1544,7 @@ impl Simulator {
         // for bit whatever ran before.
         self.v.copy_from_slice(&self.v_start);
         let x = std::mem::take(&mut self.x);
-        self.solve_network(&x);
+        self.solve_network(&x, true);
         self.x = x;
         for (k, &b) in self.freq_buses.iter().enumerate() {
             self.freq_angle[k] = self.v[b].arg();
