@@ -80,7 +80,7 @@ impl MachineModel {
     }
 
     /// Internal source voltage (network phasor).
-    #[inline]
+    #[inline(always)]
     pub(crate) fn source(&self, x: &[f64]) -> (C64, C64) {
         match self {
             MachineModel::Genrou(m) => m.source_and_rotation(x),
@@ -90,7 +90,7 @@ impl MachineModel {
     }
 
     /// Speed deviation and rotor angle.
-    #[inline]
+    #[inline(always)]
     pub(crate) fn speed_angle(&self, x: &[f64]) -> (f64, f64) {
         match self {
             MachineModel::Genrou(_) => (x[genrou::DW], x[genrou::DELTA]),
@@ -100,14 +100,14 @@ impl MachineModel {
     }
 
     /// Electrical quantities (GENCLS reports only its power as torque).
-    #[inline]
+    #[inline(always)]
     pub(crate) fn electrical(&self, x: &[f64], v: C64) -> Electrical {
         let (e, rot) = self.source(x);
         self.electrical_with(x, v, e, rot)
     }
 
     /// Electrical quantities with the source and rotation of [`MachineModel::source`].
-    #[inline]
+    #[inline(always)]
     pub(crate) fn electrical_with(&self, x: &[f64], v: C64, e: C64, rot: C64) -> Electrical {
         match self {
             MachineModel::Genrou(m) => m.electrical_with(x, v, e, rot),
@@ -116,7 +116,7 @@ impl MachineModel {
         }
     }
 
-    #[inline]
+    #[inline(always)]
     pub(crate) fn derivatives(
         &self,
         x: &[f64],
@@ -204,7 +204,7 @@ impl Exciter {
         }
     }
 
-    #[inline]
+    #[inline(always)]
     pub(crate) fn efd(&self, x: &[f64], ec: f64, ifd: f64) -> f64 {
         match self {
             Exciter::Ieeet1(e) => e.efd(x),
@@ -215,7 +215,7 @@ impl Exciter {
         }
     }
 
-    #[inline]
+    #[inline(always)]
     pub(crate) fn derivatives(&self, x: &[f64], ec: f64, ifd: f64, dx: &mut [f64]) {
         match self {
             Exciter::Ieeet1(e) => e.derivatives(x, ec, dx),
@@ -226,7 +226,7 @@ impl Exciter {
         }
     }
 
-    #[inline]
+    #[inline(always)]
     pub(crate) fn enforce_limits(&self, x: &mut [f64], ec: f64, ifd: f64) {
         match self {
             Exciter::Ieeet1(e) => e.enforce_limits(x),
@@ -297,7 +297,7 @@ impl Governor {
         }
     }
 
-    #[inline]
+    #[inline(always)]
     pub(crate) fn pm(&self, x: &[f64], dw: f64) -> f64 {
         match self {
             Governor::Tgov1(g) => g.pm(x, dw),
@@ -307,7 +307,7 @@ impl Governor {
         }
     }
 
-    #[inline]
+    #[inline(always)]
     pub(crate) fn derivatives(&self, x: &[f64], dw: f64, dx: &mut [f64]) {
         match self {
             Governor::Tgov1(g) => g.derivatives(x, dw, dx),
@@ -317,7 +317,7 @@ impl Governor {
         }
     }
 
-    #[inline]
+    #[inline(always)]
     pub(crate) fn enforce_limits(&self, x: &mut [f64]) {
         match self {
             Governor::Tgov1(g) => g.enforce_limits(x),

@@ -89,6 +89,13 @@ pub struct Genrou {
     kq_sat: f64,
     omega_s: f64,
     form: GenrouForm,
+    /// Reciprocal time constants and `1 / 2H`: the derivatives run twice per step for every
+    /// machine, and a multiplication costs a fraction of a division.
+    inv_tdo_p: f64,
+    inv_tdo_pp: f64,
+    inv_tqo_p: f64,
+    inv_tqo_pp: f64,
+    inv_2h: f64,
 }
 
 impl Genrou {
@@ -144,9 +151,15 @@ impl Genrou {
             kq_sat: (p.xq - p.xl) / (p.xd - p.xl),
             omega_s: 2.0 * std::f64::consts::PI * base_frequency_hz,
             form,
+            inv_tdo_p: 1.0 / p.tdo_p,
+            inv_tdo_pp: 1.0 / p.tdo_pp,
+            inv_tqo_p: 1.0 / p.tqo_p,
+            inv_tqo_pp: 1.0 / p.tqo_pp,
+            inv_2h: 1.0 / (2.0 * p.h),
         })
     }
 
+    #[inline(always)]
     fn fluxes(&self, x: &[f64]) -> (f64, f64) {
         let psi_d = self.gd1 * x[EQP] + (1.0 - self.gd1) * x[PSIKD];
         let psi_q = -self.gq1 * x[EDP] + (1.0 - self.gq1) * x[PSIKQ];
@@ -154,14 +167,14 @@ impl Genrou {
     }
 
     /// The internal voltage `E''` as a network phasor, pu.
-    #[inline]
+    #[inline(always)]
     pub fn e_pp(&self, x: &[f64]) -> C64 {
         self.source_and_rotation(x).0
     }
 
     /// `E''` and the rotation `j e^{-j delta}` (network to dq), computed together so a step
     /// needs one `sin_cos` per machine and stage.
-    #[inline]
+    #[inline(always)]
     pub fn source_and_rotation(&self, x: &[f64]) -> (C64, C64) {
         let (psi_d, psi_q) = self.fluxes(x);
         let speed = if self.form.speed_voltage {
@@ -201,14 +214,14 @@ impl Genrou {
     }
 
     /// Stator current, fluxes, saturation and field current for terminal voltage `v`.
-    #[inline]
+    #[inline(always)]
     pub fn electrical(&self, x: &[f64], v: C64) -> Electrical {
         let (e, rot) = self.source_and_rotation(x);
         self.electrical_with(x, v, e, rot)
     }
 
     /// [`Genrou::electrical`] with `E''` and the rotation already known.
-    #[inline]
+    #[inline(always)]
     pub fn electrical_with(&self, x: &[f64], v: C64, e_pp: C64, rot: C64) -> Electrical {
         let p = &self.data;
         let i_dq = (e_pp - v) * self.y_pp * rot;
@@ -231,19 +244,19 @@ impl Genrou {
 
     /// Derivatives for the electrical quantities `el` (from [`Genrou::electrical`] at the same
     /// states), field voltage `efd` and mechanical power `pm` (pu on MBASE).
-    #[inline]
+    #[inline(always)]
     pub fn derivatives(&self, x: &[f64], el: &Electrical, efd: f64, pm: f64, dx: &mut [f64]) {
         let p = &self.data;
         let (id, iq) = (el.id, el.iq);
-        dx[EQP] = (efd - el.xadifd) / p.tdo_p;
-        dx[PSIKD] = (x[EQP] - x[PSIKD] - (p.xd_p - p.xl) * id) / p.tdo_pp;
+        dx[EQP] = (efd - el.xadifd) * self.inv_tdo_p;
+        dx[PSIKD] = (x[EQP] - x[PSIKD] - (p.xd_p - p.xl) * id) * self.inv_tdo_pp;
         dx[EDP] = (-x[EDP]
             + (p.xq - p.xq_p) * (iq - self.gq2 * (x[PSIKQ] + (p.xq_p - p.xl) * iq + x[EDP]))
             + el.sat * self.kq_sat * el.psi_q)
-            / p.tqo_p;
-        dx[PSIKQ] = (-x[EDP] - x[PSIKQ] - (p.xq_p - p.xl) * iq) / p.tqo_pp;
+            * self.inv_tqo_p;
+        dx[PSIKQ] = (-x[EDP] - x[PSIKQ] - (p.xq_p - p.xl) * iq) * self.inv_tqo_pp;
         let dw = x[DW];
-        dx[DW] = (self.form.mechanical_torque(pm, p.d, dw) - el.te) / (2.0 * p.h);
+        dx[DW] = (self.form.mechanical_torque(pm, p.d, dw) - el.te) * self.inv_2h;
         dx[DELTA] = self.omega_s * dw;
     }
 }
@@ -270,7 +283,7 @@ pub struct Electrical {
 impl GenrouForm {
     /// Net accelerating mechanical torque for mechanical power `pm`, damping `d`, speed
     /// deviation `dw`.
-    #[inline]
+    #[inline(always)]
     pub fn mechanical_torque(&self, pm: f64, d: f64, dw: f64) -> f64 {
         if self.torque_from_power {
             (pm - d * dw) / (1.0 + dw)

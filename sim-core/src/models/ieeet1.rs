@@ -34,6 +34,13 @@ pub struct Ieeet1 {
     sat: QuadraticSaturation,
     /// Voltage reference, set at initialization.
     pub vref: f64,
+    /// `1/TR` (0 without a transducer), `1/TA`, `1/TE`, `1/TF` and `KF/TF` (0 without rate
+    /// feedback): multiplications in the derivatives, which run twice per step.
+    inv_tr: f64,
+    inv_ta: f64,
+    inv_te: f64,
+    inv_tf: f64,
+    kf_over_tf: f64,
 }
 
 impl Ieeet1 {
@@ -70,10 +77,20 @@ impl Ieeet1 {
                 data.e1, data.e2
             ));
         };
+        let rate_feedback = data.kf != 0.0;
         Ok(Ieeet1 {
             data: data.clone(),
             sat,
             vref: 1.0,
+            inv_tr: if data.tr > 0.0 { 1.0 / data.tr } else { 0.0 },
+            inv_ta: 1.0 / data.ta,
+            inv_te: 1.0 / data.te,
+            inv_tf: if rate_feedback { 1.0 / data.tf } else { 0.0 },
+            kf_over_tf: if rate_feedback {
+                data.kf / data.tf
+            } else {
+                0.0
+            },
         })
     }
 
@@ -100,40 +117,33 @@ impl Ieeet1 {
     }
 
     /// Field voltage output.
-    #[inline]
+    #[inline(always)]
     pub fn efd(&self, x: &[f64]) -> f64 {
         x[EFD]
     }
 
     /// Derivatives for terminal voltage magnitude `ec`.
-    #[inline]
+    #[inline(always)]
     pub fn derivatives(&self, x: &[f64], ec: f64, dx: &mut [f64]) {
         let d = &self.data;
         let vm = if d.tr > 0.0 {
-            dx[VM] = (ec - x[VM]) / d.tr;
+            dx[VM] = (ec - x[VM]) * self.inv_tr;
             x[VM]
         } else {
             dx[VM] = 0.0;
             ec
         };
-        let vf = if d.kf != 0.0 {
-            d.kf / d.tf * (x[EFD] - x[XF])
-        } else {
-            0.0
-        };
-        dx[XF] = if d.kf != 0.0 {
-            (x[EFD] - x[XF]) / d.tf
-        } else {
-            0.0
-        };
-        let dvr = (d.ka * (self.vref - vm - vf) - x[VR]) / d.ta;
+        // Without rate feedback both factors are zero.
+        let vf = self.kf_over_tf * (x[EFD] - x[XF]);
+        dx[XF] = (x[EFD] - x[XF]) * self.inv_tf;
+        let dvr = (d.ka * (self.vref - vm - vf) - x[VR]) * self.inv_ta;
         // Non-windup limit: at a limit, VR only moves back inside.
         dx[VR] = super::non_windup(x[VR], dvr, d.vrmin, d.vrmax);
-        dx[EFD] = (x[VR] - (d.ke + self.sat.factor(x[EFD])) * x[EFD]) / d.te;
+        dx[EFD] = (x[VR] - d.ke * x[EFD] - self.sat.excess(x[EFD])) * self.inv_te;
     }
 
     /// Clamps the limited state after an integration stage.
-    #[inline]
+    #[inline(always)]
     pub fn enforce_limits(&self, x: &mut [f64]) {
         x[VR] = x[VR].clamp(self.data.vrmin, self.data.vrmax);
     }

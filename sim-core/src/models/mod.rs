@@ -46,7 +46,7 @@ pub fn from_dq(x: C64, delta: f64) -> C64 {
 
 /// The derivative of a state with a non-windup limit `[min, max]`: zero while the state sits at
 /// a limit and the derivative would push it further out (IEEE 421.5's non-windup lag).
-#[inline]
+#[inline(always)]
 pub fn non_windup(value: f64, derivative: f64, min: f64, max: f64) -> f64 {
     if (value >= max && derivative > 0.0) || (value <= min && derivative < 0.0) {
         0.0

@@ -50,7 +50,7 @@ impl QuadraticSaturation {
     }
 
     /// `S(x)`.
-    #[inline]
+    #[inline(always)]
     pub fn factor(&self, x: f64) -> f64 {
         if x <= self.a || self.b == 0.0 || x <= 0.0 {
             0.0
@@ -59,10 +59,11 @@ impl QuadraticSaturation {
         }
     }
 
-    /// `S(x) x = B (x - A)^2`.
-    #[inline]
+    /// `S(x) x = B (x - A)^2` (zero where [`QuadraticSaturation::factor`] is), without the
+    /// division.
+    #[inline(always)]
     pub fn excess(&self, x: f64) -> f64 {
-        if x <= self.a || self.b == 0.0 {
+        if x <= self.a || self.b == 0.0 || x <= 0.0 {
             0.0
         } else {
             self.b * (x - self.a) * (x - self.a)

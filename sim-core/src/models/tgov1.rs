@@ -22,6 +22,12 @@ pub struct Tgov1 {
     pub data: Tgov1Data,
     /// Load reference, set at initialization.
     pub pref: f64,
+    /// `T2/T3`, `1/R`, `1/T1`, `1/T3`: multiplications in the derivatives, which run twice
+    /// per step.
+    t2_over_t3: f64,
+    inv_r: f64,
+    inv_t1: f64,
+    inv_t3: f64,
 }
 
 impl Tgov1 {
@@ -48,6 +54,10 @@ impl Tgov1 {
         Ok(Tgov1 {
             data: data.clone(),
             pref: 0.0,
+            t2_over_t3: data.t2 / data.t3,
+            inv_r: 1.0 / data.r,
+            inv_t1: 1.0 / data.t1,
+            inv_t3: 1.0 / data.t3,
         })
     }
 
@@ -66,23 +76,23 @@ impl Tgov1 {
     }
 
     /// Mechanical power for the states and speed deviation.
-    #[inline]
+    #[inline(always)]
     pub fn pm(&self, x: &[f64], dw: f64) -> f64 {
         let d = &self.data;
-        x[X2] + d.t2 / d.t3 * (x[X1] - x[X2]) - d.dt * dw
+        x[X2] + self.t2_over_t3 * (x[X1] - x[X2]) - d.dt * dw
     }
 
     /// Derivatives for speed deviation `dw`.
-    #[inline]
+    #[inline(always)]
     pub fn derivatives(&self, x: &[f64], dw: f64, dx: &mut [f64]) {
         let d = &self.data;
-        let dx1 = (self.pref - dw / d.r - x[X1]) / d.t1;
+        let dx1 = (self.pref - dw * self.inv_r - x[X1]) * self.inv_t1;
         dx[X1] = super::non_windup(x[X1], dx1, d.vmin, d.vmax);
-        dx[X2] = (x[X1] - x[X2]) / d.t3;
+        dx[X2] = (x[X1] - x[X2]) * self.inv_t3;
     }
 
     /// Clamps the valve after an integration stage.
-    #[inline]
+    #[inline(always)]
     pub fn enforce_limits(&self, x: &mut [f64]) {
         x[X1] = x[X1].clamp(self.data.vmin, self.data.vmax);
     }
