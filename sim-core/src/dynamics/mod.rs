@@ -261,6 +261,8 @@ struct Machine {
     x_gen: usize,
     x_exc: usize,
     x_gov: usize,
+    /// One past the machine's last state (its states are `x_gen..x_end`).
+    x_end: usize,
     /// Norton admittance, system base.
     y_norton: C64,
     efd0: f64,
@@ -392,9 +394,9 @@ pub struct Simulator {
     freq_buses: Vec<usize>,
     freq_angle: Vec<f64>,
     freq: Vec<f64>,
-    /// Per machine: internal source voltage and rotation for the states of the last network
+    /// Per machine: internal source voltage, rotation and saturation factor for the states of the last network
     /// solve (every derivative evaluation follows a network solve at the same states).
-    sources: Vec<(C64, C64)>,
+    sources: Vec<(C64, C64, f64)>,
     motors: Vec<MotorUnit>,
     /// Buses whose static load is partly shed (their impedance share goes back through the
     /// right-hand side).
@@ -665,6 +667,7 @@ impl Simulator {
                 x_gen,
                 x_exc,
                 x_gov,
+                x_end: x.len(),
                 y_norton,
                 efd0,
                 pm0,
@@ -765,7 +768,7 @@ impl Simulator {
             offset: 0.0,
             resolve_pending: false,
         };
-        sim.sources = vec![(C64::new(0.0, 0.0), C64::new(0.0, 0.0)); sim.machines.len()];
+        sim.sources = vec![(C64::new(0.0, 0.0), C64::new(0.0, 0.0), 0.0); sim.machines.len()];
         sim.set_partial_pattern();
         sim.factor_initial()?;
         let x0 = std::mem::take(&mut sim.x);
@@ -878,8 +881,8 @@ impl Simulator {
     fn controls(&self, m: &Machine, x: &[f64]) -> (f64, f64, Electrical) {
         let v = self.v[m.bus];
         let xg = &x[m.x_gen..m.x_gen + m.model.n_states()];
-        let (e, rot) = self.sources[m.index];
-        let el = m.model.electrical_with(xg, v, e, rot);
+        let (e, rot, sat) = self.sources[m.index];
+        let el = m.model.electrical_with(xg, v, e, rot, sat);
         let (dw, _) = m.model.speed_angle(xg);
         let efd = match &m.exciter {
             Some(e) => e.efd(&x[m.x_exc..m.x_gov], v.norm_sqr().sqrt(), el.xadifd),
@@ -1159,7 +1162,7 @@ impl Simulator {
         self.rhs_base
             .iter_mut()
             .for_each(|r| *r = C64::new(0.0, 0.0));
-        for (m, &(e, _)) in self.machines.iter().zip(&self.sources) {
+        for (m, &(e, _, _)) in self.machines.iter().zip(&self.sources) {
             if m.in_service {
                 self.rhs_base[m.bus] += e * m.y_norton;
             }
@@ -1244,53 +1247,62 @@ impl Simulator {
     /// Derivatives of all states for `x` with the network voltages in `self.v`.
     fn derivatives(&self, x: &[f64], dx: &mut [f64]) {
         for m in &self.machines {
-            let n_gen = m.model.n_states();
-            if !m.in_service {
-                // A tripped machine keeps its states frozen.
-                dx[m.x_gen..m.x_gen + n_gen]
-                    .iter_mut()
-                    .for_each(|d| *d = 0.0);
-                continue;
-            }
-            let v = self.v[m.bus];
-            let (efd, pm, el) = self.controls(m, x);
-            let xg = &x[m.x_gen..m.x_gen + n_gen];
-            m.model
-                .derivatives(xg, v, &el, efd, pm, &mut dx[m.x_gen..m.x_gen + n_gen]);
-            if let Some(e) = &m.exciter {
-                debug_assert_eq!(m.x_gov - m.x_exc, e.n_states());
-                e.derivatives(
-                    &x[m.x_exc..m.x_gov],
-                    v.norm_sqr().sqrt(),
-                    el.xadifd,
-                    &mut dx[m.x_exc..m.x_gov],
-                );
-            }
-            if let Some(g) = &m.governor {
-                let (dw, _) = m.model.speed_angle(xg);
-                let end = m.x_gov + g.n_states();
-                g.derivatives(&x[m.x_gov..end], dw, &mut dx[m.x_gov..end]);
-            }
+            self.machine_derivatives(m, x, dx);
         }
     }
 
+    /// The derivatives of one machine's states (machine, exciter, governor).
+    #[inline(always)]
+    fn machine_derivatives(&self, m: &Machine, x: &[f64], dx: &mut [f64]) {
+        if !m.in_service {
+            // A tripped machine keeps its states frozen, its controls' included.
+            dx[m.x_gen..m.x_end].iter_mut().for_each(|d| *d = 0.0);
+            return;
+        }
+        let n_gen = m.model.n_states();
+        let v = self.v[m.bus];
+        let (efd, pm, el) = self.controls(m, x);
+        let xg = &x[m.x_gen..m.x_gen + n_gen];
+        m.model
+            .derivatives(xg, v, &el, efd, pm, &mut dx[m.x_gen..m.x_gen + n_gen]);
+        if let Some(e) = &m.exciter {
+            debug_assert_eq!(m.x_gov - m.x_exc, e.n_states());
+            e.derivatives(
+                &x[m.x_exc..m.x_gov],
+                v.norm_sqr().sqrt(),
+                el.xadifd,
+                &mut dx[m.x_exc..m.x_gov],
+            );
+        }
+        if let Some(g) = &m.governor {
+            let (dw, _) = m.model.speed_angle(xg);
+            g.derivatives(&x[m.x_gov..m.x_end], dw, &mut dx[m.x_gov..m.x_end]);
+        }
+    }
+
+    /// Clamps the limited states of one machine's controls.
+    #[inline(always)]
+    fn machine_limits(&self, m: &Machine, x: &mut [f64]) {
+        if let Some(e) = &m.exciter {
+            let v = self.v[m.bus];
+            let ifd = if e.uses_field_current() {
+                m.model
+                    .electrical(&x[m.x_gen..m.x_gen + m.model.n_states()], v)
+                    .xadifd
+            } else {
+                0.0
+            };
+            e.enforce_limits(&mut x[m.x_exc..m.x_gov], v.norm_sqr().sqrt(), ifd);
+        }
+        if let Some(g) = &m.governor {
+            g.enforce_limits(&mut x[m.x_gov..m.x_end]);
+        }
+    }
+
+    /// Clamps the limited states of all machines' controls.
     fn enforce_limits(&self, x: &mut [f64]) {
         for m in &self.machines {
-            if let Some(e) = &m.exciter {
-                let v = self.v[m.bus];
-                let ifd = if e.uses_field_current() {
-                    m.model
-                        .electrical(&x[m.x_gen..m.x_gen + m.model.n_states()], v)
-                        .xadifd
-                } else {
-                    0.0
-                };
-                e.enforce_limits(&mut x[m.x_exc..m.x_gov], v.norm_sqr().sqrt(), ifd);
-            }
-            if let Some(g) = &m.governor {
-                let end = m.x_gov + g.n_states();
-                g.enforce_limits(&mut x[m.x_gov..end]);
-            }
+            self.machine_limits(m, x);
         }
     }
 
@@ -1476,7 +1488,16 @@ impl Simulator {
         if !self.motors.is_empty() {
             self.update_motors(event, h);
         }
-        // Divergence check: states and voltages finite and bounded.
+        // Divergence check: states and voltages finite and bounded. The checks fold without
+        // an early exit so they vectorize; the culprit is looked up only on failure.
+        let voltages_ok = self
+            .v
+            .iter()
+            .fold(true, |ok, v| ok & (v.norm_sqr() < 100.0));
+        let states_ok = self.x.iter().fold(true, |ok, x| ok & x.is_finite());
+        if voltages_ok && states_ok {
+            return Ok(());
+        }
         if let Some(i) = self.v.iter().position(|v| !(v.norm_sqr() < 100.0)) {
             return Err(DynamicError::Diverged {
                 t: self.time(),

@@ -79,13 +79,20 @@ impl MachineModel {
         }
     }
 
-    /// Internal source voltage (network phasor).
+    /// Internal source voltage (network phasor), the rotation to dq and the saturation
+    /// factor: what depends on the states alone.
     #[inline(always)]
-    pub(crate) fn source(&self, x: &[f64]) -> (C64, C64) {
+    pub(crate) fn source(&self, x: &[f64]) -> (C64, C64, f64) {
         match self {
-            MachineModel::Genrou(m) => m.source_and_rotation(x),
-            MachineModel::Gensal(m) => m.source_and_rotation(x),
-            MachineModel::Gencls(m) => (m.e(x), C64::new(0.0, 0.0)),
+            MachineModel::Genrou(m) => {
+                let (e, rot) = m.source_and_rotation(x);
+                (e, rot, m.saturation(x))
+            }
+            MachineModel::Gensal(m) => {
+                let (e, rot) = m.source_and_rotation(x);
+                (e, rot, m.saturation(x))
+            }
+            MachineModel::Gencls(m) => (m.e(x), C64::new(0.0, 0.0), 0.0),
         }
     }
 
@@ -102,16 +109,24 @@ impl MachineModel {
     /// Electrical quantities (GENCLS reports only its power as torque).
     #[inline(always)]
     pub(crate) fn electrical(&self, x: &[f64], v: C64) -> Electrical {
-        let (e, rot) = self.source(x);
-        self.electrical_with(x, v, e, rot)
+        let (e, rot, sat) = self.source(x);
+        self.electrical_with(x, v, e, rot, sat)
     }
 
-    /// Electrical quantities with the source and rotation of [`MachineModel::source`].
+    /// Electrical quantities with the source, rotation and saturation of
+    /// [`MachineModel::source`].
     #[inline(always)]
-    pub(crate) fn electrical_with(&self, x: &[f64], v: C64, e: C64, rot: C64) -> Electrical {
+    pub(crate) fn electrical_with(
+        &self,
+        x: &[f64],
+        v: C64,
+        e: C64,
+        rot: C64,
+        sat: f64,
+    ) -> Electrical {
         match self {
-            MachineModel::Genrou(m) => m.electrical_with(x, v, e, rot),
-            MachineModel::Gensal(m) => m.electrical_with(x, v, e, rot),
+            MachineModel::Genrou(m) => m.electrical_with(x, v, e, rot, sat),
+            MachineModel::Gensal(m) => m.electrical_with(x, v, e, rot, sat),
             MachineModel::Gencls(_) => Electrical::default(),
         }
     }

@@ -213,21 +213,29 @@ impl Genrou {
         ([eqp, psikd, edp, psikq, 0.0, delta], efd, pm)
     }
 
+    /// The saturation factor `S(|psi''|)` for the states.
+    #[inline(always)]
+    pub fn saturation(&self, x: &[f64]) -> f64 {
+        let (psi_d, psi_q) = self.fluxes(x);
+        self.sat.factor((psi_d * psi_d + psi_q * psi_q).sqrt())
+    }
+
     /// Stator current, fluxes, saturation and field current for terminal voltage `v`.
     #[inline(always)]
     pub fn electrical(&self, x: &[f64], v: C64) -> Electrical {
         let (e, rot) = self.source_and_rotation(x);
-        self.electrical_with(x, v, e, rot)
+        self.electrical_with(x, v, e, rot, self.saturation(x))
     }
 
-    /// [`Genrou::electrical`] with `E''` and the rotation already known.
+    /// [`Genrou::electrical`] with `E''`, the rotation and the saturation factor already
+    /// known (the simulator computes them with the network's right-hand side, where their
+    /// square root and division overlap with other work, instead of in the derivative chain).
     #[inline(always)]
-    pub fn electrical_with(&self, x: &[f64], v: C64, e_pp: C64, rot: C64) -> Electrical {
+    pub fn electrical_with(&self, x: &[f64], v: C64, e_pp: C64, rot: C64, sat: f64) -> Electrical {
         let p = &self.data;
         let i_dq = (e_pp - v) * self.y_pp * rot;
         let (id, iq) = (i_dq.re, i_dq.im);
         let (psi_d, psi_q) = self.fluxes(x);
-        let sat = self.sat.factor((psi_d * psi_d + psi_q * psi_q).sqrt());
         let xadifd = x[EQP]
             + (p.xd - p.xd_p) * (id - self.gd2 * (x[PSIKD] + (p.xd_p - p.xl) * id - x[EQP]))
             + sat * psi_d;

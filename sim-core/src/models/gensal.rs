@@ -130,18 +130,23 @@ impl Gensal {
     #[inline]
     pub fn electrical(&self, x: &[f64], v: C64) -> Electrical {
         let (e, rot) = self.source_and_rotation(x);
-        self.electrical_with(x, v, e, rot)
+        self.electrical_with(x, v, e, rot, self.saturation(x))
     }
 
-    /// [`Gensal::electrical`] with `E''` and the rotation already known.
+    /// The saturation factor `S(E'q)` for the states.
     #[inline]
-    pub fn electrical_with(&self, x: &[f64], v: C64, e_pp: C64, rot: C64) -> Electrical {
+    pub fn saturation(&self, x: &[f64]) -> f64 {
+        self.sat.factor(x[EQP])
+    }
+
+    /// [`Gensal::electrical`] with `E''`, the rotation and the saturation already known.
+    #[inline]
+    pub fn electrical_with(&self, x: &[f64], v: C64, e_pp: C64, rot: C64, sat: f64) -> Electrical {
         let p = &self.data;
         let i_dq = (e_pp - v) / self.z_pp * rot;
         let (id, iq) = (i_dq.re, i_dq.im);
         let psi_d = self.gd1 * x[EQP] + (1.0 - self.gd1) * x[PSIKD];
         let psi_q = x[PSIQPP];
-        let sat = self.sat.factor(x[EQP]);
         let xadifd = x[EQP] * (1.0 + sat)
             + (p.xd - p.xd_p) * (id - self.gd2 * (x[PSIKD] + (p.xd_p - p.xl) * id - x[EQP]));
         Electrical {
