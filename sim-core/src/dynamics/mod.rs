@@ -365,6 +365,10 @@ pub struct Simulator {
     values: Vec<C64>,
     lu: SparseLu<C64>,
     machines: Vec<Machine>,
+    /// Limited control states with constant limits (state index, lower, upper), and the
+    /// machines whose exciter limits move with the operating point.
+    fixed_limits: Vec<(usize, f64, f64)>,
+    moving_limits: Vec<usize>,
     /// Per bus: the load admittance placed in the matrix, and the load factor now in force.
     load_y: Vec<C64>,
     /// Per bus: constant-current load (S at 1 pu) and constant-power load, pu.
@@ -726,6 +730,8 @@ impl Simulator {
             ybus,
             lu,
             machines,
+            fixed_limits: Vec::new(),
+            moving_limits: Vec::new(),
             load_y,
             load_i,
             load_p,
@@ -770,6 +776,7 @@ impl Simulator {
         };
         sim.sources = vec![(C64::new(0.0, 0.0), C64::new(0.0, 0.0), 0.0); sim.machines.len()];
         sim.set_partial_pattern();
+        sim.collect_limits();
         sim.factor_initial()?;
         let x0 = std::mem::take(&mut sim.x);
         sim.solve_network(&x0, true);
@@ -1280,8 +1287,7 @@ impl Simulator {
         }
     }
 
-    /// Clamps the limited states of one machine's controls.
-    #[inline(always)]
+    /// Clamps the limited states of one machine's exciter with limits that move (EXST1).
     fn machine_limits(&self, m: &Machine, x: &mut [f64]) {
         if let Some(e) = &m.exciter {
             let v = self.v[m.bus];
@@ -1294,15 +1300,34 @@ impl Simulator {
             };
             e.enforce_limits(&mut x[m.x_exc..m.x_gov], v.norm_sqr().sqrt(), ifd);
         }
-        if let Some(g) = &m.governor {
-            g.enforce_limits(&mut x[m.x_gov..m.x_end]);
+    }
+
+    /// Clamps the limited states of all machines' controls: the constant limits from one
+    /// flat list, the others (EXST1's) machine by machine.
+    fn enforce_limits(&self, x: &mut [f64]) {
+        for &(k, lo, hi) in &self.fixed_limits {
+            x[k] = x[k].clamp(lo, hi);
+        }
+        for &i in &self.moving_limits {
+            self.machine_limits(&self.machines[i], x);
         }
     }
 
-    /// Clamps the limited states of all machines' controls.
-    fn enforce_limits(&self, x: &mut [f64]) {
-        for m in &self.machines {
-            self.machine_limits(m, x);
+    /// Builds the limit lists of [`Simulator::enforce_limits`] (after initialization, which
+    /// may relax limits).
+    fn collect_limits(&mut self) {
+        self.fixed_limits.clear();
+        self.moving_limits.clear();
+        for (i, m) in self.machines.iter().enumerate() {
+            if let Some(e) = &m.exciter {
+                match e.fixed_limit() {
+                    Some((k, lo, hi)) => self.fixed_limits.push((m.x_exc + k, lo, hi)),
+                    None => self.moving_limits.push(i),
+                }
+            }
+            if let Some((k, lo, hi)) = m.governor.as_ref().and_then(|g| g.fixed_limit()) {
+                self.fixed_limits.push((m.x_gov + k, lo, hi));
+            }
         }
     }
 

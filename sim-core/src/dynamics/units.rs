@@ -241,6 +241,19 @@ impl Exciter {
         }
     }
 
+    /// The exciter's limited state when its limits are constants (every model but EXST1,
+    /// whose limits move with the terminal voltage and field current): index within the
+    /// exciter's states, lower and upper limit.
+    pub(crate) fn fixed_limit(&self) -> Option<(usize, f64, f64)> {
+        match self {
+            Exciter::Ieeet1(e) => Some(e.limit()),
+            Exciter::Exst1(_) => None,
+            Exciter::Sexs(e) => Some(e.limit()),
+            Exciter::Esst1a(e) => Some(e.limit()),
+            Exciter::Exdc1(e) => Some(e.limit()),
+        }
+    }
+
     #[inline(always)]
     pub(crate) fn enforce_limits(&self, x: &mut [f64], ec: f64, ifd: f64) {
         match self {
@@ -332,13 +345,13 @@ impl Governor {
         }
     }
 
-    #[inline(always)]
-    pub(crate) fn enforce_limits(&self, x: &mut [f64]) {
+    /// The governor's limited state, if any: index within its states, lower and upper limit.
+    pub(crate) fn fixed_limit(&self) -> Option<(usize, f64, f64)> {
         match self {
-            Governor::Tgov1(g) => g.enforce_limits(x),
-            Governor::Ieeeg1(g) => g.enforce_limits(x),
-            Governor::Ieesgo(_) => {}
-            Governor::Gast(g) => g.enforce_limits(x),
+            Governor::Tgov1(g) => Some(g.limit()),
+            Governor::Ieeeg1(g) => Some(g.limit()),
+            Governor::Ieesgo(_) => None,
+            Governor::Gast(g) => Some(g.limit()),
         }
     }
 }

@@ -178,10 +178,17 @@ impl Esst1a {
         };
     }
 
-    /// Clamps `VA`.
-    #[inline]
+    /// The limited state: its index, lower and upper limit (the amplifier output).
+    #[inline(always)]
+    pub fn limit(&self) -> (usize, f64, f64) {
+        (VA, self.data.vamin, self.data.vamax)
+    }
+
+    /// Clamps the limited state after an integration stage.
+    #[inline(always)]
     pub fn enforce_limits(&self, x: &mut [f64]) {
-        x[VA] = x[VA].clamp(self.data.vamin, self.data.vamax);
+        let (k, lo, hi) = self.limit();
+        x[k] = x[k].clamp(lo, hi);
     }
 }
 

@@ -79,10 +79,17 @@ impl Gast {
         dx[X3] = (x[X2] - x[X3]) / d.t3;
     }
 
-    /// Clamps the fuel valve.
-    #[inline]
+    /// The limited state: its index, lower and upper limit (the fuel valve).
+    #[inline(always)]
+    pub fn limit(&self) -> (usize, f64, f64) {
+        (X1, self.data.vmin, self.data.vmax)
+    }
+
+    /// Clamps the limited state after an integration stage.
+    #[inline(always)]
     pub fn enforce_limits(&self, x: &mut [f64]) {
-        x[X1] = x[X1].clamp(self.data.vmin, self.data.vmax);
+        let (k, lo, hi) = self.limit();
+        x[k] = x[k].clamp(lo, hi);
     }
 }
 

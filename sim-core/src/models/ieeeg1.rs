@@ -113,10 +113,17 @@ impl Ieeeg1 {
         }
     }
 
-    /// Clamps the valve.
-    #[inline]
+    /// The limited state: its index, lower and upper limit (the valve position).
+    #[inline(always)]
+    pub fn limit(&self) -> (usize, f64, f64) {
+        (XV, self.data.pmin, self.data.pmax)
+    }
+
+    /// Clamps the limited state after an integration stage.
+    #[inline(always)]
     pub fn enforce_limits(&self, x: &mut [f64]) {
-        x[XV] = x[XV].clamp(self.data.pmin, self.data.pmax);
+        let (k, lo, hi) = self.limit();
+        x[k] = x[k].clamp(lo, hi);
     }
 }
 

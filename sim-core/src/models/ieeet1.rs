@@ -142,10 +142,17 @@ impl Ieeet1 {
         dx[EFD] = (x[VR] - d.ke * x[EFD] - self.sat.excess(x[EFD])) * self.inv_te;
     }
 
+    /// The limited state: its index, lower and upper limit (the regulator output).
+    #[inline(always)]
+    pub fn limit(&self) -> (usize, f64, f64) {
+        (VR, self.data.vrmin, self.data.vrmax)
+    }
+
     /// Clamps the limited state after an integration stage.
     #[inline(always)]
     pub fn enforce_limits(&self, x: &mut [f64]) {
-        x[VR] = x[VR].clamp(self.data.vrmin, self.data.vrmax);
+        let (k, lo, hi) = self.limit();
+        x[k] = x[k].clamp(lo, hi);
     }
 }
 

@@ -90,10 +90,17 @@ impl Sexs {
         };
     }
 
-    /// Clamps `Efd`.
-    #[inline]
+    /// The limited state: its index, lower and upper limit (the field voltage).
+    #[inline(always)]
+    pub fn limit(&self) -> (usize, f64, f64) {
+        (EFD, self.data.emin, self.data.emax)
+    }
+
+    /// Clamps the limited state after an integration stage.
+    #[inline(always)]
     pub fn enforce_limits(&self, x: &mut [f64]) {
-        x[EFD] = x[EFD].clamp(self.data.emin, self.data.emax);
+        let (k, lo, hi) = self.limit();
+        x[k] = x[k].clamp(lo, hi);
     }
 }
 

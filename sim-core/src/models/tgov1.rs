@@ -91,10 +91,17 @@ impl Tgov1 {
         dx[X2] = (x[X1] - x[X2]) * self.inv_t3;
     }
 
-    /// Clamps the valve after an integration stage.
+    /// The limited state: its index, lower and upper limit (the valve position).
+    #[inline(always)]
+    pub fn limit(&self) -> (usize, f64, f64) {
+        (X1, self.data.vmin, self.data.vmax)
+    }
+
+    /// Clamps the limited state after an integration stage.
     #[inline(always)]
     pub fn enforce_limits(&self, x: &mut [f64]) {
-        x[X1] = x[X1].clamp(self.data.vmin, self.data.vmax);
+        let (k, lo, hi) = self.limit();
+        x[k] = x[k].clamp(lo, hi);
     }
 }
 
