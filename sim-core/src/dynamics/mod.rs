@@ -779,7 +779,7 @@ impl Simulator {
         sim.collect_limits();
         sim.factor_initial()?;
         let x0 = std::mem::take(&mut sim.x);
-        sim.solve_network(&x0, true);
+        sim.solve_network(&x0, true, None);
         // The driving points of the event-free matrix, kept for resets.
         sim.zdiag_base.copy_from_slice(&sim.zdiag);
         sim.x = x0;
@@ -1160,11 +1160,25 @@ impl Simulator {
     /// largest entry of its column in a passive network; the mutual effects of several slots
     /// are not added up). Unlike a test on the change between two solves, it needs no extra
     /// solve to confirm convergence.
-    fn solve_network(&mut self, x: &[f64], full: bool) {
+    ///
+    /// `near`: the states of the last network solution, when `x` is close to them (the
+    /// intermediate stage), so the machine rotations can be turned from the cached ones.
+    fn solve_network(&mut self, x: &[f64], full: bool, near: Option<&[f64]>) {
         let iterate = self.iterates();
         // Machine sources for these states, kept for the derivative evaluation that follows.
-        for (m, src) in self.machines.iter().zip(self.sources.iter_mut()) {
-            *src = m.model.source(&x[m.x_gen..m.x_gen + m.model.n_states()]);
+        match near {
+            // The cached rotations belong to `x0`: turn them (cheaper than sin_cos).
+            Some(x0) => {
+                for (m, src) in self.machines.iter().zip(self.sources.iter_mut()) {
+                    let (_, delta0) = m.model.speed_angle(&x0[m.x_gen..m.x_end]);
+                    *src = m.model.source_near(&x[m.x_gen..m.x_end], delta0, src.1);
+                }
+            }
+            None => {
+                for (m, src) in self.machines.iter().zip(self.sources.iter_mut()) {
+                    *src = m.model.source(&x[m.x_gen..m.x_end]);
+                }
+            }
         }
         self.rhs_base
             .iter_mut()
@@ -1444,7 +1458,7 @@ impl Simulator {
         if event || self.resolve_pending {
             self.resolve_pending = false;
             let x = std::mem::take(&mut self.x);
-            self.solve_network(&x, true);
+            self.solve_network(&x, true, None);
             self.x = x;
             // Voltages jump at a discontinuity: no extrapolation across it.
             self.history = false;
@@ -1482,15 +1496,18 @@ impl Simulator {
                 *v = a + (a - b) * r;
             }
         }
-        // The intermediate stage needs only what the derivatives read.
-        self.solve_network(&x1, false);
+        // The intermediate stage needs only what the derivatives read, and its rotor angles
+        // are close to those of the last solution.
+        let x0 = std::mem::take(&mut self.x);
+        self.solve_network(&x1, false, Some(&x0));
+        self.x = x0;
         self.derivatives(&x1, &mut f1);
         for ((x, a), b) in self.x.iter_mut().zip(&f0).zip(&f1) {
             *x += 0.5 * h * (a + b);
         }
         let mut x = std::mem::take(&mut self.x);
         self.enforce_limits(&mut x);
-        self.solve_network(&x, true);
+        self.solve_network(&x, true, None);
         self.x = x;
         self.f0 = f0;
         self.f1 = f1;
@@ -1590,7 +1607,7 @@ impl Simulator {
         // for bit whatever ran before.
         self.v.copy_from_slice(&self.v_start);
         let x = std::mem::take(&mut self.x);
-        self.solve_network(&x, true);
+        self.solve_network(&x, true, None);
         self.x = x;
         for (k, &b) in self.freq_buses.iter().enumerate() {
             self.freq_angle[k] = self.v[b].arg();

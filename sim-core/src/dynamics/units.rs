@@ -96,6 +96,23 @@ impl MachineModel {
         }
     }
 
+    /// [`MachineModel::source`] for states whose rotor angle is near `delta0`, whose rotation
+    /// `rot0` is known (see [`crate::models::rotation_near`]).
+    #[inline(always)]
+    pub(crate) fn source_near(&self, x: &[f64], delta0: f64, rot0: C64) -> (C64, C64, f64) {
+        match self {
+            MachineModel::Genrou(m) => {
+                let rot = crate::models::rotation_near(x[genrou::DELTA], delta0, rot0);
+                (m.source_with_rotation(x, rot), rot, m.saturation(x))
+            }
+            MachineModel::Gensal(m) => {
+                let rot = crate::models::rotation_near(x[gensal::DELTA], delta0, rot0);
+                (m.source_with_rotation(x, rot), rot, m.saturation(x))
+            }
+            MachineModel::Gencls(_) => self.source(x),
+        }
+    }
+
     /// Speed deviation and rotor angle.
     #[inline(always)]
     pub(crate) fn speed_angle(&self, x: &[f64]) -> (f64, f64) {

@@ -176,15 +176,20 @@ impl Genrou {
     /// needs one `sin_cos` per machine and stage.
     #[inline(always)]
     pub fn source_and_rotation(&self, x: &[f64]) -> (C64, C64) {
+        let rot = super::rotation(x[DELTA]);
+        (self.source_with_rotation(x, rot), rot)
+    }
+
+    /// `E''` for the rotation `rot` of the states' rotor angle.
+    #[inline(always)]
+    pub fn source_with_rotation(&self, x: &[f64], rot: C64) -> C64 {
         let (psi_d, psi_q) = self.fluxes(x);
         let speed = if self.form.speed_voltage {
             1.0 + x[DW]
         } else {
             1.0
         };
-        let (s, c) = x[DELTA].sin_cos();
-        let rot = C64::new(s, c);
-        (C64::new(-psi_q, psi_d) * speed * rot.conj(), rot)
+        C64::new(-psi_q, psi_d) * speed * rot.conj()
     }
 
     /// Initializes the states from the terminal voltage and the machine-base current

@@ -99,15 +99,20 @@ impl Gensal {
     /// needs one `sin_cos` per machine and stage.
     #[inline]
     pub fn source_and_rotation(&self, x: &[f64]) -> (C64, C64) {
+        let rot = super::rotation(x[DELTA]);
+        (self.source_with_rotation(x, rot), rot)
+    }
+
+    /// `E''` for the rotation `rot` of the states' rotor angle.
+    #[inline]
+    pub fn source_with_rotation(&self, x: &[f64], rot: C64) -> C64 {
         let psi_d = self.gd1 * x[EQP] + (1.0 - self.gd1) * x[PSIKD];
         let speed = if self.form.speed_voltage {
             1.0 + x[DW]
         } else {
             1.0
         };
-        let (s, c) = x[DELTA].sin_cos();
-        let rot = C64::new(s, c);
-        (C64::new(-x[PSIQPP], psi_d) * speed * rot.conj(), rot)
+        C64::new(-x[PSIQPP], psi_d) * speed * rot.conj()
     }
 
     /// Initializes from terminal voltage and machine-base current; returns states, `Efd`, `Pm`.

@@ -36,6 +36,44 @@ pub fn to_dq(x: C64, delta: f64) -> C64 {
     x * C64::new(s, c)
 }
 
+/// The rotation `j e^{-j delta}` from network phasors to machine dq axes.
+#[inline(always)]
+pub fn rotation(delta: f64) -> C64 {
+    let (s, c) = delta.sin_cos();
+    C64::new(s, c)
+}
+
+/// Largest angle step (rad) for which [`rotation_near`] turns a known rotation instead of
+/// calling `sin_cos`: with its series the truncation error stays below 1e-17.
+pub const ROTATION_STEP_MAX: f64 = 0.05;
+
+/// The rotation for angle `delta`, given the rotation `rot0` for a nearby angle `delta0`: the
+/// known rotation turned by `e^{-j (delta - delta0)}`, with sine and cosine of the small step
+/// from their series (to the ninth and tenth power, truncation below 1e-17 for steps up to
+/// [`ROTATION_STEP_MAX`]), which costs a fraction of `sin_cos`. The integrator's intermediate
+/// stage moves rotor angles by `h w_s dw`, a few hundredths of a radian at most, and its
+/// result never feeds the next step's rotation, so rounding cannot accumulate. Larger steps
+/// fall back to `sin_cos`.
+#[inline(always)]
+pub fn rotation_near(delta: f64, delta0: f64, rot0: C64) -> C64 {
+    let e = delta - delta0;
+    if !(e.abs() <= ROTATION_STEP_MAX) {
+        return rotation(delta);
+    }
+    let e2 = e * e;
+    // Taylor coefficients 1/3!, 1/5!, ... and 1/2!, 1/4!, ... (constant-folded).
+    let sin_e = e
+        * (1.0
+            - e2 * (1.0 / 6.0 - e2 * (1.0 / 120.0 - e2 * (1.0 / 5040.0 - e2 * (1.0 / 362_880.0)))));
+    let cos_e =
+        1.0 - e2 * (1.0 / 2.0 - e2 * (1.0 / 24.0 - e2 * (1.0 / 720.0 - e2 * (1.0 / 40_320.0))));
+    // rot0 = (sin d0, cos d0): sin(d0 + e) = s cos e + c sin e, cos(d0 + e) = c cos e - s sin e.
+    C64::new(
+        rot0.re * cos_e + rot0.im * sin_e,
+        rot0.im * cos_e - rot0.re * sin_e,
+    )
+}
+
 /// Machine dq to network phasor: `x (-j) e^{j delta}`.
 #[inline]
 pub fn from_dq(x: C64, delta: f64) -> C64 {
@@ -124,6 +162,23 @@ mod tests {
         assert_eq!(non_windup(1.0, -0.5, -1.0, 1.0), -0.5);
         assert_eq!(non_windup(-1.0, -0.5, -1.0, 1.0), 0.0);
         assert_eq!(non_windup(0.2, 0.5, -1.0, 1.0), 0.5);
+    }
+
+    #[test]
+    fn rotation_near_matches_sin_cos() {
+        for &d0 in &[0.0, 0.3, -1.2, 2.9, 40.0] {
+            let r0 = rotation(d0);
+            for &e in &[0.0, 1e-6, -0.004, 0.031, -0.0499, 0.05] {
+                let got = rotation_near(d0 + e, d0, r0);
+                let want = rotation(d0 + e);
+                assert!(
+                    (got - want).norm() < 4e-16,
+                    "d0 {d0} e {e}: {got} vs {want}"
+                );
+            }
+        }
+        // A large step falls back to sin_cos exactly.
+        assert_eq!(rotation_near(1.0, 0.5, rotation(0.5)), rotation(1.0));
     }
 
     #[test]
