@@ -295,8 +295,8 @@ struct MotorUnit {
     state0: AcMotorState,
     /// Lag factors for a full step.
     lags: LagFactors,
-    /// Bus-frequency estimate: last angle and filtered frequency, pu.
-    freq_angle: f64,
+    /// Bus-frequency estimate: the bus voltage at the last step and the filtered frequency, pu.
+    freq_phasor: C64,
     freq: f64,
 }
 
@@ -394,9 +394,10 @@ pub struct Simulator {
     stats: RunStats,
     warnings: Vec<InitWarning>,
     init_mismatch: f64,
-    /// Bus-frequency estimates: tracked bus indices, last angle, filtered frequency (pu).
+    /// Bus-frequency estimates: tracked bus indices, their voltages at the last step, filtered
+    /// frequency (pu).
     freq_buses: Vec<usize>,
-    freq_angle: Vec<f64>,
+    freq_phasor: Vec<C64>,
     freq: Vec<f64>,
     /// Per machine: internal source voltage, rotation and saturation factor for the states of the last network
     /// solve (every derivative evaluation follows a network solve at the same states).
@@ -428,6 +429,22 @@ pub struct Simulator {
     offset: f64,
     /// The load fractions changed since the last network solution.
     resolve_pending: bool,
+    /// `inj_a` holds the injections at the voltages in `v` (the last iteration converged or
+    /// was taken as it is).
+    injections_current: bool,
+}
+
+/// What a network solution is for.
+#[derive(Debug, Clone, Copy)]
+enum Solve<'a> {
+    /// A complete solution (start, events, resets).
+    Full,
+    /// The intermediate stage of a step: only what the derivatives read, with the rotor
+    /// rotations turned from those of the last solution's states `x0`.
+    Intermediate { x0: &'a [f64] },
+    /// The end of a step, right after its intermediate stage: complete, and the iteration
+    /// starts from the intermediate stage's injections.
+    EndOfStep,
 }
 
 fn ids_match(a: &str, b: &str) -> bool {
@@ -533,7 +550,7 @@ impl Simulator {
                 y_stall,
                 state0: state.clone(),
                 state,
-                freq_angle: v0[l.bus].arg(),
+                freq_phasor: v0[l.bus],
                 freq: 1.0,
             });
         }
@@ -755,7 +772,7 @@ impl Simulator {
             warnings,
             init_mismatch: 0.0,
             freq_buses: Vec::new(),
-            freq_angle: Vec::new(),
+            freq_phasor: Vec::new(),
             freq: Vec::new(),
             sources: Vec::new(),
             shed_buses: Vec::with_capacity(n),
@@ -773,13 +790,14 @@ impl Simulator {
             motors,
             offset: 0.0,
             resolve_pending: false,
+            injections_current: false,
         };
         sim.sources = vec![(C64::new(0.0, 0.0), C64::new(0.0, 0.0), 0.0); sim.machines.len()];
         sim.set_partial_pattern();
         sim.collect_limits();
         sim.factor_initial()?;
         let x0 = std::mem::take(&mut sim.x);
-        sim.solve_network(&x0, true, None);
+        sim.solve_network(&x0, Solve::Full);
         // The driving points of the event-free matrix, kept for resets.
         sim.zdiag_base.copy_from_slice(&sim.zdiag);
         sim.x = x0;
@@ -1085,15 +1103,17 @@ impl Simulator {
     /// The injection of slot `k` at its bus voltage `vi`.
     fn slot_injection(&self, k: usize, vi: C64) -> C64 {
         let (nm, nl) = (self.motors.len(), self.rhs_loads.len());
-        let vm = vi.norm_sqr().sqrt();
+        let v2 = vi.norm_sqr();
+        let vm = v2.sqrt();
         if k < nm {
             let m = &self.motors[k];
             // The matrix draws the stall current of the whole motor; give back the
-            // difference to what the motor draws in its present state.
+            // difference to what the motor draws in its present state. The drawn current
+            // conj(S / V) is written conj(S) V / |V|^2: one real division instead of two.
             let s = m.model.power(&m.state, vm, m.freq - 1.0) * m.ratio;
             let mut i = m.y_stall * vi;
             if vm > 0.0 {
-                i -= (s / vi).conj();
+                i -= s.conj() * vi * (1.0 / v2);
             }
             i
         } else if k < nm + nl {
@@ -1146,8 +1166,8 @@ impl Simulator {
     }
 
     /// Solves the network for states `x` into `self.v`, starting the iteration (if any) from
-    /// the voltages already in `self.v`. With `full` false only the voltages of the partial
-    /// pattern are written (machine, injection and frequency-tracking buses: all a derivative
+    /// the voltages already in `self.v` (see [`Solve`] for the kinds). For the intermediate
+    /// stage only the voltages of the partial pattern are written (machine, injection and frequency-tracking buses: all a derivative
     /// evaluation reads); the others are left as they were.
     ///
     /// The solves are partial (see [`SparseLu::solve_partial`]); a full solution completes the
@@ -1160,11 +1180,17 @@ impl Simulator {
     /// largest entry of its column in a passive network; the mutual effects of several slots
     /// are not added up). Unlike a test on the change between two solves, it needs no extra
     /// solve to confirm convergence.
-    ///
-    /// `near`: the states of the last network solution, when `x` is close to them (the
-    /// intermediate stage), so the machine rotations can be turned from the cached ones.
-    fn solve_network(&mut self, x: &[f64], full: bool, near: Option<&[f64]>) {
+    fn solve_network(&mut self, x: &[f64], kind: Solve<'_>) {
         let iterate = self.iterates();
+        let full = !matches!(kind, Solve::Intermediate { .. });
+        let near = match kind {
+            Solve::Intermediate { x0 } => Some(x0),
+            _ => None,
+        };
+        // The injections left by the intermediate stage belong to the voltages in `self.v`
+        // (nothing changes them before the end of the step).
+        let injections_known = matches!(kind, Solve::EndOfStep) && self.injections_current;
+        self.injections_current = false;
         // Machine sources for these states, kept for the derivative evaluation that follows.
         match near {
             // The cached rotations belong to `x0`: turn them (cheaper than sin_cos).
@@ -1206,7 +1232,9 @@ impl Simulator {
         }
         let mut used = std::mem::take(&mut self.inj_a);
         let mut fresh = std::mem::take(&mut self.inj_b);
-        self.injections(&self.v, &mut used[..n_slots]);
+        if !injections_known {
+            self.injections(&self.v, &mut used[..n_slots]);
+        }
         // Plain substitution while it contracts; relaxed (the step halved, down to 1/8) when
         // the error stops falling, as steep motor curves near stall can make substitution
         // oscillate.
@@ -1233,6 +1261,7 @@ impl Simulator {
                 .sqrt();
             if error < self.options.network_tolerance {
                 std::mem::swap(&mut used, &mut fresh);
+                self.injections_current = true;
                 break;
             }
             if error > 0.9 * last_error {
@@ -1243,12 +1272,14 @@ impl Simulator {
                     // data put Vstall below the curves' meeting point): take the iterate.
                     self.stats.unconverged_network_solutions += 1;
                     std::mem::swap(&mut used, &mut fresh);
+                    self.injections_current = true;
                     break;
                 }
             }
             last_error = error;
             if omega == 1.0 {
                 std::mem::swap(&mut used, &mut fresh);
+                self.injections_current = iteration == MAX_NETWORK_ITERATIONS - 1;
             } else {
                 for (u, f) in used[..n_slots].iter_mut().zip(&fresh[..n_slots]) {
                     *u += (*f - *u) * omega;
@@ -1367,7 +1398,7 @@ impl Simulator {
             .collect();
         self.freq_buses = idx?;
         self.set_partial_pattern();
-        self.freq_angle = self.freq_buses.iter().map(|&i| self.v[i].arg()).collect();
+        self.freq_phasor = self.freq_buses.iter().map(|&i| self.v[i]).collect();
         self.freq = vec![1.0; self.freq_buses.len()];
         Ok(())
     }
@@ -1382,7 +1413,7 @@ impl Simulator {
         for (k, &i) in self.freq_buses.iter().enumerate() {
             filter_frequency(
                 self.v[i],
-                &mut self.freq_angle[k],
+                &mut self.freq_phasor[k],
                 &mut self.freq[k],
                 omega_s,
                 h,
@@ -1397,7 +1428,7 @@ impl Simulator {
         let full = h == self.options.dt;
         for m in &mut self.motors {
             let v = self.v[m.bus];
-            filter_frequency(v, &mut m.freq_angle, &mut m.freq, omega_s, h, event);
+            filter_frequency(v, &mut m.freq_phasor, &mut m.freq, omega_s, h, event);
             let lags = if full { m.lags } else { m.model.lag_factors(h) };
             m.model
                 .update_with(&mut m.state, v.norm_sqr().sqrt(), &lags, m.freq - 1.0);
@@ -1458,7 +1489,7 @@ impl Simulator {
         if event || self.resolve_pending {
             self.resolve_pending = false;
             let x = std::mem::take(&mut self.x);
-            self.solve_network(&x, true, None);
+            self.solve_network(&x, Solve::Full);
             self.x = x;
             // Voltages jump at a discontinuity: no extrapolation across it.
             self.history = false;
@@ -1490,16 +1521,20 @@ impl Simulator {
         self.enforce_limits(&mut x1);
         if iterates && self.history {
             // x1 approximates the states at the end of the step: start the iteration from
-            // the voltages extrapolated linearly from the last two steps.
+            // the voltages extrapolated linearly from the last two steps (the iteration reads
+            // only the injection buses).
             let r = h / self.h_prev;
-            for ((v, a), b) in self.v.iter_mut().zip(&self.v_step).zip(&self.v_prev) {
-                *v = a + (a - b) * r;
+            let n_slots = self.motors.len() + self.rhs_loads.len() + self.shed_buses.len();
+            for k in 0..n_slots {
+                let b = self.slot_bus(k);
+                let (a, p) = (self.v_step[b], self.v_prev[b]);
+                self.v[b] = a + (a - p) * r;
             }
         }
         // The intermediate stage needs only what the derivatives read, and its rotor angles
         // are close to those of the last solution.
         let x0 = std::mem::take(&mut self.x);
-        self.solve_network(&x1, false, Some(&x0));
+        self.solve_network(&x1, Solve::Intermediate { x0: &x0 });
         self.x = x0;
         self.derivatives(&x1, &mut f1);
         for ((x, a), b) in self.x.iter_mut().zip(&f0).zip(&f1) {
@@ -1507,7 +1542,7 @@ impl Simulator {
         }
         let mut x = std::mem::take(&mut self.x);
         self.enforce_limits(&mut x);
-        self.solve_network(&x, true, None);
+        self.solve_network(&x, Solve::EndOfStep);
         self.x = x;
         self.f0 = f0;
         self.f1 = f1;
@@ -1607,14 +1642,14 @@ impl Simulator {
         // for bit whatever ran before.
         self.v.copy_from_slice(&self.v_start);
         let x = std::mem::take(&mut self.x);
-        self.solve_network(&x, true, None);
+        self.solve_network(&x, Solve::Full);
         self.x = x;
         for (k, &b) in self.freq_buses.iter().enumerate() {
-            self.freq_angle[k] = self.v[b].arg();
+            self.freq_phasor[k] = self.v[b];
             self.freq[k] = 1.0;
         }
         for m in &mut self.motors {
-            m.freq_angle = self.v[m.bus].arg();
+            m.freq_phasor = self.v[m.bus];
         }
         Ok(())
     }
@@ -1622,12 +1657,11 @@ impl Simulator {
 
 /// One step of a bus-frequency estimate: the angle difference over the step, filtered.
 /// A step that began with an event holds the estimate (the switching jump of the angle is not
-/// a frequency).
-fn filter_frequency(v: C64, angle: &mut f64, freq: &mut f64, omega_s: f64, h: f64, event: bool) {
-    let theta = v.arg();
-    let mut d = theta - *angle;
-    d -= (d / std::f64::consts::TAU).round() * std::f64::consts::TAU;
-    *angle = theta;
+/// a frequency). `last` is the bus voltage at the end of the previous step; the angle step is
+/// `arg(v conj(last))`, which needs no unwrapping (it lies in (-pi, pi]).
+fn filter_frequency(v: C64, last: &mut C64, freq: &mut f64, omega_s: f64, h: f64, event: bool) {
+    let d = (v * last.conj()).arg();
+    *last = v;
     if !event {
         let a = h / (BUS_FREQUENCY_FILTER_S + h);
         let raw = 1.0 + d / (omega_s * h);
