@@ -157,9 +157,10 @@ struct Partial<T> {
     /// entries depend on in the back substitution (work space while planning).
     reach: Vec<bool>,
     needed: Vec<bool>,
-    /// Positions to load from the right-hand side (reach and needed: the needed ones outside
-    /// the reach load zeros).
+    /// Positions of the reach and the needed set whose row is one of `rhs_rows` (loaded from
+    /// the right-hand side), and the others (set to zero: the right-hand side vanishes there).
     gather: Vec<u32>,
+    gather_zero: Vec<u32>,
     /// The forward updates whose source is in the reach, the backward updates whose target is
     /// needed, and the remaining backward updates (for completing the solution), each with
     /// its index in the full lists.
@@ -185,6 +186,7 @@ impl<T: Copy> Partial<T> {
             reach: vec![false; n],
             needed: vec![false; n],
             gather: Vec::new(),
+            gather_zero: Vec::new(),
             forward: Vec::new(),
             forward_from: Vec::new(),
             backward: Vec::new(),
@@ -198,9 +200,16 @@ impl<T: Copy> Partial<T> {
         }
     }
 
-    /// Builds the lists for factors `f` with row and column permutations (inverse form).
-    /// Allocates only the first time (every list gets the capacity of its full counterpart).
-    fn plan(&mut self, f: &Factors<T>, row_perm_inv: &[usize], col_perm_inv: &[usize]) {
+    /// Builds the lists for factors `f` with the row permutation (and its inverse) and the
+    /// inverse column permutation. Allocates only the first time (every list gets the
+    /// capacity of its full counterpart).
+    fn plan(
+        &mut self,
+        f: &Factors<T>,
+        row_perm: &[usize],
+        row_perm_inv: &[usize],
+        col_perm_inv: &[usize],
+    ) {
         let n = self.reach.len();
         self.reach.iter_mut().for_each(|r| *r = false);
         self.needed.iter_mut().for_each(|r| *r = false);
@@ -251,13 +260,19 @@ impl<T: Copy> Partial<T> {
         }
         self.gather.clear();
         self.gather.reserve(n);
+        self.gather_zero.clear();
+        self.gather_zero.reserve(n);
         self.scatter.clear();
         self.scatter.reserve(n);
         self.scatter_rest.clear();
         self.scatter_rest.reserve(n);
         for j in 0..n {
             if self.reach[j] || self.needed[j] {
-                self.gather.push(j as u32);
+                if self.rhs_rows[row_perm[j]] {
+                    self.gather.push(j as u32);
+                } else {
+                    self.gather_zero.push(j as u32);
+                }
             }
             if self.needed[j] {
                 self.scatter.push(j as u32);
@@ -574,8 +589,12 @@ impl<T: LuScalar> SparseLu<T> {
         }
         self.partial.planned = false;
         if self.partial.set {
-            self.partial
-                .plan(&self.factors, &self.row_perm_inv, &self.col_perm_inv);
+            self.partial.plan(
+                &self.factors,
+                &self.row_perm,
+                &self.row_perm_inv,
+                &self.col_perm_inv,
+            );
         }
     }
 
@@ -696,8 +715,18 @@ impl<T: LuScalar> SparseLu<T> {
         p.set = true;
         p.planned = false;
         if self.factored {
-            p.plan(&self.factors, &self.row_perm_inv, &self.col_perm_inv);
+            p.plan(
+                &self.factors,
+                &self.row_perm,
+                &self.row_perm_inv,
+                &self.col_perm_inv,
+            );
         }
+    }
+
+    /// The rows of the right-hand-side pattern, ascending.
+    pub fn partial_rows(&self) -> impl Iterator<Item = usize> + '_ {
+        (0..self.n).filter(|&r| self.partial.set && self.partial.rhs_rows[r])
     }
 
     /// Whether row `r` is in the right-hand-side pattern and entry `c` among the wanted ones.
@@ -705,9 +734,10 @@ impl<T: LuScalar> SparseLu<T> {
         self.partial.set && self.partial.rhs_rows[r] && self.partial.wanted[c]
     }
 
-    /// Solves `A x = rhs` for a right-hand side that vanishes outside the pattern's rows,
-    /// writing only the wanted entries of `x` (and those they depend on) into `rhs`; the
-    /// others keep their input values until [`SparseLu::complete_partial`]. On the 300-bus
+    /// Solves `A x = rhs` for a right-hand side that vanishes outside the pattern's rows
+    /// (`rhs` is read only at those rows, whatever it holds elsewhere), writing only the
+    /// wanted entries of `x` (and those they depend on) into `rhs`; the others keep their
+    /// input values until [`SparseLu::complete_partial`]. On the 300-bus
     /// network with generator injections this does about two thirds of a full solve's work.
     ///
     /// # Panics
@@ -719,12 +749,11 @@ impl<T: LuScalar> SparseLu<T> {
         assert_eq!(rhs.len(), self.n);
         let p = &self.partial;
         let z = &mut self.solve_work;
-        debug_assert!(
-            (0..self.n).all(|r| p.rhs_rows[r] || rhs[r] == T::ZERO),
-            "right-hand side outside the partial pattern"
-        );
         for &j in &p.gather {
             z[j as usize] = rhs[self.row_perm[j as usize]];
+        }
+        for &j in &p.gather_zero {
+            z[j as usize] = T::ZERO;
         }
         // SAFETY: the partial lists are subsets of the full ones (indices below n), and
         // `z.len() == n`.
@@ -984,6 +1013,9 @@ mod tests {
         let mut full = b.clone();
         lu.solve_in_place(&mut full);
         let mut part = b.clone();
+        // Whatever lies outside the pattern's rows is not read.
+        part[0] = C::new(1e9, -7.0);
+        part[41] = C::new(f64::NAN, 0.0);
         lu.solve_partial(&mut part);
         for &c in &wanted {
             assert_eq!(part[c], full[c], "wanted entry {c}");

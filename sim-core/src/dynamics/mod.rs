@@ -406,8 +406,10 @@ pub struct Simulator {
     /// Buses whose static load is partly shed (their impedance share goes back through the
     /// right-hand side).
     shed_buses: Vec<usize>,
-    /// Generator Norton currents of the present solve.
+    /// Generator Norton currents of the present solve (zero but at machine buses).
     rhs_base: Vec<C64>,
+    /// The rows of the partial pattern, sorted (see [`Simulator::set_partial_pattern`]).
+    pattern_rows: Vec<usize>,
     /// Injection buffers of the iteration (one entry per voltage-dependent slot) and the
     /// driving-point impedances of the slots' buses.
     inj_a: Vec<C64>,
@@ -777,6 +779,7 @@ impl Simulator {
             sources: Vec::new(),
             shed_buses: Vec::with_capacity(n),
             rhs_base: vec![C64::new(0.0, 0.0); n],
+            pattern_rows: Vec::with_capacity(n),
             inj_a: vec![C64::new(0.0, 0.0); n_slots_max],
             inj_b: vec![C64::new(0.0, 0.0); n_slots_max],
             slot_z: vec![C64::new(0.0, 0.0); n_slots_max],
@@ -1163,6 +1166,9 @@ impl Simulator {
             .chain(self.shed_buses.iter().copied());
         let wanted = rows.clone().chain(self.freq_buses.iter().copied());
         self.lu.set_partial_pattern(rows, wanted);
+        // The rows a right-hand side is built at, once each (at most n: no allocation).
+        self.pattern_rows.clear();
+        self.pattern_rows.extend(self.lu.partial_rows());
     }
 
     /// Solves the network for states `x` into `self.v`, starting the iteration (if any) from
@@ -1206,16 +1212,20 @@ impl Simulator {
                 }
             }
         }
-        self.rhs_base
-            .iter_mut()
-            .for_each(|r| *r = C64::new(0.0, 0.0));
+        // Only machine buses of `rhs_base` are ever written; the partial solves read only the
+        // pattern's rows (machine and injection buses), so only those are copied.
+        for m in &self.machines {
+            self.rhs_base[m.bus] = C64::new(0.0, 0.0);
+        }
         for (m, &(e, _, _)) in self.machines.iter().zip(&self.sources) {
             if m.in_service {
                 self.rhs_base[m.bus] += e * m.y_norton;
             }
         }
         if !iterate {
-            self.rhs.copy_from_slice(&self.rhs_base);
+            for &b in &self.pattern_rows {
+                self.rhs[b] = self.rhs_base[b];
+            }
             self.lu.solve_partial(&mut self.rhs);
             self.stats.network_solves += 1;
             // The old voltages are not needed: the right-hand side is rebuilt every time.
@@ -1242,7 +1252,9 @@ impl Simulator {
         let mut stalled_iterations = 0;
         let mut last_error = f64::INFINITY;
         for iteration in 0..MAX_NETWORK_ITERATIONS {
-            self.rhs.copy_from_slice(&self.rhs_base);
+            for &b in &self.pattern_rows {
+                self.rhs[b] = self.rhs_base[b];
+            }
             for k in 0..n_slots {
                 let b = self.slot_bus(k);
                 self.rhs[b] += used[k];
