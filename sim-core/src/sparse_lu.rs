@@ -135,6 +135,11 @@ struct Factors<T> {
     /// For each update, its entry in `l` / `u` (to refresh the values after a refactorization).
     forward_entry: Vec<u32>,
     backward_entry: Vec<u32>,
+    /// The pattern the solve lists were built for: the row order, `l_ptr` then `u_ptr`, and
+    /// the rows of `l` then `u`.
+    pattern_row_perm: Vec<usize>,
+    pattern_ptrs: Vec<usize>,
+    pattern_rows: Vec<usize>,
 }
 
 /// One entry of a triangular solve: `z[target] -= value * z[source]`.
@@ -325,6 +330,9 @@ impl<T> Factors<T> {
             backward: Vec::new(),
             forward_entry: Vec::new(),
             backward_entry: Vec::new(),
+            pattern_row_perm: Vec::new(),
+            pattern_ptrs: Vec::new(),
+            pattern_rows: Vec::new(),
         }
     }
 }
@@ -534,6 +542,36 @@ impl<T: LuScalar> SparseLu<T> {
         );
         f.diag_inv.clear();
         f.diag_inv.extend(f.diag.iter().map(|d| T::ONE / *d));
+        // Fresh pivots on the same values (every episode's reset) give the same pattern: the
+        // solve lists then only need the new values.
+        let same_pattern = f.pattern_row_perm == self.row_perm
+            && f.pattern_rows.len() == f.l.len() + f.u.len()
+            && f.pattern_ptrs.len() == 2 * (n + 1)
+            && f.pattern_ptrs[..=n] == f.l_ptr[..]
+            && f.pattern_ptrs[n + 1..] == f.u_ptr[..]
+            && f.l
+                .iter()
+                .chain(&f.u)
+                .zip(&f.pattern_rows)
+                .all(|((r, _), &p)| *r == p);
+        if same_pattern && f.forward.len() == f.l.len() {
+            self.refresh_updates();
+            if self.partial.set && !self.partial.planned {
+                self.partial.plan(
+                    &self.factors,
+                    &self.row_perm,
+                    &self.row_perm_inv,
+                    &self.col_perm_inv,
+                );
+            }
+            return;
+        }
+        f.pattern_row_perm.clone_from(&self.row_perm);
+        f.pattern_ptrs.clear();
+        f.pattern_ptrs.extend(f.l_ptr.iter().chain(&f.u_ptr));
+        f.pattern_rows.clear();
+        f.pattern_rows
+            .extend(f.l.iter().chain(&f.u).map(|(r, _)| *r));
         assert!(
             u32::try_from(n).is_ok(),
             "matrix too large for the solve lists"
@@ -1038,6 +1076,18 @@ mod tests {
         lu.complete_partial(&mut part);
         assert_eq!(part, full);
         assert!(residual_c(&col_ptr, &row_idx, &a2, &full, &b) < 1e-12);
+        // Fresh pivots on the same values keep the pattern (the solve lists are refreshed,
+        // not rebuilt, and a pattern set meanwhile is planned) and solve the same system
+        // (faer's factorization rounds differently from the refactorization).
+        lu.set_partial_pattern([8usize, 9], [30usize]);
+        lu.factor_with_pivoting(&a2).unwrap();
+        assert_eq!(lu.n_pivoting_factorizations(), 2);
+        let mut again = b.clone();
+        lu.solve_in_place(&mut again);
+        assert!(residual_c(&col_ptr, &row_idx, &a2, &again, &b) < 1e-12);
+        let mut part = b.clone();
+        lu.solve_partial(&mut part);
+        assert_eq!(part[30], again[30]);
     }
 
     fn residual_c(
