@@ -63,6 +63,23 @@ pub trait LuScalar:
             }
         }
     }
+
+    /// `out[col] = z[pos] * d[pos]` for every `(pos, col)` (the end of a solve).
+    ///
+    /// # Safety
+    /// Every `pos` must be below `z.len()` and `d.len()`, every `col` below `out.len()`.
+    #[doc(hidden)]
+    #[allow(unsafe_code)]
+    #[inline]
+    unsafe fn scatter_scaled(out: &mut [Self], z: &[Self], d: &[Self], pairs: &[(u32, u32)]) {
+        for &(pos, col) in pairs {
+            // SAFETY: the caller guarantees the indices are in range.
+            unsafe {
+                *out.get_unchecked_mut(col as usize) =
+                    *z.get_unchecked(pos as usize) * *d.get_unchecked(pos as usize);
+            }
+        }
+    }
 }
 
 impl LuScalar for f64 {
@@ -107,6 +124,35 @@ impl LuScalar for num_complex::Complex64 {
                 let product = _mm_add_pd(_mm_mul_pd(v_re, zs), _mm_mul_pd(v_im, zs_swapped));
                 let t = zp.add(2 * op.target as usize);
                 _mm_storeu_pd(t, _mm_sub_pd(_mm_loadu_pd(t), product));
+            }
+        }
+    }
+
+    /// The scaled scatter with SSE2, with `num_complex`'s operations (`re = zr dr - zi di`,
+    /// `im = zr di + zi dr`), so the same bits.
+    #[cfg(target_arch = "x86_64")]
+    #[allow(unsafe_code)]
+    #[inline]
+    unsafe fn scatter_scaled(out: &mut [Self], z: &[Self], d: &[Self], pairs: &[(u32, u32)]) {
+        use std::arch::x86_64::{
+            _mm_add_pd, _mm_loadu_pd, _mm_mul_pd, _mm_set_pd, _mm_shuffle_pd, _mm_storeu_pd,
+            _mm_unpackhi_pd, _mm_unpacklo_pd, _mm_xor_pd,
+        };
+        let (op, zp, dp) = (
+            out.as_mut_ptr().cast::<f64>(),
+            z.as_ptr().cast::<f64>(),
+            d.as_ptr().cast::<f64>(),
+        );
+        // SAFETY: as in `apply_updates`; the caller guarantees the indices are in range.
+        unsafe {
+            let flip_low = _mm_set_pd(0.0, -0.0);
+            for &(pos, col) in pairs {
+                let zv = _mm_loadu_pd(zp.add(2 * pos as usize));
+                let dv = _mm_loadu_pd(dp.add(2 * pos as usize));
+                let by_re = _mm_mul_pd(zv, _mm_unpacklo_pd(dv, dv));
+                let by_im = _mm_mul_pd(_mm_shuffle_pd::<1>(zv, zv), _mm_unpackhi_pd(dv, dv));
+                let product = _mm_add_pd(by_re, _mm_xor_pd(by_im, flip_low));
+                _mm_storeu_pd(op.add(2 * col as usize), product);
             }
         }
     }
@@ -164,7 +210,7 @@ struct Partial<T> {
     needed: Vec<bool>,
     /// Positions of the reach and the needed set whose row is one of `rhs_rows` (loaded from
     /// the right-hand side), and the others (set to zero: the right-hand side vanishes there).
-    gather: Vec<u32>,
+    gather: Vec<(u32, u32)>,
     gather_zero: Vec<u32>,
     /// The forward updates whose source is in the reach, the backward updates whose target is
     /// needed, and the remaining backward updates (for completing the solution), each with
@@ -175,9 +221,9 @@ struct Partial<T> {
     backward_from: Vec<u32>,
     rest: Vec<Update<T>>,
     rest_from: Vec<u32>,
-    /// Needed positions, and the others.
-    scatter: Vec<u32>,
-    scatter_rest: Vec<u32>,
+    /// Needed positions with their columns, and the others.
+    scatter: Vec<(u32, u32)>,
+    scatter_rest: Vec<(u32, u32)>,
     /// Whether a pattern is set, and whether the lists match the present factors' pattern.
     set: bool,
     planned: bool,
@@ -213,6 +259,7 @@ impl<T: Copy> Partial<T> {
         f: &Factors<T>,
         row_perm: &[usize],
         row_perm_inv: &[usize],
+        col_perm: &[usize],
         col_perm_inv: &[usize],
     ) {
         let n = self.reach.len();
@@ -274,15 +321,15 @@ impl<T: Copy> Partial<T> {
         for j in 0..n {
             if self.reach[j] || self.needed[j] {
                 if self.rhs_rows[row_perm[j]] {
-                    self.gather.push(j as u32);
+                    self.gather.push((j as u32, row_perm[j] as u32));
                 } else {
                     self.gather_zero.push(j as u32);
                 }
             }
             if self.needed[j] {
-                self.scatter.push(j as u32);
+                self.scatter.push((j as u32, col_perm[j] as u32));
             } else {
-                self.scatter_rest.push(j as u32);
+                self.scatter_rest.push((j as u32, col_perm[j] as u32));
             }
         }
         self.planned = true;
@@ -561,6 +608,7 @@ impl<T: LuScalar> SparseLu<T> {
                     &self.factors,
                     &self.row_perm,
                     &self.row_perm_inv,
+                    &self.col_perm,
                     &self.col_perm_inv,
                 );
             }
@@ -631,6 +679,7 @@ impl<T: LuScalar> SparseLu<T> {
                 &self.factors,
                 &self.row_perm,
                 &self.row_perm_inv,
+                &self.col_perm,
                 &self.col_perm_inv,
             );
         }
@@ -757,6 +806,7 @@ impl<T: LuScalar> SparseLu<T> {
                 &self.factors,
                 &self.row_perm,
                 &self.row_perm_inv,
+                &self.col_perm,
                 &self.col_perm_inv,
             );
         }
@@ -787,23 +837,20 @@ impl<T: LuScalar> SparseLu<T> {
         assert_eq!(rhs.len(), self.n);
         let p = &self.partial;
         let z = &mut self.solve_work;
-        for &j in &p.gather {
-            z[j as usize] = rhs[self.row_perm[j as usize]];
-        }
-        for &j in &p.gather_zero {
-            z[j as usize] = T::ZERO;
-        }
-        // SAFETY: the partial lists are subsets of the full ones (indices below n), and
-        // `z.len() == n`.
+        // SAFETY: the plan's positions, rows and columns are below n (see `Partial::plan`),
+        // its update lists are subsets of the full ones (indices below n), and `z`, `rhs`
+        // and the diagonal have n entries.
         #[allow(unsafe_code)]
         unsafe {
+            for &(j, r) in &p.gather {
+                *z.get_unchecked_mut(j as usize) = *rhs.get_unchecked(r as usize);
+            }
+            for &j in &p.gather_zero {
+                *z.get_unchecked_mut(j as usize) = T::ZERO;
+            }
             T::apply_updates(z, &p.forward);
             T::apply_updates(z, &p.backward);
-        }
-        let d = &self.factors.diag_inv;
-        for &j in &p.scatter {
-            let j = j as usize;
-            rhs[self.col_perm[j]] = z[j] * d[j];
+            T::scatter_scaled(rhs, z, &self.factors.diag_inv, &p.scatter);
         }
     }
 
@@ -821,7 +868,7 @@ impl<T: LuScalar> SparseLu<T> {
         let p = &self.partial;
         let z = &mut self.solve_work;
         // Positions outside the reach and the needed set were not loaded: they are zero.
-        for &j in &p.scatter_rest {
+        for &(j, _) in &p.scatter_rest {
             if !p.reach[j as usize] {
                 z[j as usize] = T::ZERO;
             }
@@ -830,11 +877,7 @@ impl<T: LuScalar> SparseLu<T> {
         #[allow(unsafe_code)]
         unsafe {
             T::apply_updates(z, &p.rest);
-        }
-        let d = &self.factors.diag_inv;
-        for &j in &p.scatter_rest {
-            let j = j as usize;
-            x[self.col_perm[j]] = z[j] * d[j];
+            T::scatter_scaled(x, z, &self.factors.diag_inv, &p.scatter_rest);
         }
     }
 
