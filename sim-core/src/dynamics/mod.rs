@@ -1437,7 +1437,10 @@ impl Simulator {
     /// The motors' frequency estimates and discrete logic after an accepted step of `h` s.
     fn update_motors(&mut self, event: bool, h: f64) {
         let omega_s = 2.0 * std::f64::consts::PI * self.net.base_frequency_hz;
-        let full = h == self.options.dt;
+        // A full step's length is `(k + 1) dt - k dt`, which differs from `dt` in the last
+        // bits: compare with a tolerance, or every step would recompute the lag factors
+        // (two `exp` per motor).
+        let full = (h - self.options.dt).abs() <= 1e-9 * self.options.dt;
         for m in &mut self.motors {
             let v = self.v[m.bus];
             filter_frequency(v, &mut m.freq_phasor, &mut m.freq, omega_s, h, event);
