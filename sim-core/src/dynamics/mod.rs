@@ -1421,29 +1421,22 @@ impl Simulator {
     }
 
     fn update_bus_frequency(&mut self, event: bool, h: f64) {
-        let omega_s = 2.0 * std::f64::consts::PI * self.net.base_frequency_hz;
+        let filter = FrequencyFilter::new(self.net.base_frequency_hz, h, event);
         for (k, &i) in self.freq_buses.iter().enumerate() {
-            filter_frequency(
-                self.v[i],
-                &mut self.freq_phasor[k],
-                &mut self.freq[k],
-                omega_s,
-                h,
-                event,
-            );
+            filter.update(self.v[i], &mut self.freq_phasor[k], &mut self.freq[k]);
         }
     }
 
     /// The motors' frequency estimates and discrete logic after an accepted step of `h` s.
     fn update_motors(&mut self, event: bool, h: f64) {
-        let omega_s = 2.0 * std::f64::consts::PI * self.net.base_frequency_hz;
+        let filter = FrequencyFilter::new(self.net.base_frequency_hz, h, event);
         // A full step's length is `(k + 1) dt - k dt`, which differs from `dt` in the last
         // bits: compare with a tolerance, or every step would recompute the lag factors
         // (two `exp` per motor).
         let full = (h - self.options.dt).abs() <= 1e-9 * self.options.dt;
         for m in &mut self.motors {
             let v = self.v[m.bus];
-            filter_frequency(v, &mut m.freq_phasor, &mut m.freq, omega_s, h, event);
+            filter.update(v, &mut m.freq_phasor, &mut m.freq);
             let lags = if full { m.lags } else { m.model.lag_factors(h) };
             m.model
                 .update_with(&mut m.state, v.norm_sqr().sqrt(), &lags, m.freq - 1.0);
@@ -1670,16 +1663,37 @@ impl Simulator {
     }
 }
 
-/// One step of a bus-frequency estimate: the angle difference over the step, filtered.
-/// A step that began with an event holds the estimate (the switching jump of the angle is not
-/// a frequency). `last` is the bus voltage at the end of the previous step; the angle step is
-/// `arg(v conj(last))`, which needs no unwrapping (it lies in (-pi, pi]).
-fn filter_frequency(v: C64, last: &mut C64, freq: &mut f64, omega_s: f64, h: f64, event: bool) {
-    let d = (v * last.conj()).arg();
-    *last = v;
-    if !event {
-        let a = h / (BUS_FREQUENCY_FILTER_S + h);
-        let raw = 1.0 + d / (omega_s * h);
-        *freq += a * (raw - *freq);
+/// One step of the bus-frequency estimates: the angle difference over the step, filtered.
+/// A step that began with an event holds the estimates (the switching jump of the angle is
+/// not a frequency).
+#[derive(Debug, Clone, Copy)]
+struct FrequencyFilter {
+    /// Filter factor `h / (T + h)` and `1 / (w_s h)`, computed once per step.
+    gain: f64,
+    per_radian: f64,
+    event: bool,
+}
+
+impl FrequencyFilter {
+    fn new(base_frequency_hz: f64, h: f64, event: bool) -> Self {
+        let omega_s = 2.0 * std::f64::consts::PI * base_frequency_hz;
+        FrequencyFilter {
+            gain: h / (BUS_FREQUENCY_FILTER_S + h),
+            per_radian: 1.0 / (omega_s * h),
+            event,
+        }
+    }
+
+    /// Updates the estimate `freq` (pu) for bus voltage `v`, with `last` the voltage at the
+    /// end of the previous step. The angle step is `arg(v conj(last))`, which needs no
+    /// unwrapping (it lies in (-pi, pi]).
+    #[inline]
+    fn update(&self, v: C64, last: &mut C64, freq: &mut f64) {
+        let d = (v * last.conj()).arg();
+        *last = v;
+        if !self.event {
+            let raw = 1.0 + d * self.per_radian;
+            *freq += self.gain * (raw - *freq);
+        }
     }
 }
