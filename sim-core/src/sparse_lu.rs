@@ -224,6 +224,8 @@ struct Partial<T> {
     /// Needed positions with their columns, and the others.
     scatter: Vec<(u32, u32)>,
     scatter_rest: Vec<(u32, u32)>,
+    /// Positions neither reached nor needed (zero in the forward solution).
+    rest_zero: Vec<u32>,
     /// Whether a pattern is set, and whether the lists match the present factors' pattern.
     set: bool,
     planned: bool,
@@ -246,6 +248,7 @@ impl<T: Copy> Partial<T> {
             rest_from: Vec::new(),
             scatter: Vec::new(),
             scatter_rest: Vec::new(),
+            rest_zero: Vec::new(),
             set: false,
             planned: false,
         }
@@ -318,6 +321,8 @@ impl<T: Copy> Partial<T> {
         self.scatter.reserve(n);
         self.scatter_rest.clear();
         self.scatter_rest.reserve(n);
+        self.rest_zero.clear();
+        self.rest_zero.reserve(n);
         for j in 0..n {
             if self.reach[j] || self.needed[j] {
                 if self.rhs_rows[row_perm[j]] {
@@ -330,6 +335,9 @@ impl<T: Copy> Partial<T> {
                 self.scatter.push((j as u32, col_perm[j] as u32));
             } else {
                 self.scatter_rest.push((j as u32, col_perm[j] as u32));
+                if !self.reach[j] {
+                    self.rest_zero.push(j as u32);
+                }
             }
         }
         self.planned = true;
@@ -868,10 +876,8 @@ impl<T: LuScalar> SparseLu<T> {
         let p = &self.partial;
         let z = &mut self.solve_work;
         // Positions outside the reach and the needed set were not loaded: they are zero.
-        for &(j, _) in &p.scatter_rest {
-            if !p.reach[j as usize] {
-                z[j as usize] = T::ZERO;
-            }
+        for &j in &p.rest_zero {
+            z[j as usize] = T::ZERO;
         }
         // SAFETY: as in `solve_partial`.
         #[allow(unsafe_code)]

@@ -420,8 +420,9 @@ pub struct Simulator {
     zdiag: Vec<C64>,
     zdiag_base: Vec<C64>,
     zcol: Vec<C64>,
-    /// Voltages at the start of the present step and of the previous one, and the previous
-    /// step's length: the first guess of the network iteration is extrapolated from them.
+    /// Voltages at the injection buses at the start of the present step and of the previous
+    /// one, and the previous step's length: the first guess of the network iteration is
+    /// extrapolated from them.
     v_step: Vec<C64>,
     v_prev: Vec<C64>,
     h_prev: f64,
@@ -1504,7 +1505,13 @@ impl Simulator {
         }
         let iterates = self.iterates();
         if iterates {
-            self.v_step.copy_from_slice(&self.v);
+            // Only the injection buses are extrapolated (a bus that joins them comes with a
+            // re-solution, which restarts the history).
+            let n_slots = self.motors.len() + self.rhs_loads.len() + self.shed_buses.len();
+            for k in 0..n_slots {
+                let b = self.slot_bus(k);
+                self.v_step[b] = self.v[b];
+            }
         }
         // A step ends on the next grid point, or earlier on an event between grid points (the
         // rest of the interval is the next step).
