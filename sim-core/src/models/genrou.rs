@@ -96,6 +96,14 @@ pub struct Genrou {
     inv_tqo_p: f64,
     inv_tqo_pp: f64,
     inv_2h: f64,
+    /// Reactance differences and `1 - g` factors the hot paths use (the same values they
+    /// would compute).
+    xd_minus_xdp: f64,
+    xdp_minus_xl: f64,
+    xq_minus_xqp: f64,
+    xqp_minus_xl: f64,
+    one_minus_gd1: f64,
+    one_minus_gq1: f64,
 }
 
 impl Genrou {
@@ -156,13 +164,19 @@ impl Genrou {
             inv_tqo_p: 1.0 / p.tqo_p,
             inv_tqo_pp: 1.0 / p.tqo_pp,
             inv_2h: 1.0 / (2.0 * p.h),
+            xd_minus_xdp: p.xd - p.xd_p,
+            xdp_minus_xl: p.xd_p - p.xl,
+            xq_minus_xqp: p.xq - p.xq_p,
+            xqp_minus_xl: p.xq_p - p.xl,
+            one_minus_gd1: 1.0 - (x_pp - p.xl) / (p.xd_p - p.xl),
+            one_minus_gq1: 1.0 - (x_pp - p.xl) / (p.xq_p - p.xl),
         })
     }
 
     #[inline(always)]
     fn fluxes(&self, x: &[f64]) -> (f64, f64) {
-        let psi_d = self.gd1 * x[EQP] + (1.0 - self.gd1) * x[PSIKD];
-        let psi_q = -self.gq1 * x[EDP] + (1.0 - self.gq1) * x[PSIKQ];
+        let psi_d = self.gd1 * x[EQP] + self.one_minus_gd1 * x[PSIKD];
+        let psi_q = -self.gq1 * x[EDP] + self.one_minus_gq1 * x[PSIKQ];
         (psi_d, psi_q)
     }
 
@@ -237,12 +251,11 @@ impl Genrou {
     /// square root and division overlap with other work, instead of in the derivative chain).
     #[inline(always)]
     pub fn electrical_with(&self, x: &[f64], v: C64, e_pp: C64, rot: C64, sat: f64) -> Electrical {
-        let p = &self.data;
         let i_dq = (e_pp - v) * self.y_pp * rot;
         let (id, iq) = (i_dq.re, i_dq.im);
         let (psi_d, psi_q) = self.fluxes(x);
         let xadifd = x[EQP]
-            + (p.xd - p.xd_p) * (id - self.gd2 * (x[PSIKD] + (p.xd_p - p.xl) * id - x[EQP]))
+            + self.xd_minus_xdp * (id - self.gd2 * (x[PSIKD] + self.xdp_minus_xl * id - x[EQP]))
             + sat * psi_d;
         Electrical {
             id,
@@ -262,12 +275,12 @@ impl Genrou {
         let p = &self.data;
         let (id, iq) = (el.id, el.iq);
         dx[EQP] = (efd - el.xadifd) * self.inv_tdo_p;
-        dx[PSIKD] = (x[EQP] - x[PSIKD] - (p.xd_p - p.xl) * id) * self.inv_tdo_pp;
+        dx[PSIKD] = (x[EQP] - x[PSIKD] - self.xdp_minus_xl * id) * self.inv_tdo_pp;
         dx[EDP] = (-x[EDP]
-            + (p.xq - p.xq_p) * (iq - self.gq2 * (x[PSIKQ] + (p.xq_p - p.xl) * iq + x[EDP]))
+            + self.xq_minus_xqp * (iq - self.gq2 * (x[PSIKQ] + self.xqp_minus_xl * iq + x[EDP]))
             + el.sat * self.kq_sat * el.psi_q)
             * self.inv_tqo_p;
-        dx[PSIKQ] = (-x[EDP] - x[PSIKQ] - (p.xq_p - p.xl) * iq) * self.inv_tqo_pp;
+        dx[PSIKQ] = (-x[EDP] - x[PSIKQ] - self.xqp_minus_xl * iq) * self.inv_tqo_pp;
         let dw = x[DW];
         dx[DW] = (self.form.mechanical_torque(pm, p.d, dw) - el.te) * self.inv_2h;
         dx[DELTA] = self.omega_s * dw;
