@@ -1670,6 +1670,20 @@ impl Simulator {
     }
 }
 
+/// `arg(p)`: for the small angles of one step's phase change (|arg| below 0.01 rad) from the
+/// series of `atan(im / re)` (truncation below 1e-19), which costs a division instead of an
+/// `atan2`; `atan2` otherwise.
+#[inline]
+fn small_angle(p: C64) -> f64 {
+    if p.re > 0.0 && p.im.abs() <= 0.01 * p.re {
+        let t = p.im / p.re;
+        let t2 = t * t;
+        t * (1.0 - t2 * (1.0 / 3.0 - t2 * (1.0 / 5.0 - t2 * (1.0 / 7.0))))
+    } else {
+        p.arg()
+    }
+}
+
 /// One step of the bus-frequency estimates: the angle difference over the step, filtered.
 /// A step that began with an event holds the estimates (the switching jump of the angle is
 /// not a frequency).
@@ -1696,11 +1710,30 @@ impl FrequencyFilter {
     /// unwrapping (it lies in (-pi, pi]).
     #[inline]
     fn update(&self, v: C64, last: &mut C64, freq: &mut f64) {
-        let d = (v * last.conj()).arg();
+        let d = small_angle(v * last.conj());
         *last = v;
         if !self.event {
             let raw = 1.0 + d * self.per_radian;
             *freq += self.gain * (raw - *freq);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn small_angle_matches_atan2() {
+        for &a in &[0.0, 1e-7, -3e-4, 0.004, -0.0099, 0.01, 0.2, -2.5, 3.1] {
+            let p = C64::from_polar(1.3, a);
+            let got = small_angle(p);
+            assert!(
+                (got - p.arg()).abs() < 2e-17_f64.max(4.0 * f64::EPSILON * a.abs()),
+                "{a}"
+            );
+        }
+        assert_eq!(small_angle(C64::new(0.0, 0.0)), 0.0);
+        assert_eq!(small_angle(C64::new(-1.0, 0.0)), std::f64::consts::PI);
     }
 }
