@@ -862,6 +862,36 @@ impl<T: LuScalar> SparseLu<T> {
         }
     }
 
+    /// [`SparseLu::solve_partial`] and [`SparseLu::complete_partial`] in one pass: the full
+    /// solution for a right-hand side that vanishes outside the pattern's rows (read only
+    /// there), bit for bit what the two give.
+    ///
+    /// # Panics
+    /// Without a pattern or a successful factorization, or if `rhs.len() != n`.
+    #[track_caller]
+    pub fn solve_from_pattern(&mut self, rhs: &mut [T]) {
+        assert!(self.factored, "solve before a successful factorization");
+        assert!(self.partial.planned, "partial solve without a pattern");
+        assert_eq!(rhs.len(), self.n);
+        let p = &self.partial;
+        let f = &self.factors;
+        let z = &mut self.solve_work;
+        // SAFETY: as in `solve_partial`; the full backward list's indices are below n too.
+        #[allow(unsafe_code)]
+        unsafe {
+            for &(j, r) in &p.gather {
+                *z.get_unchecked_mut(j as usize) = *rhs.get_unchecked(r as usize);
+            }
+            for &j in p.gather_zero.iter().chain(&p.rest_zero) {
+                *z.get_unchecked_mut(j as usize) = T::ZERO;
+            }
+            T::apply_updates(z, &p.forward);
+            T::apply_updates(z, &f.backward);
+            T::scatter_scaled(rhs, z, &f.diag_inv, &p.scatter);
+            T::scatter_scaled(rhs, z, &f.diag_inv, &p.scatter_rest);
+        }
+    }
+
     /// Writes the remaining entries of the last [`SparseLu::solve_partial`] into `x` (the
     /// wanted ones are left alone): `x` then holds the full solution, bit for bit what
     /// [`SparseLu::solve_in_place`] gives.
@@ -1109,6 +1139,10 @@ mod tests {
         }
         lu.complete_partial(&mut part);
         assert_eq!(part, full);
+        let mut once = b.clone();
+        once[0] = C::new(-3.0, 1e12);
+        lu.solve_from_pattern(&mut once);
+        assert_eq!(once, full);
         // After a refactorization with other values (same pattern), and a new pattern.
         let a2: Vec<C> = a.iter().map(|v| v * C::new(1.1, 0.2)).collect();
         lu.factor(&a2).unwrap();

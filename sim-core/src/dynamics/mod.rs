@@ -1227,13 +1227,14 @@ impl Simulator {
             for &b in &self.pattern_rows {
                 self.rhs[b] = self.rhs_base[b];
             }
-            self.lu.solve_partial(&mut self.rhs);
+            if full {
+                self.lu.solve_from_pattern(&mut self.rhs);
+            } else {
+                self.lu.solve_partial(&mut self.rhs);
+            }
             self.stats.network_solves += 1;
             // The old voltages are not needed: the right-hand side is rebuilt every time.
             std::mem::swap(&mut self.v, &mut self.rhs);
-            if full {
-                self.lu.complete_partial(&mut self.v);
-            }
             return;
         }
         let n_slots = self.motors.len() + self.rhs_loads.len() + self.shed_buses.len();
