@@ -224,6 +224,8 @@ struct Partial<T> {
     /// Needed positions with their columns, and the others.
     scatter: Vec<(u32, u32)>,
     scatter_rest: Vec<(u32, u32)>,
+    /// The wanted positions with their columns (a subset of `scatter`).
+    scatter_wanted: Vec<(u32, u32)>,
     /// Positions neither reached nor needed (zero in the forward solution).
     rest_zero: Vec<u32>,
     /// Whether a pattern is set, and whether the lists match the present factors' pattern.
@@ -248,6 +250,7 @@ impl<T: Copy> Partial<T> {
             rest_from: Vec::new(),
             scatter: Vec::new(),
             scatter_rest: Vec::new(),
+            scatter_wanted: Vec::new(),
             rest_zero: Vec::new(),
             set: false,
             planned: false,
@@ -321,6 +324,8 @@ impl<T: Copy> Partial<T> {
         self.scatter.reserve(n);
         self.scatter_rest.clear();
         self.scatter_rest.reserve(n);
+        self.scatter_wanted.clear();
+        self.scatter_wanted.reserve(n);
         self.rest_zero.clear();
         self.rest_zero.reserve(n);
         for j in 0..n {
@@ -333,6 +338,9 @@ impl<T: Copy> Partial<T> {
             }
             if self.needed[j] {
                 self.scatter.push((j as u32, col_perm[j] as u32));
+                if self.wanted[col_perm[j]] {
+                    self.scatter_wanted.push((j as u32, col_perm[j] as u32));
+                }
             } else {
                 self.scatter_rest.push((j as u32, col_perm[j] as u32));
                 if !self.reach[j] {
@@ -840,6 +848,11 @@ impl<T: LuScalar> SparseLu<T> {
     /// Without a pattern or a successful factorization, or if `rhs.len() != n`.
     #[track_caller]
     pub fn solve_partial(&mut self, rhs: &mut [T]) {
+        self.solve_partial_into(rhs, true);
+    }
+
+    #[track_caller]
+    fn solve_partial_into(&mut self, rhs: &mut [T], all_needed: bool) {
         assert!(self.factored, "solve before a successful factorization");
         assert!(self.partial.planned, "partial solve without a pattern");
         assert_eq!(rhs.len(), self.n);
@@ -858,7 +871,12 @@ impl<T: LuScalar> SparseLu<T> {
             }
             T::apply_updates(z, &p.forward);
             T::apply_updates(z, &p.backward);
-            T::scatter_scaled(rhs, z, &self.factors.diag_inv, &p.scatter);
+            let scatter = if all_needed {
+                &p.scatter
+            } else {
+                &p.scatter_wanted
+            };
+            T::scatter_scaled(rhs, z, &self.factors.diag_inv, scatter);
         }
     }
 
@@ -890,6 +908,16 @@ impl<T: LuScalar> SparseLu<T> {
             T::scatter_scaled(rhs, z, &f.diag_inv, &p.scatter);
             T::scatter_scaled(rhs, z, &f.diag_inv, &p.scatter_rest);
         }
+    }
+
+    /// [`SparseLu::solve_partial`] that writes only the wanted entries into `rhs` (not the
+    /// others it computed on the way), for a solution that will not be completed.
+    ///
+    /// # Panics
+    /// Without a pattern or a successful factorization, or if `rhs.len() != n`.
+    #[track_caller]
+    pub fn solve_wanted(&mut self, rhs: &mut [T]) {
+        self.solve_partial_into(rhs, false);
     }
 
     /// Writes the remaining entries of the last [`SparseLu::solve_partial`] into `x` (the
@@ -1156,6 +1184,9 @@ mod tests {
         let mut part = b.clone();
         lu.solve_partial(&mut part);
         assert_eq!((part[8], part[30]), (full[8], full[30]));
+        let mut wanted_only = b.clone();
+        lu.solve_wanted(&mut wanted_only);
+        assert_eq!((wanted_only[8], wanted_only[30]), (full[8], full[30]));
         lu.complete_partial(&mut part);
         assert_eq!(part, full);
         assert!(residual_c(&col_ptr, &row_idx, &a2, &full, &b) < 1e-12);

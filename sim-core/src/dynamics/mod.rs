@@ -1230,7 +1230,7 @@ impl Simulator {
             if full {
                 self.lu.solve_from_pattern(&mut self.rhs);
             } else {
-                self.lu.solve_partial(&mut self.rhs);
+                self.lu.solve_wanted(&mut self.rhs);
             }
             self.stats.network_solves += 1;
             // The old voltages are not needed: the right-hand side is rebuilt every time.
@@ -1261,7 +1261,11 @@ impl Simulator {
                 let b = self.slot_bus(k);
                 self.rhs[b] += used[k];
             }
-            self.lu.solve_partial(&mut self.rhs);
+            if full {
+                self.lu.solve_partial(&mut self.rhs);
+            } else {
+                self.lu.solve_wanted(&mut self.rhs);
+            }
             self.stats.network_solves += 1;
             if iteration > 0 {
                 self.stats.extra_network_iterations += 1;
