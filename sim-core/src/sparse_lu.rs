@@ -644,20 +644,23 @@ impl<T: LuScalar> SparseLu<T> {
         // more than the last update of that source. Sorting the updates by the level of their
         // source puts independent updates next to each other, so the processor overlaps them
         // instead of waiting on each store in turn (with AMD's post-order, the parent of
-        // column j is usually j + 1, and column order is one long dependency chain).
+        // column j is usually j + 1, and column order is one long dependency chain). Within a
+        // level the updates go by target, then source (the order each target's updates come
+        // in is the column order's, so the bits are the same): the updates of one target sit
+        // together, which measured faster than grouping by source.
         let mut level = vec![0u32; n];
-        let mut order: Vec<(u32, u32, u32)> = Vec::with_capacity(f.l.len());
+        let mut order: Vec<(u32, u32, u32, u32)> = Vec::with_capacity(f.l.len());
         for j in 0..n {
             for q in f.l_ptr[j]..f.l_ptr[j + 1] {
                 let r = f.l[q].0;
                 level[r] = level[r].max(level[j] + 1);
-                order.push((level[j], j as u32, q as u32));
+                order.push((level[j], r as u32, j as u32, q as u32));
             }
         }
         order.sort_unstable();
         f.forward.clear();
         f.forward_entry.clear();
-        for &(_, j, q) in &order {
+        for &(_, _, j, q) in &order {
             let (r, v) = f.l[q as usize];
             f.forward.push(Update {
                 target: r as u32,
@@ -673,13 +676,13 @@ impl<T: LuScalar> SparseLu<T> {
                 let r = f.u[q].0;
                 level[r] = level[r].max(level[j] + 1);
                 // Descending columns within a level, as the column-oriented solve would go.
-                order.push((level[j], (n - 1 - j) as u32, q as u32));
+                order.push((level[j], r as u32, (n - 1 - j) as u32, q as u32));
             }
         }
         order.sort_unstable();
         f.backward.clear();
         f.backward_entry.clear();
-        for &(_, jr, q) in &order {
+        for &(_, _, jr, q) in &order {
             let j = n - 1 - jr as usize;
             let (r, v) = f.u[q as usize];
             f.backward.push(Update {
