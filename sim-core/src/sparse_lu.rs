@@ -620,13 +620,7 @@ impl<T: LuScalar> SparseLu<T> {
         if same_pattern && f.forward.len() == f.l.len() {
             self.refresh_updates();
             if self.partial.set && !self.partial.planned {
-                self.partial.plan(
-                    &self.factors,
-                    &self.row_perm,
-                    &self.row_perm_inv,
-                    &self.col_perm,
-                    &self.col_perm_inv,
-                );
+                self.plan_partial();
             }
             return;
         }
@@ -694,14 +688,19 @@ impl<T: LuScalar> SparseLu<T> {
         }
         self.partial.planned = false;
         if self.partial.set {
-            self.partial.plan(
-                &self.factors,
-                &self.row_perm,
-                &self.row_perm_inv,
-                &self.col_perm,
-                &self.col_perm_inv,
-            );
+            self.plan_partial();
         }
+    }
+
+    /// Plans the partial solves for the present factors.
+    fn plan_partial(&mut self) {
+        self.partial.plan(
+            &self.factors,
+            &self.row_perm,
+            &self.row_perm_inv,
+            &self.col_perm,
+            &self.col_perm_inv,
+        );
     }
 
     /// Writes the values of the present factors into the solve lists (same pattern).
@@ -821,13 +820,7 @@ impl<T: LuScalar> SparseLu<T> {
         p.set = true;
         p.planned = false;
         if self.factored {
-            p.plan(
-                &self.factors,
-                &self.row_perm,
-                &self.row_perm_inv,
-                &self.col_perm,
-                &self.col_perm_inv,
-            );
+            self.plan_partial();
         }
     }
 
