@@ -233,6 +233,12 @@ struct Partial<T> {
     planned: bool,
 }
 
+/// Empties `v` and makes room for `capacity` entries (allocating only when it has less).
+fn empty_with_capacity<T>(v: &mut Vec<T>, capacity: usize) {
+    v.clear();
+    v.reserve(capacity);
+}
+
 impl<T: Copy> Partial<T> {
     fn new(n: usize) -> Self {
         Partial {
@@ -279,10 +285,8 @@ impl<T: Copy> Partial<T> {
         }
         // The forward list runs by level, so a source's own updates all come before it is
         // used: one pass closes the reach.
-        self.forward.clear();
-        self.forward.reserve(f.forward.len());
-        self.forward_from.clear();
-        self.forward_from.reserve(f.forward.len());
+        empty_with_capacity(&mut self.forward, f.forward.len());
+        empty_with_capacity(&mut self.forward_from, f.forward.len());
         for (k, op) in f.forward.iter().enumerate() {
             if self.reach[op.source as usize] {
                 self.reach[op.target as usize] = true;
@@ -299,14 +303,10 @@ impl<T: Copy> Partial<T> {
                 self.needed[op.source as usize] = true;
             }
         }
-        self.backward.clear();
-        self.backward.reserve(f.backward.len());
-        self.backward_from.clear();
-        self.backward_from.reserve(f.backward.len());
-        self.rest.clear();
-        self.rest.reserve(f.backward.len());
-        self.rest_from.clear();
-        self.rest_from.reserve(f.backward.len());
+        empty_with_capacity(&mut self.backward, f.backward.len());
+        empty_with_capacity(&mut self.backward_from, f.backward.len());
+        empty_with_capacity(&mut self.rest, f.backward.len());
+        empty_with_capacity(&mut self.rest_from, f.backward.len());
         for (k, op) in f.backward.iter().enumerate() {
             if self.needed[op.target as usize] {
                 self.backward.push(*op);
@@ -316,18 +316,12 @@ impl<T: Copy> Partial<T> {
                 self.rest_from.push(k as u32);
             }
         }
-        self.gather.clear();
-        self.gather.reserve(n);
-        self.gather_zero.clear();
-        self.gather_zero.reserve(n);
-        self.scatter.clear();
-        self.scatter.reserve(n);
-        self.scatter_rest.clear();
-        self.scatter_rest.reserve(n);
-        self.scatter_wanted.clear();
-        self.scatter_wanted.reserve(n);
-        self.rest_zero.clear();
-        self.rest_zero.reserve(n);
+        empty_with_capacity(&mut self.gather, n);
+        empty_with_capacity(&mut self.gather_zero, n);
+        empty_with_capacity(&mut self.scatter, n);
+        empty_with_capacity(&mut self.scatter_rest, n);
+        empty_with_capacity(&mut self.scatter_wanted, n);
+        empty_with_capacity(&mut self.rest_zero, n);
         for j in 0..n {
             if self.reach[j] || self.needed[j] {
                 if self.rhs_rows[row_perm[j]] {
