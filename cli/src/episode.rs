@@ -10,7 +10,7 @@ use anyhow::{anyhow, Context};
 use serde::Serialize;
 use sim_core::env::policy::DEFAULT_UVLS_STAGES;
 use sim_core::env::{
-    EnvConfig, EnvInfo, Environment, EpisodeEnd, FidvrEnv, NoControl, Policy, Uvls,
+    EnvConfig, EnvInfo, Environment, EpisodeEnd, FidvrEnv, NoControl, Policy, Threshold, Uvls,
 };
 use sim_core::scenario::FaultScenario;
 
@@ -54,7 +54,7 @@ struct Learned {
 }
 
 impl Policy for Learned {
-    fn reset(&mut self) {
+    fn reset(&mut self, _scenario: &FaultScenario) {
         self.state.reset();
         self.steps = 0;
     }
@@ -136,16 +136,57 @@ pub(crate) fn load_learned(
     }))
 }
 
-pub(crate) fn make_policy(name: &str, info: &EnvInfo) -> Result<Box<dyn Policy>, Failure> {
+/// The built-in policies.
+pub(crate) const BASELINES: [&str; 3] = ["none", "uvls", "threshold"];
+
+pub(crate) fn make_policy(
+    name: &str,
+    info: &EnvInfo,
+    config: &EnvConfig,
+) -> Result<Box<dyn Policy>, Failure> {
     match name {
         "none" => Ok(Box::new(NoControl)),
         "uvls" => Ok(Box::new(
             Uvls::new(info, &DEFAULT_UVLS_STAGES).map_err(|e| Failure::Input(anyhow!(e)))?,
         )),
+        "threshold" => Ok(Box::new(
+            Threshold::new(info, config.threshold).map_err(|e| Failure::Input(anyhow!(e)))?,
+        )),
         _ => Err(Failure::Input(anyhow!(
-            "unknown policy {name:?}; expected none, uvls or a policy.json of `fidvr train`"
+            "unknown policy {name:?}; expected none, uvls, threshold or a policy.json of `fidvr train`"
         ))),
     }
+}
+
+/// Applies `--case`/`--dyr` to a config: the RAW becomes the base operating point (pf1, and
+/// the others scaled from it).
+pub(crate) fn with_case(
+    mut config: EnvConfig,
+    case: Option<&Path>,
+    dyr: Option<&Path>,
+) -> Result<EnvConfig, Failure> {
+    for p in case.iter().chain(dyr.iter()) {
+        if !p.is_file() {
+            return Err(Failure::Input(anyhow!("no such file: {}", p.display())));
+        }
+    }
+    if let Some(c) = case {
+        config.raw = Some(c.to_path_buf());
+    }
+    if let Some(d) = dyr {
+        config.dyr = Some(d.to_path_buf());
+    }
+    Ok(config)
+}
+
+/// Builds the environment, printing once what it did with limits violated at the initial
+/// condition.
+pub(crate) fn build_env(config: &EnvConfig) -> Result<FidvrEnv, Failure> {
+    let env = FidvrEnv::new(config).map_err(|e| Failure::Input(anyhow!(e)))?;
+    if let Some(line) = env.info().initial_limit_summary() {
+        tracing::warn!("{line}");
+    }
+    Ok(env)
 }
 
 #[derive(Serialize)]
@@ -168,40 +209,103 @@ struct Summary<'a> {
     stats: sim_core::dynamics::RunStats,
     /// Lowest observed voltage 5 s after clearing and later (the failure rule's window).
     min_observed_voltage_late_pu: Option<f64>,
+    /// The sustained check (every observed voltage at or above the failure level from 5 s
+    /// after clearing to the end): only for a run to the end (`--no-fault`).
+    failed_sustained: Option<bool>,
     min_voltage_pu: f64,
     min_voltage_bus: u32,
     min_voltage_time_s: f64,
     n_buses: usize,
     n_motors: usize,
+    /// Largest change from t = 0 of an observed voltage (pu) and of a machine speed (pu).
+    drift: Drift,
+}
+
+#[derive(Debug, Default, Clone, Serialize)]
+struct Drift {
+    max_observed_voltage_change_pu: f64,
+    voltage_bus: u32,
+    max_speed_change_pu: f64,
+    speed_machine: String,
+}
+
+impl Drift {
+    fn observe(
+        &mut self,
+        s: &sim_core::dynamics::Simulator,
+        observed: &[usize],
+        v_start: &[f64],
+        w_start: &[f64],
+    ) {
+        let v = s.voltages();
+        for (&i, &v0) in observed.iter().zip(v_start) {
+            let d = (v[i].norm() - v0).abs();
+            if d > self.max_observed_voltage_change_pu {
+                self.max_observed_voltage_change_pu = d;
+                self.voltage_bus = s.network().buses[i].number;
+            }
+        }
+        for (k, &w0) in w_start.iter().enumerate() {
+            let d = (s.machine_speed_angle(k).0 - w0).abs();
+            if d > self.max_speed_change_pu {
+                self.max_speed_change_pu = d;
+                self.speed_machine = s.machine_names().nth(k).unwrap_or("").to_string();
+            }
+        }
+    }
+}
+
+/// The scenario of `simulate --policy`: a fault scenario id, or with `--no-fault` an
+/// operating point (or a scenario's operating point) without a fault.
+fn scenario_for(id: &str, no_fault: bool) -> Result<FaultScenario, Failure> {
+    if no_fault {
+        let op = FaultScenario::by_id(id).map_or(id.to_string(), |s| s.operating_point);
+        return FaultScenario::no_fault(&op).ok_or_else(|| {
+            Failure::Input(anyhow!(
+                "unknown operating point {id:?}; expected pf1 ... pf4 or a scenario id"
+            ))
+        });
+    }
+    if sim_core::scenario::OperatingPoint::by_name(id).is_some() {
+        return Err(Failure::Input(anyhow!(
+            "{id} is an operating point: give a fault scenario (`fidvr scenarios --set train|test`), or add --no-fault to run it without one"
+        )));
+    }
+    FaultScenario::by_id(id).ok_or_else(|| {
+        Failure::Input(anyhow!(
+            "unknown scenario {id:?}; `fidvr scenarios --set train|test` lists them"
+        ))
+    })
 }
 
 /// Runs one episode.
 pub fn run(args: Args) -> Result<(), Failure> {
-    let mut config = load_config(args.env_config.as_deref())?;
-    if let Some(c) = &args.case {
-        config.raw = Some(c.clone());
-    }
-    if let Some(d) = &args.dyr {
-        config.dyr = Some(d.clone());
-    }
+    let config = with_case(
+        load_config(args.env_config.as_deref())?,
+        args.case.as_deref(),
+        args.dyr.as_deref(),
+    )?;
     let id = args.scenario.as_deref().ok_or_else(|| {
-        anyhow!("--policy needs --scenario <id> (see `fidvr scenarios --set train|test`)")
+        anyhow!("--policy needs --scenario <id> (see `fidvr scenarios --set train|test`), or --scenario pf1 ... pf4 with --no-fault")
     })?;
-    let scenario = FaultScenario::by_id(id).ok_or_else(|| {
-        anyhow!("unknown scenario {id:?}; `fidvr scenarios --set train|test` lists them")
-    })?;
+    let scenario = scenario_for(id, args.no_fault)?;
     if args.fault_bus.is_some() {
         return Err(Failure::Input(anyhow!(
             "--scenario {id} sets the fault; do not also give --fault-bus"
         )));
     }
     let policy_name = args.policy.as_deref().unwrap_or("none");
-    let mut env = FidvrEnv::new(&config).map_err(|e| Failure::Input(anyhow!(e)))?;
+    if !BASELINES.contains(&policy_name) && !Path::new(policy_name).is_file() {
+        return Err(Failure::Input(anyhow!(
+            "unknown policy {policy_name:?}: not a built-in policy (none, uvls, threshold) and no such file"
+        )));
+    }
+    let mut env = build_env(&config)?;
     let info = env.info().clone();
-    let mut policy = if Path::new(policy_name).is_file() {
-        load_learned(Path::new(policy_name), &info, &scenario)?
+    let mut policy = if BASELINES.contains(&policy_name) {
+        make_policy(policy_name, &info, &config)?
     } else {
-        make_policy(policy_name, &info)?
+        load_learned(Path::new(policy_name), &info, &scenario)?
     };
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
@@ -210,7 +314,11 @@ pub fn run(args: Args) -> Result<(), Failure> {
     let mut obs = env
         .reset(&scenario)
         .map_err(|e| Failure::Input(anyhow!(e)))?;
-    policy.reset();
+    policy.reset(&scenario);
+    if args.no_fault {
+        // An equilibrium check wants the whole run, not the reference's early stop.
+        env.set_full_length(true);
+    }
     let net = env.simulator().network().clone();
     let n = net.n_buses();
     let n_m = env.simulator().n_machines();
@@ -231,6 +339,20 @@ pub fn run(args: Args) -> Result<(), Failure> {
     };
     record_machines(env.simulator(), &mut machines);
     let mut min_v = (f64::INFINITY, 0usize, 0.0);
+    // Drift from t = 0: largest change of an observed voltage and of a machine speed.
+    let observed_index: Vec<usize> = info
+        .observed_buses
+        .iter()
+        .filter_map(|b| net.bus_index(*b))
+        .collect();
+    let v_start: Vec<f64> = observed_index
+        .iter()
+        .map(|&i| env.simulator().voltages()[i].norm())
+        .collect();
+    let w_start: Vec<f64> = (0..n_m)
+        .map(|k| env.simulator().machine_speed_angle(k).0)
+        .collect();
+    let mut drift = Drift::default();
     let mut actions_rows: Vec<(f64, Vec<f64>)> = Vec::new();
     let mut reward_rows: Vec<(f64, f64)> = Vec::new();
     let mut action = vec![1.0; info.action_size];
@@ -240,8 +362,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
             .map_err(|e| anyhow!(e))?,
     );
     let t_clear = scenario.fault_start_s + scenario.fault_duration_s;
-    let n_obs_v = info.observed_buses.len();
-    let mut late_min: Option<f64> = None;
+    let mut judge = sim_core::env::EpisodeJudge::new(&info, &scenario);
     let last = loop {
         let t0 = env.simulator().time();
         policy.act(&obs, &mut action);
@@ -256,14 +377,9 @@ pub fn run(args: Args) -> Result<(), Failure> {
                 }
             }
             record_machines(s, &mut machines);
+            drift.observe(s, &observed_index, &v_start, &w_start);
         });
-        if st.info.time_s > t_clear + info.reward.failure_delay_s + 1e-9 {
-            let m = st.obs[..n_obs_v]
-                .iter()
-                .copied()
-                .fold(f64::INFINITY, f64::min);
-            late_min = Some(late_min.map_or(m, |x: f64| x.min(m)));
-        }
+        judge.push(&st);
         actions_rows.push((t0, st.info.shed_mw.clone()));
         reward_rows.push((st.info.time_s, st.reward));
         bar.inc(1);
@@ -299,16 +415,16 @@ pub fn run(args: Args) -> Result<(), Failure> {
         ),
     )
     .context("cannot draw voltages.png")?;
-    let total: f64 = reward_rows.iter().map(|r| r.1).sum();
-    let shed: f64 = actions_rows.iter().flat_map(|r| r.1.iter()).sum();
+    let outcome = judge.finish();
+    let (total, shed) = (outcome.reward, outcome.shed_mw);
     let summary = Summary {
         config: &config,
         policy: policy_name,
         scenario: &scenario,
         total_reward: total,
-        control_steps: reward_rows.len(),
-        end: last.info.end,
-        failed: last.info.failed,
+        control_steps: outcome.steps,
+        end: outcome.end,
+        failed: outcome.failed,
         diverged: last.info.diverged.clone(),
         shed_mw: shed,
         final_time_s: last.info.time_s,
@@ -318,29 +434,43 @@ pub fn run(args: Args) -> Result<(), Failure> {
         network_solves: stats.network_solves,
         refactorizations: stats.factorizations,
         stats,
-        min_observed_voltage_late_pu: late_min,
+        min_observed_voltage_late_pu: outcome.min_voltage_sustained_pu,
+        failed_sustained: outcome.failed_sustained,
         min_voltage_pu: min_v.0,
         min_voltage_bus: net.buses.get(min_v.1).map_or(0, |b| b.number),
         min_voltage_time_s: min_v.2,
         n_buses: n,
         n_motors: sim.n_motors(),
+        drift: drift.clone(),
     };
     let f = std::fs::File::create(args.out.join("summary.json"))
         .context("cannot write summary.json")?;
     serde_json::to_writer_pretty(f, &summary).context("cannot write summary.json")?;
-    let _ = n_m;
+    if args.no_fault {
+        println!(
+            "no fault: largest change from t = 0 over {:.1} s: observed voltage {:.2e} pu (bus {}), machine speed {:.2e} pu ({}); lowest observed voltage {:.4} pu",
+            last.info.time_s,
+            drift.max_observed_voltage_change_pu,
+            drift.voltage_bus,
+            drift.max_speed_change_pu,
+            drift.speed_machine,
+            v_start.iter().copied().fold(f64::INFINITY, f64::min)
+        );
+    }
     println!(
         "{} under {policy_name} ({} config): reward {total:.1} over {} control steps, {} at {:.1} s, shed {shed:.1} MW ({:.1} ms wall); outputs in {}",
         scenario.id,
         config.name,
-        reward_rows.len(),
-        match last.info.end {
+        outcome.steps,
+        match outcome.end {
             Some(EpisodeEnd::Failed) => "failed",
             Some(EpisodeEnd::Stopped) => "stopped (below the stop level)",
             Some(EpisodeEnd::Diverged) => "diverged",
             Some(EpisodeEnd::TimeUp) | None => "ran to the end",
         },
-        last.info.time_s,
+        reward_rows
+            .get(outcome.steps.saturating_sub(1))
+            .map_or(0.0, |r| r.0),
         wall * 1e3,
         args.out.display()
     );
@@ -393,6 +523,16 @@ pub struct InfoArgs {
     /// The environment config: `rlgc` (default), `paper`, or a TOML file.
     #[arg(long, value_name = "NAME|FILE")]
     env_config: Option<String>,
+    /// A PSS/E RAW file as the base operating point instead of the config's case.
+    #[arg(long, value_name = "RAW")]
+    case: Option<std::path::PathBuf>,
+    /// A DYR file with the composite loads instead of the config's.
+    #[arg(long, value_name = "DYR")]
+    dyr: Option<std::path::PathBuf>,
+    /// Also measure each operating point's loadability with the composite loads expanded:
+    /// the largest uniform factor on load and non-swing generation with a power-flow solution.
+    #[arg(long)]
+    loadability: bool,
     /// Print everything as JSON.
     #[arg(long)]
     json: bool,
@@ -400,8 +540,47 @@ pub struct InfoArgs {
 
 /// Runs `fidvr env-info`.
 pub fn info(args: InfoArgs) -> Result<(), Failure> {
-    let config = load_config(args.env_config.as_deref())?;
-    let env = FidvrEnv::new(&config).map_err(|e| Failure::Input(anyhow!(e)))?;
+    let config = with_case(
+        load_config(args.env_config.as_deref())?,
+        args.case.as_deref(),
+        args.dyr.as_deref(),
+    )?;
+    if args.loadability {
+        let table = sim_core::env::operating_point_loadability(&config)
+            .map_err(|e| Failure::Input(anyhow!(e)))?;
+        if args.json {
+            println!(
+                "{}",
+                serde_json::to_string_pretty(&table).map_err(anyhow::Error::from)?
+            );
+        } else {
+            println!(
+                "largest uniform factor on load and non-swing generation with a power-flow solution (composite loads expanded; the first factor without one in brackets)"
+            );
+            println!(
+                "{:<16} {:>26} {:>26}",
+                "operating point", "with Q limits", "without Q limits"
+            );
+            for l in &table {
+                let cell = |x: &sim_core::loadability::Loadability| {
+                    format!(
+                        "{:.3} ({:.3}) {:+.1} %",
+                        x.max_factor,
+                        x.first_failure,
+                        100.0 * x.margin()
+                    )
+                };
+                println!(
+                    "{:<16} {:>26} {:>26}",
+                    l.operating_point,
+                    cell(&l.with_q_limits),
+                    cell(&l.without_q_limits)
+                );
+            }
+        }
+        return Ok(());
+    }
+    let env = build_env(&config)?;
     let info = env.info();
     if args.json {
         println!(

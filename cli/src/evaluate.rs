@@ -5,21 +5,19 @@ use std::time::Instant;
 
 use anyhow::anyhow;
 use serde::Serialize;
-use sim_core::env::{EnvInfo, Environment, EpisodeEnd, FidvrEnv};
+use sim_core::env::{
+    EnvConfig, EnvInfo, Environment, EpisodeJudge, EpisodeOutcome, FidvrEnv, Policy,
+};
 use sim_core::scenario::{FaultScenario, ScenarioSet};
 
-use crate::episode::{load_config, make_policy};
+use crate::episode::{build_env, load_config, make_policy, with_case, BASELINES};
 use crate::Failure;
-
-/// The paper's failure rule (eq. 3): a voltage below this level ...
-const PAPER_LEVEL_PU: f64 = 0.95;
-/// ... later than this after clearing.
-const PAPER_DELAY_S: f64 = 4.0;
 
 /// Arguments of `fidvr evaluate`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The policy: none, uvls, or a trained policy file (`policy.json` of `fidvr train`).
+    /// The policy: none, uvls, threshold, or a trained policy file (`policy.json` of `fidvr
+    /// train`).
     #[arg(long, value_name = "POLICY", default_value = "none")]
     policy: String,
     /// For a trained policy with latents: rollouts spent searching the latent of a scenario it
@@ -32,6 +30,13 @@ pub struct Args {
     /// The environment config: rlgc (default), paper, or a TOML file.
     #[arg(long, value_name = "NAME|FILE")]
     env_config: Option<String>,
+    /// A PSS/E RAW file to use as the base operating point (pf1; pf2 to pf4 scaled from it)
+    /// instead of the config's case.
+    #[arg(long, value_name = "RAW")]
+    case: Option<std::path::PathBuf>,
+    /// A DYR file with the composite loads (and machines) instead of the config's.
+    #[arg(long, value_name = "DYR")]
+    dyr: Option<std::path::PathBuf>,
     /// Worker threads (default: all cores). Results do not depend on it.
     #[arg(long, value_name = "N")]
     threads: Option<usize>,
@@ -45,21 +50,9 @@ pub struct Args {
 pub struct Outcome {
     /// Scenario id.
     pub id: String,
-    /// Total reward.
-    pub reward: f64,
-    /// Control steps taken.
-    pub steps: usize,
-    /// How it ended.
-    pub end: Option<EpisodeEnd>,
-    /// The reference rule fired (below the failure level after the failure delay), or the
-    /// simulation diverged.
-    pub failed: bool,
-    /// The paper's rule: any observed voltage below 0.95 pu later than 4 s after clearing.
-    pub failed_paper_rule: bool,
-    /// Lowest observed voltage later than 4 s after clearing, pu.
-    pub min_voltage_late_pu: Option<f64>,
-    /// Load shed, MW.
-    pub shed_mw: f64,
+    /// What the episode came to (the reference outcome and the checks over the whole run).
+    #[serde(flatten)]
+    pub outcome: EpisodeOutcome,
     /// Rollouts spent adapting the latent (trained policies on unseen scenarios).
     pub adaptation_rollouts: usize,
 }
@@ -71,53 +64,40 @@ struct Report<'a> {
     set: &'a str,
     scenarios: usize,
     failed: usize,
+    failed_sustained: usize,
     failed_paper_rule: usize,
     mean_reward: f64,
+    mean_shed_mw: f64,
     wall_time_s: f64,
     outcomes: &'a [Outcome],
 }
 
-/// Runs one episode of `scenario` under the named policy.
+/// Runs one episode of `scenario` under a built-in policy, to the end of the run (the
+/// reference outcome is its prefix).
 ///
 /// # Errors
 /// A scenario the environment cannot run.
 pub fn episode(
     env: &mut FidvrEnv,
     info: &EnvInfo,
-    policy_name: &str,
+    policy: &mut dyn Policy,
     scenario: &FaultScenario,
 ) -> Result<Outcome, Failure> {
-    let mut policy = make_policy(policy_name, info)?;
+    env.set_full_length(true);
     let mut obs = env
         .reset(scenario)
         .map_err(|e| Failure::Input(anyhow!(e)))?;
-    policy.reset();
-    let t_clear = scenario.fault_start_s + scenario.fault_duration_s;
-    let n_v = info.observed_buses.len();
+    policy.reset(scenario);
+    let mut judge = EpisodeJudge::new(info, scenario);
     let mut action = vec![1.0; info.action_size];
-    let (mut reward, mut shed, mut steps) = (0.0, 0.0, 0usize);
-    let mut late: Option<f64> = None;
     loop {
         policy.act(&obs, &mut action);
         let st = env.step(&action);
-        reward += st.reward;
-        shed += st.info.shed_mw.iter().sum::<f64>();
-        steps += 1;
-        if st.info.time_s > t_clear + PAPER_DELAY_S + 1e-9 {
-            let m = st.obs[..n_v].iter().copied().fold(f64::INFINITY, f64::min);
-            late = Some(late.map_or(m, |x: f64| x.min(m)));
-        }
+        judge.push(&st);
         if st.done {
             return Ok(Outcome {
                 id: scenario.id.clone(),
-                reward,
-                steps,
-                end: st.info.end,
-                failed: st.info.failed,
-                failed_paper_rule: st.info.diverged.is_some()
-                    || late.is_some_and(|m| m < PAPER_LEVEL_PU),
-                min_voltage_late_pu: late,
-                shed_mw: shed,
+                outcome: judge.finish(),
                 adaptation_rollouts: 0,
             });
         }
@@ -171,6 +151,9 @@ fn learned_episode(
         }
     }
     let mut adaptation = 0;
+    // The latent search scores rollouts by the reference reward; the final run goes on to the
+    // end for the checks over the whole run.
+    env.set_full_length(false);
     let latent = if let Some(l) = tp.latents.latents.get(&scenario.id) {
         l.clone()
     } else if dim > 0 && budget > 0 {
@@ -215,44 +198,31 @@ fn learned_episode(
     } else {
         mean_latent
     };
-    let t_clear = scenario.fault_start_s + scenario.fault_duration_s;
-    let n_v = info.observed_buses.len();
-    let mut late: Option<f64> = None;
-    let mut end = None;
-    let r = rollout(
+    env.set_full_length(true);
+    let mut judge = EpisodeJudge::new(info, scenario);
+    rollout(
         env,
         scenario,
         &spec(&policy, tp, &index, &latent),
         &mut buffers,
         None,
-        |v| {
-            if v.info.time_s > t_clear + PAPER_DELAY_S + 1e-9 {
-                let m = v.observation[..n_v]
-                    .iter()
-                    .copied()
-                    .fold(f64::INFINITY, f64::min);
-                late = Some(late.map_or(m, |x: f64| x.min(m)));
-            }
-            end = v.info.end;
-        },
+        |v| judge.push_parts(v.reward, v.info, v.observation),
     )
     .map_err(|e| Failure::Input(anyhow!(e)))?;
     Ok(Outcome {
         id: scenario.id.clone(),
-        reward: r.reward,
-        steps: r.steps,
-        end,
-        failed: r.failed,
-        failed_paper_rule: late.is_some_and(|m| m < PAPER_LEVEL_PU),
-        min_voltage_late_pu: late,
-        shed_mw: r.shed_mw,
+        outcome: judge.finish(),
         adaptation_rollouts: adaptation,
     })
 }
 
 /// Runs `fidvr evaluate`.
 pub fn run(args: Args) -> Result<(), Failure> {
-    let config = load_config(args.env_config.as_deref())?;
+    let config = with_case(
+        load_config(args.env_config.as_deref())?,
+        args.case.as_deref(),
+        args.dyr.as_deref(),
+    )?;
     let scenarios = match ScenarioSet::from_name(&args.set) {
         Some(set) => set.scenarios(),
         None => vec![FaultScenario::by_id(&args.set).ok_or_else(|| {
@@ -262,20 +232,21 @@ pub fn run(args: Args) -> Result<(), Failure> {
             )
         })?],
     };
-    // Fail on a bad policy name before building anything.
-    let probe = FidvrEnv::new(&config).map_err(|e| Failure::Input(anyhow!(e)))?;
+    let path = std::path::Path::new(&args.policy);
+    let baseline = BASELINES.contains(&args.policy.as_str());
+    if !baseline && !path.is_file() {
+        return Err(Failure::Input(anyhow!(
+            "unknown policy {:?}: not a built-in policy (none, uvls, threshold) and no such file",
+            args.policy
+        )));
+    }
+    let probe = build_env(&config)?;
     let info = probe.info().clone();
-    let controller = if args.policy == "none" || args.policy == "uvls" {
-        make_policy(&args.policy, &info)?;
+    check_fault_buses(&probe, &scenarios, &config)?;
+    let controller = if baseline {
+        make_policy(&args.policy, &info, &config)?;
         Controller::Baseline(args.policy.clone())
     } else {
-        let path = std::path::Path::new(&args.policy);
-        if !path.is_file() {
-            return Err(Failure::Input(anyhow!(
-                "unknown policy {:?}; expected none, uvls or a policy.json of `fidvr train`",
-                args.policy
-            )));
-        }
         let tp = crate::episode::read_trained_policy(path, &info)?;
         Controller::Learned(std::sync::Arc::new(tp))
     };
@@ -295,13 +266,14 @@ pub fn run(args: Args) -> Result<(), Failure> {
                 Some(e) => e,
                 None => FidvrEnv::new(&config).map_err(|e| Failure::Input(anyhow!(e)))?,
             };
-            let (next, slots, scenarios, info, controller, budget) = (
+            let (next, slots, scenarios, info, controller, budget, config) = (
                 &next,
                 &slots,
                 &scenarios,
                 &info,
                 &controller,
                 args.adapt_budget,
+                &config,
             );
             handles.push(scope.spawn(move || {
                 let mut env = env;
@@ -309,7 +281,8 @@ pub fn run(args: Args) -> Result<(), Failure> {
                     let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                     let Some(sc) = scenarios.get(k) else { break };
                     let r = match controller {
-                        Controller::Baseline(name) => episode(&mut env, info, name, sc),
+                        Controller::Baseline(name) => make_policy(name, info, config)
+                            .and_then(|mut p| episode(&mut env, info, p.as_mut(), sc)),
                         Controller::Learned(tp) => learned_episode(&mut env, info, tp, sc, budget),
                     }
                     .map_err(|e| match e {
@@ -334,9 +307,13 @@ pub fn run(args: Args) -> Result<(), Failure> {
             None => return Err(Failure::Computation(anyhow!("a scenario was not run"))),
         }
     }
-    let failed = outcomes.iter().filter(|o| o.failed).count();
-    let failed_paper = outcomes.iter().filter(|o| o.failed_paper_rule).count();
-    let mean = outcomes.iter().map(|o| o.reward).sum::<f64>() / outcomes.len().max(1) as f64;
+    let count = |f: fn(&EpisodeOutcome) -> bool| outcomes.iter().filter(|o| f(&o.outcome)).count();
+    let failed = count(|o| o.failed);
+    let failed_sustained = count(|o| o.failed_sustained == Some(true));
+    let failed_paper = count(|o| o.failed_paper_rule);
+    let n = outcomes.len().max(1) as f64;
+    let mean = outcomes.iter().map(|o| o.outcome.reward).sum::<f64>() / n;
+    let mean_shed = outcomes.iter().map(|o| o.outcome.shed_mw).sum::<f64>() / n;
     if args.json {
         let report = Report {
             config: &config.name,
@@ -344,8 +321,10 @@ pub fn run(args: Args) -> Result<(), Failure> {
             set: &args.set,
             scenarios: outcomes.len(),
             failed,
+            failed_sustained,
             failed_paper_rule: failed_paper,
             mean_reward: mean,
+            mean_shed_mw: mean_shed,
             wall_time_s: wall,
             outcomes: &outcomes,
         };
@@ -355,32 +334,74 @@ pub fn run(args: Args) -> Result<(), Failure> {
         );
     } else {
         println!(
-            "{:<20} {:>10} {:>5} {:>9} {:>7} {:>7} {:>9}",
-            "scenario", "reward", "steps", "end", "failed", "paper", "late Vmin"
+            "{:<20} {:>10} {:>5} {:>9} {:>7} {:>9} {:>7} {:>9} {:>8}",
+            "scenario",
+            "reward",
+            "steps",
+            "end",
+            "failed",
+            "sustained",
+            "paper",
+            "late Vmin",
+            "shed MW"
         );
         for o in &outcomes {
+            let e = &o.outcome;
             println!(
-                "{:<20} {:>10.1} {:>5} {:>9} {:>7} {:>7} {:>9}",
+                "{:<20} {:>10.1} {:>5} {:>9} {:>7} {:>9} {:>7} {:>9} {:>8.1}",
                 o.id,
-                o.reward,
-                o.steps,
-                o.end
+                e.reward,
+                e.steps,
+                e.end
                     .map_or("-".into(), |e| format!("{e:?}").to_lowercase()),
-                o.failed,
-                o.failed_paper_rule,
-                o.min_voltage_late_pu
-                    .map_or("-".into(), |v| format!("{v:.3}"))
+                e.failed,
+                e.failed_sustained.map_or("-".into(), |f| f.to_string()),
+                e.failed_paper_rule,
+                e.min_voltage_sustained_pu
+                    .map_or("-".into(), |v| format!("{v:.3}")),
+                e.shed_mw
             );
         }
         println!(
-            "{} config, policy {}, set {}: {failed} of {} fail the reference rule (below {} pu {} s after clearing), {failed_paper} the paper's (below 0.95 pu 4 s after clearing); mean reward {mean:.1}; {wall:.2} s wall on {threads} threads",
+            "{} config, policy {}, set {}: {failed} of {} fail the reference rule (below {} pu {} s after clearing), {failed_sustained} the sustained check (below {} pu at any control step from {} s after clearing to the end), {failed_paper} the paper's (below 0.95 pu later than 4 s after clearing); mean reward {mean:.1}, mean shed {mean_shed:.1} MW; {wall:.2} s wall on {threads} threads",
             config.name,
             args.policy,
             args.set,
             outcomes.len(),
             info.reward.failure_level_pu,
-            info.reward.failure_delay_s
+            info.reward.failure_delay_s,
+            info.reward.failure_level_pu,
+            info.reward.failure_delay_s,
         );
     }
     Ok(())
+}
+
+/// Refuses a scenario set with fault buses that the environment's case does not have.
+fn check_fault_buses(
+    env: &FidvrEnv,
+    scenarios: &[FaultScenario],
+    config: &EnvConfig,
+) -> Result<(), Failure> {
+    let net = env.simulator().network();
+    let mut absent: Vec<u32> = scenarios
+        .iter()
+        .filter_map(|s| s.fault_bus)
+        .filter(|&b| net.bus_index(b).is_none())
+        .collect();
+    absent.sort_unstable();
+    absent.dedup();
+    if absent.is_empty() {
+        return Ok(());
+    }
+    Err(Failure::Input(anyhow!(
+        "the case {} has no bus {:?} where the scenarios put their faults",
+        config
+            .raw
+            .as_ref()
+            .map_or("(embedded IEEE 300-bus)".into(), |p| p
+                .display()
+                .to_string()),
+        absent
+    )))
 }

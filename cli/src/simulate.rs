@@ -28,9 +28,14 @@ pub struct Args {
     #[arg(long, value_name = "DYR")]
     pub(crate) dyr: Option<PathBuf>,
     /// Run the FIDVR environment (composite loads, load shedding, reward) under this control
-    /// policy: `none` or `uvls`.
+    /// policy: `none`, `uvls`, `threshold`, or a trained policy file (`policy.json` of
+    /// `fidvr train`).
     #[arg(long, value_name = "POLICY")]
     pub(crate) policy: Option<String>,
+    /// With --policy: run the operating point (`--scenario pf3`, or a scenario's) without any
+    /// fault, to check that it is an equilibrium.
+    #[arg(long)]
+    pub(crate) no_fault: bool,
     /// The environment config for --policy: `rlgc` (default), `paper`, or a TOML file.
     #[arg(long, value_name = "NAME|FILE")]
     pub(crate) env_config: Option<String>,
@@ -62,7 +67,8 @@ pub struct Args {
     /// Solve the initial power flow without generator reactive limits.
     #[arg(long)]
     pub(crate) no_q_limits: bool,
-    /// Move exciter limits violated by the initial condition to the initial value.
+    /// Move exciter and governor limits violated by the initial condition to the initial value
+    /// (the FIDVR environment does so by default; see its `initial_limits`).
     #[arg(long)]
     pub(crate) relax_limits: bool,
     /// GENROU equation forms: psse (default) or andes (no speed in the torque).
@@ -143,6 +149,11 @@ pub fn run(mut args: Args) -> Result<(), Failure> {
     if args.policy.is_some() || args.env_config.is_some() {
         return crate::episode::run(args);
     }
+    if args.no_fault {
+        return Err(Failure::Input(anyhow!(
+            "--no-fault is for the FIDVR environment (with --policy); a plain simulation without --fault-bus has no fault"
+        )));
+    }
     let (Some(case_path), Some(dyr_path)) = (args.case.clone(), args.dyr.clone()) else {
         return Err(Failure::Input(anyhow!(
             "give --case and --dyr (or --policy to run the FIDVR environment on its config's case)"
@@ -159,7 +170,7 @@ pub fn run(mut args: Args) -> Result<(), Failure> {
                     "--scenario {name} sets the fault; do not also give --fault-bus"
                 )));
             }
-            args.fault_bus = Some(s.fault_bus);
+            args.fault_bus = s.fault_bus;
             args.fault_start = s.fault_start_s;
             args.fault_duration = s.fault_duration_s;
             s.operating_point

@@ -29,7 +29,7 @@ impl Environment for Toy {
         3
     }
     fn reset(&mut self, scenario: &FaultScenario) -> Result<Vec<f64>, EnvError> {
-        let k = scenario.fault_bus as f64;
+        let k = f64::from(scenario.fault_bus.unwrap_or(0));
         self.target = vec![0.5 * (k * 0.7).sin(), 0.4 * (k * 1.3).cos(), -0.3];
         self.t = 0;
         Ok(self.obs())
@@ -71,7 +71,7 @@ fn scenarios() -> Vec<FaultScenario> {
         .map(|b| FaultScenario {
             id: format!("toy/bus{b}"),
             operating_point: "pf1".into(),
-            fault_bus: b,
+            fault_bus: Some(b),
             fault_start_s: -1.0,
             fault_duration_s: 0.0,
         })

@@ -29,7 +29,7 @@ fn main() {
         ] {
             let t = std::time::Instant::now();
             let mut obs = env.reset(&sc).unwrap();
-            policy.reset();
+            policy.reset(&sc);
             let mut a = vec![1.0; env.action_size()];
             let mut total = 0.0;
             let mut shed = 0.0;

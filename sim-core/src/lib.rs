@@ -39,6 +39,7 @@ pub mod composite_load;
 pub mod dynamics;
 pub mod env;
 pub mod error;
+pub mod loadability;
 pub mod models;
 pub mod network;
 pub mod powerflow;

@@ -291,8 +291,9 @@ pub struct FaultScenario {
     pub id: String,
     /// Operating point name (`pf1` ... `pf4`).
     pub operating_point: String,
-    /// Faulted bus.
-    pub fault_bus: u32,
+    /// Faulted bus; `None`: no fault (the operating point at rest, for checking that it is an
+    /// equilibrium; the times still define "clearing" for the reward and the rules).
+    pub fault_bus: Option<u32>,
     /// Fault start, s.
     pub fault_start_s: f64,
     /// Fault duration, s.
@@ -350,7 +351,7 @@ impl ScenarioSet {
                 buses.iter().map(move |&bus| FaultScenario {
                     id: format!("{}/{op}/bus{bus}", self.name()),
                     operating_point: op.to_string(),
-                    fault_bus: bus,
+                    fault_bus: Some(bus),
                     fault_start_s: start,
                     fault_duration_s: duration,
                 })
@@ -360,10 +361,26 @@ impl ScenarioSet {
 }
 
 impl FaultScenario {
-    /// Looks a scenario up by identifier (`train/pf2/bus23`).
+    /// Looks a scenario up by identifier (`train/pf2/bus23`, or `pf3/no-fault`).
     pub fn by_id(id: &str) -> Option<FaultScenario> {
+        if let Some(op) = id.strip_suffix("/no-fault") {
+            return FaultScenario::no_fault(op);
+        }
         let set = ScenarioSet::from_name(id.split('/').next()?)?;
         set.scenarios().into_iter().find(|s| s.id == id)
+    }
+
+    /// An operating point without a fault (`pf3/no-fault`), with the training set's fault
+    /// times (1.0 s, 0.1 s) as the nominal clearing time of the reward and the rules.
+    pub fn no_fault(operating_point: &str) -> Option<FaultScenario> {
+        OperatingPoint::by_name(operating_point)?;
+        Some(FaultScenario {
+            id: format!("{operating_point}/no-fault"),
+            operating_point: operating_point.to_string(),
+            fault_bus: None,
+            fault_start_s: 1.0,
+            fault_duration_s: 0.1,
+        })
     }
 }
 
@@ -386,7 +403,7 @@ mod tests {
                 s.fault_start_s,
                 s.fault_duration_s
             ),
-            ("pf2", 23, 1.0, 0.1)
+            ("pf2", Some(23), 1.0, 0.1)
         );
         let t = FaultScenario::by_id("test/pf4/bus130").unwrap();
         assert_eq!((t.fault_start_s, t.fault_duration_s), (0.5, 0.08));
@@ -395,5 +412,11 @@ mod tests {
             "bus 87 is a test-only bus"
         );
         assert!(FaultScenario::by_id("val/pf1/bus3").is_none());
+        let flat = FaultScenario::by_id("pf3/no-fault").unwrap();
+        assert_eq!(
+            (flat.operating_point.as_str(), flat.fault_bus),
+            ("pf3", None)
+        );
+        assert!(FaultScenario::by_id("pf9/no-fault").is_none());
     }
 }

@@ -228,7 +228,7 @@ fn uvls_sheds_in_stages_and_none_never_sheds() {
     let mut uvls = Uvls::new(&info, &DEFAULT_UVLS_STAGES).unwrap();
     let sc = FaultScenario::by_id("train/pf1/bus3").unwrap();
     let mut obs = e.reset(&sc).unwrap();
-    uvls.reset();
+    uvls.reset(&sc);
     let mut a = vec![0.0; 46];
     let mut shed = vec![0.0; 46];
     loop {
@@ -259,7 +259,7 @@ fn uvls_sheds_in_stages_and_none_never_sheds() {
 fn bad_scenarios_and_actions_are_reported() {
     let mut e = rlgc().lock().unwrap_or_else(|e| e.into_inner());
     let mut sc = FaultScenario::by_id("train/pf1/bus3").unwrap();
-    sc.fault_bus = 99_999;
+    sc.fault_bus = Some(99_999);
     let err = e.reset(&sc).unwrap_err().to_string();
     assert!(err.contains("bus 99999"), "{err}");
     let mut sc = FaultScenario::by_id("train/pf1/bus3").unwrap();

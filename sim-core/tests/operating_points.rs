@@ -161,12 +161,8 @@ fn every_scenario_fault_bus_is_in_the_300_bus_network() {
     let case = case(IEEE300);
     for set in [ScenarioSet::Train, ScenarioSet::Test] {
         for s in set.scenarios() {
-            assert!(
-                case.bus(s.fault_bus).is_some(),
-                "{}: bus {} missing",
-                s.id,
-                s.fault_bus
-            );
+            let bus = s.fault_bus.expect("every paper scenario has a fault");
+            assert!(case.bus(bus).is_some(), "{}: bus {bus} missing", s.id);
             assert!(OperatingPoint::by_name(&s.operating_point).is_some());
         }
     }

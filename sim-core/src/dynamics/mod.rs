@@ -45,8 +45,9 @@ pub const BUS_FREQUENCY_FILTER_S: f64 = 0.02;
 pub struct DynamicOptions {
     /// Integration step, s (events between grid points get a partial step).
     pub dt: f64,
-    /// Move exciter limits that the initial condition violates to the initial value (default:
-    /// keep the data as given, as the reference simulator does, and report the violation).
+    /// Move exciter and governor limits that the initial condition violates to the initial
+    /// value (default: keep the data as given and report the violation; the FIDVR environment
+    /// relaxes them unless its config says otherwise).
     pub relax_violated_limits: bool,
     /// GENROU model forms.
     pub genrou_form: GenrouForm,
@@ -244,6 +245,36 @@ pub struct InitWarning {
     pub parameter: String,
     /// Text.
     pub message: String,
+    /// For a limit the initial condition violates: the initial value, the limit as given,
+    /// and whether it was moved to the initial value.
+    pub violation: Option<LimitViolation>,
+}
+
+/// A controller limit that the initial condition violates.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct LimitViolation {
+    /// Initial value of the limited signal.
+    pub initial: f64,
+    /// The limit in the data.
+    pub given: f64,
+    /// Moved to the initial value ([`DynamicOptions::relax_violated_limits`]).
+    pub relaxed: bool,
+}
+
+impl InitWarning {
+    fn from_issue(unit: &str, issue: crate::models::InitIssue) -> InitWarning {
+        InitWarning {
+            unit: unit.to_string(),
+            model: issue.model.into(),
+            parameter: issue.parameter.into(),
+            message: issue.message,
+            violation: Some(LimitViolation {
+                initial: issue.initial,
+                given: issue.given,
+                relaxed: issue.relaxed,
+            }),
+        }
+    }
 }
 
 #[derive(Debug, Clone)]
@@ -612,6 +643,7 @@ impl Simulator {
                     message:
                         "no machine model in the DYR data: held as a constant (negative) admittance"
                             .into(),
+                    violation: None,
                 });
                 continue;
             };
@@ -644,12 +676,7 @@ impl Simulator {
                 let mut e = e.map_err(|m| model_err(r, m))?;
                 let (xs, issue) = e.initialize(v.norm(), efd0, ifd0, options.relax_violated_limits);
                 if let Some(issue) = issue {
-                    warnings.push(InitWarning {
-                        unit: name.clone(),
-                        model: issue.model.into(),
-                        parameter: issue.parameter.into(),
-                        message: issue.message,
-                    });
+                    warnings.push(InitWarning::from_issue(&name, issue));
                 }
                 x.extend_from_slice(&xs);
                 exciter = Some(e);
@@ -667,14 +694,9 @@ impl Simulator {
                     ));
                 }
                 let mut gv = gv.map_err(|m| model_err(r, m))?;
-                let (xs, issue) = gv.initialize(pm0);
-                if let Some(message) = issue {
-                    warnings.push(InitWarning {
-                        unit: name.clone(),
-                        model: gv.name().into(),
-                        parameter: "limits".into(),
-                        message,
-                    });
+                let (xs, issue) = gv.initialize(pm0, options.relax_violated_limits);
+                if let Some(issue) = issue {
+                    warnings.push(InitWarning::from_issue(&name, issue));
                 }
                 x.extend_from_slice(&xs);
                 governor = Some(gv);
@@ -726,6 +748,7 @@ impl Simulator {
                 model: model.to_string(),
                 parameter: String::new(),
                 message: format!("{}:{}: ignored: {why}", dyr.source, r.line),
+                violation: None,
             });
         }
 

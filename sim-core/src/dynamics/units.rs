@@ -312,31 +312,22 @@ impl Governor {
         }
     }
 
-    pub(crate) fn name(&self) -> &'static str {
-        match self {
-            Governor::Tgov1(_) => "TGOV1",
-            Governor::Ieeeg1(_) => "IEEEG1",
-            Governor::Ieesgo(_) => "IEESGO",
-            Governor::Gast(_) => "GAST",
-        }
-    }
-
-    pub(crate) fn initialize(&mut self, pm: f64) -> (Vec<f64>, Option<String>) {
+    pub(crate) fn initialize(&mut self, pm: f64, relax: bool) -> (Vec<f64>, Option<InitIssue>) {
         match self {
             Governor::Tgov1(g) => {
-                let (x, i) = g.initialize(pm);
+                let (x, i) = g.initialize(pm, relax);
                 (x.to_vec(), i)
             }
             Governor::Ieeeg1(g) => {
-                let (x, i) = g.initialize(pm);
+                let (x, i) = g.initialize(pm, relax);
                 (x.to_vec(), i)
             }
             Governor::Ieesgo(g) => {
-                let (x, i) = g.initialize(pm);
+                let (x, i) = g.initialize(pm, relax);
                 (x.to_vec(), i)
             }
             Governor::Gast(g) => {
-                let (x, i) = g.initialize(pm);
+                let (x, i) = g.initialize(pm, relax);
                 (x.to_vec(), i)
             }
         }

@@ -42,6 +42,12 @@ pub struct EnvConfig {
     pub network_tolerance_pu: f64,
     /// Fault impedance `[r, x]`, pu on the system base (essentially a bolted fault).
     pub fault_impedance_pu: [f64; 2],
+    /// Controller limits (exciter VRMAX/VRMIN and the like, governor valve and power limits)
+    /// that an operating point's initial condition violates: `relax` (default) moves each to
+    /// its initial value, so every operating point starts at equilibrium; `keep` leaves the
+    /// data as given (the limiter then drives the unit away from the power flow from t = 0).
+    #[serde(default)]
+    pub initial_limits: InitialLimits,
     /// Composite-load overrides.
     #[serde(default)]
     pub composite: CompositeOptions,
@@ -51,6 +57,41 @@ pub struct EnvConfig {
     pub action: ActionScope,
     /// Reward.
     pub reward: RewardConfig,
+    /// The `threshold` baseline policy.
+    #[serde(default)]
+    pub threshold: ThresholdConfig,
+}
+
+/// What the environment does with controller limits that the initial condition violates.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InitialLimits {
+    /// Move each violated limit to its initial value (and warn once, naming them).
+    #[default]
+    Relax,
+    /// Keep the limits as the DYR gives them (and warn once, naming them).
+    Keep,
+}
+
+/// The `threshold` baseline: after the fault clears, shed at the full rate at every action
+/// bus whose own voltage is below `level_pu`, until `max_total_shed_fraction` of its initial
+/// load is gone.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ThresholdConfig {
+    /// Voltage below which a bus sheds, pu.
+    pub level_pu: f64,
+    /// Most that a bus sheds in all, fraction of its initial load.
+    pub max_total_shed_fraction: f64,
+}
+
+impl Default for ThresholdConfig {
+    fn default() -> Self {
+        ThresholdConfig {
+            level_pu: 0.92,
+            max_total_shed_fraction: 0.8,
+        }
+    }
 }
 
 /// Which buses are observed: every bus of the listed zones at or above a base voltage, in
@@ -312,6 +353,19 @@ impl EnvConfig {
         }
         if !rw.failure_reward.is_finite() {
             return bad("reward.failure_reward", "a finite number".into());
+        }
+        let th = &self.threshold;
+        if !(th.level_pu > 0.0 && th.level_pu < 1.5) {
+            return bad(
+                "threshold.level_pu",
+                format!("in (0, 1.5) pu, got {}", th.level_pu),
+            );
+        }
+        if !(th.max_total_shed_fraction > 0.0 && th.max_total_shed_fraction <= 1.0) {
+            return bad(
+                "threshold.max_total_shed_fraction",
+                format!("in (0, 1], got {}", th.max_total_shed_fraction),
+            );
         }
         Ok(())
     }

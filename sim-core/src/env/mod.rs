@@ -11,20 +11,25 @@
 //! factorization), so a reset only restores states and refactors numerically.
 
 pub mod config;
+pub mod outcome;
 pub mod policy;
 
 use serde::Serialize;
 
-pub use config::{ActionScope, ConfigError, EnvConfig, ObservationScope, RewardConfig};
-pub use policy::{NoControl, Policy, Uvls, UvlsStage};
+pub use config::{
+    ActionScope, ConfigError, EnvConfig, InitialLimits, ObservationScope, RewardConfig,
+    ThresholdConfig,
+};
+pub use outcome::{EpisodeJudge, EpisodeOutcome};
+pub use policy::{NoControl, Policy, Threshold, Uvls, UvlsStage};
 
-use crate::case::dyr::{read_dyr, DyrOptions};
+use crate::case::dyr::{read_dyr, DynamicData, DyrOptions};
 use crate::case::raw::read_raw;
 use crate::case::Case;
-use crate::composite_load::{expand, CompositeLoad};
+use crate::composite_load::{expand, CompositeCase, CompositeLoad};
 use crate::dynamics::{DynamicError, DynamicOptions, Event, Simulator};
 use crate::network::{Network, NetworkOptions};
-use crate::powerflow::{PowerFlow, PowerFlowOptions};
+use crate::powerflow::{PowerFlow, PowerFlowOptions, PowerFlowSolution};
 use crate::scenario::{FaultScenario, OperatingPoint};
 
 /// The embedded default case (IEEE 300-bus, RLGC's modified RAW).
@@ -77,7 +82,9 @@ pub struct StepInfo {
     pub failed: bool,
     /// The simulation diverged (reported, penalized as a failure, never a panic).
     pub diverged: Option<String>,
-    /// Why the episode ended, if it did.
+    /// Why the episode ended, if it did. In full-length mode
+    /// ([`FidvrEnv::set_full_length`]) a failure or stop rule that fires is reported here
+    /// although the episode goes on (`done` stays false until the time is up).
     pub end: Option<EpisodeEnd>,
 }
 
@@ -164,9 +171,69 @@ pub struct EnvInfo {
     pub reward: RewardConfig,
     /// Composite loads (47 in the default case), with their split.
     pub composite_loads: Vec<CompositeLoad>,
+    /// What the config does with controller limits that the initial condition violates.
+    pub initial_limits: InitialLimits,
+    /// Every such limit, per operating point.
+    pub initial_limit_violations: Vec<InitialLimitViolation>,
+}
+
+/// A controller limit that an operating point's initial condition violates.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct InitialLimitViolation {
+    /// Operating point.
+    pub operating_point: String,
+    /// Unit, `<bus>_<id>`.
+    pub unit: String,
+    /// Model (`IEEET1`, `TGOV1`, ...).
+    pub model: String,
+    /// Limit (`VRMAX`, ...).
+    pub parameter: String,
+    /// Initial value of the limited signal.
+    pub initial: f64,
+    /// The limit in the DYR.
+    pub given: f64,
+    /// Moved to the initial value.
+    pub relaxed: bool,
 }
 
 impl EnvInfo {
+    /// One line naming every controller limit that an initial condition violates, with the
+    /// amounts, and what was done (`None` when there are none): what a front end prints once.
+    pub fn initial_limit_summary(&self) -> Option<String> {
+        let v = &self.initial_limit_violations;
+        if v.is_empty() {
+            return None;
+        }
+        let units: std::collections::BTreeSet<&str> = v.iter().map(|x| x.unit.as_str()).collect();
+        let list: Vec<String> = v
+            .iter()
+            .map(|x| {
+                format!(
+                    "{} {} {} {} (initial {:.4})",
+                    x.operating_point, x.unit, x.model, x.parameter, x.initial
+                ) + &if x.relaxed {
+                    format!(" {:.4} -> {:.4}", x.given, x.initial)
+                } else {
+                    format!(" {:.4} kept", x.given)
+                }
+            })
+            .collect();
+        Some(format!(
+            "{} controller limits of {} units are violated by the initial condition and were {} (initial_limits = \"{}\"): {}",
+            v.len(),
+            units.len(),
+            match self.initial_limits {
+                InitialLimits::Relax => "moved to their initial values",
+                InitialLimits::Keep => "kept as given: those units leave the power-flow point from t = 0",
+            },
+            match self.initial_limits {
+                InitialLimits::Relax => "relax",
+                InitialLimits::Keep => "keep",
+            },
+            list.join("; ")
+        ))
+    }
+
     /// Per action, the position of its bus voltage in the observation (what the masks and
     /// UVLS read).
     ///
@@ -178,6 +245,143 @@ impl EnvInfo {
             .zip(&self.action_buses)
             .map(|(i, b)| i.ok_or_else(|| format!("action bus {b} is not observed")))
             .collect()
+    }
+}
+
+/// An operating point's grid before the dynamic models: the scaled case, its composite-load
+/// expansion, and the network and power flow of the expanded case (what the simulator is
+/// initialized from).
+#[derive(Debug, Clone)]
+pub struct OperatingCase {
+    /// The scaled case (composite loads not expanded).
+    pub case: Case,
+    /// The expansion.
+    pub composite: CompositeCase,
+    /// Network of the expanded case.
+    pub network: Network,
+    /// Power flow of the expanded case (generator reactive limits enforced).
+    pub power_flow: PowerFlowSolution,
+}
+
+/// Power-flow options of the environment's operating points.
+pub const OPERATING_POINT_POWER_FLOW: PowerFlowOptions = PowerFlowOptions {
+    enforce_q_limits: true,
+    ..PowerFlowOptions::DEFAULT
+};
+
+/// Builds an operating point of `base`: scaling, power flow, composite-load expansion, power
+/// flow of the expanded case.
+///
+/// # Errors
+/// No power-flow solution, or composite-load data that do not fit the case.
+pub fn prepare_operating_case(
+    base: &Case,
+    dyn_data: &DynamicData,
+    config: &EnvConfig,
+    op: &OperatingPoint,
+) -> Result<OperatingCase, EnvError> {
+    let op_err = |message: String| EnvError::OperatingPoint {
+        op: op.name.clone(),
+        message,
+    };
+    let case = op.build(base).map_err(|e| op_err(e.to_string()))?;
+    let (net, pf) = solve(&case, OPERATING_POINT_POWER_FLOW).map_err(op_err)?;
+    let composite =
+        expand(&case, &net, &pf, dyn_data, &config.composite).map_err(|e| op_err(e.to_string()))?;
+    let (network, power_flow) = solve(&composite.case, OPERATING_POINT_POWER_FLOW)
+        .map_err(|e| op_err(format!("with the composite loads expanded: {e}")))?;
+    Ok(OperatingCase {
+        case,
+        composite,
+        network,
+        power_flow,
+    })
+}
+
+/// An operating point's loadability with its composite loads expanded.
+#[derive(Debug, Clone, Serialize)]
+pub struct OperatingPointLoadability {
+    /// Operating point.
+    pub operating_point: String,
+    /// With generator reactive limits (as the environment solves it).
+    pub with_q_limits: crate::loadability::Loadability,
+    /// Without them (the network's own nose).
+    pub without_q_limits: crate::loadability::Loadability,
+}
+
+/// The loadability of each operating point of `config` with its composite loads expanded
+/// (see [`crate::loadability`]): steps of 0.05, bracketed to 0.001.
+///
+/// # Errors
+/// Unreadable case files, or an operating point without a solution.
+pub fn operating_point_loadability(
+    config: &EnvConfig,
+) -> Result<Vec<OperatingPointLoadability>, EnvError> {
+    let (raw, dyr) = read_case_texts(config)?;
+    let base = read_raw(&raw.0, &raw.1).map_err(|e| EnvError::Case(e.to_string()))?;
+    let dyn_data = read_dyr(&dyr.0, &dyr.1, DyrOptions::default())
+        .map_err(|e| EnvError::Case(e.to_string()))?;
+    config
+        .operating_points
+        .iter()
+        .map(|name| {
+            let op = OperatingPoint::by_name(name).expect("validated");
+            let oc = prepare_operating_case(&base, &dyn_data, config, &op)?;
+            let search = |q_limits| {
+                crate::loadability::loadability(&oc.composite.case, q_limits, 0.05, 0.001).map_err(
+                    |e| EnvError::OperatingPoint {
+                        op: name.clone(),
+                        message: e.to_string(),
+                    },
+                )
+            };
+            Ok(OperatingPointLoadability {
+                operating_point: name.clone(),
+                with_q_limits: search(true)?,
+                without_q_limits: search(false)?,
+            })
+        })
+        .collect()
+}
+
+/// A case file's text and its name for messages.
+type NamedText = (String, String);
+
+/// The RAW and DYR texts of a config with their names (the embedded defaults where it names
+/// none).
+fn read_case_texts(config: &EnvConfig) -> Result<(NamedText, NamedText), EnvError> {
+    let read = |p: &Option<std::path::PathBuf>,
+                default: &str,
+                default_name: &str|
+     -> Result<(String, String), EnvError> {
+        match p {
+            None => Ok((default.to_string(), default_name.to_string())),
+            Some(path) => std::fs::read_to_string(path)
+                .map(|t| (t, path.display().to_string()))
+                .map_err(|e| EnvError::Case(format!("{}: {e}", path.display()))),
+        }
+    };
+    Ok((
+        read(
+            &config.raw,
+            DEFAULT_RAW,
+            "data/ieee300/IEEE300Bus_modified_noHVDC_v2.raw",
+        )?,
+        read(
+            &config.dyr,
+            DEFAULT_DYR,
+            "data/ieee300/IEEE300_dyn_cmld_zone1.dyr",
+        )?,
+    ))
+}
+
+/// Dynamic-simulation options of the environment.
+pub fn dynamic_options(config: &EnvConfig) -> DynamicOptions {
+    DynamicOptions {
+        dt: config.dt(),
+        network_tolerance: config.network_tolerance_pu,
+        relax_violated_limits: config.initial_limits == InitialLimits::Relax,
+        ..Default::default()
     }
 }
 
@@ -207,6 +411,9 @@ pub struct FidvrEnv {
     shed_fraction: Vec<f64>,
     steps_taken: usize,
     finished: bool,
+    /// Run every episode to its full length (the failure and stop rules are reported, not
+    /// obeyed).
+    full_length: bool,
 }
 
 impl std::fmt::Debug for FidvrEnv {
@@ -239,28 +446,8 @@ impl FidvrEnv {
     /// Unreadable or invalid files, operating points without a power-flow solution, unusable
     /// model data.
     pub fn new(config: &EnvConfig) -> Result<FidvrEnv, EnvError> {
-        let read =
-            |p: &Option<std::path::PathBuf>, default: &str| -> Result<(String, String), EnvError> {
-                match p {
-                    None => Ok((default.to_string(), String::new())),
-                    Some(path) => std::fs::read_to_string(path)
-                        .map(|t| (t, path.display().to_string()))
-                        .map_err(|e| EnvError::Case(format!("{}: {e}", path.display()))),
-                }
-            };
-        let (raw, raw_name) = read(&config.raw, DEFAULT_RAW)?;
-        let (dyr, dyr_name) = read(&config.dyr, DEFAULT_DYR)?;
-        let raw_name = if raw_name.is_empty() {
-            "data/ieee300/IEEE300Bus_modified_noHVDC_v2.raw".to_string()
-        } else {
-            raw_name
-        };
-        let dyr_name = if dyr_name.is_empty() {
-            "data/ieee300/IEEE300_dyn_cmld_zone1.dyr".to_string()
-        } else {
-            dyr_name
-        };
-        FidvrEnv::from_texts(config, (&raw, &raw_name), (&dyr, &dyr_name))
+        let (raw, dyr) = read_case_texts(config)?;
+        FidvrEnv::from_texts(config, (&raw.0, &raw.1), (&dyr.0, &dyr.1))
     }
 
     /// Builds the environment from the texts of a RAW and a DYR file (with their names for
@@ -277,37 +464,44 @@ impl FidvrEnv {
         let base = read_raw(raw.0, raw.1).map_err(|e| EnvError::Case(e.to_string()))?;
         let dyn_data = read_dyr(dyr.0, dyr.1, DyrOptions::default())
             .map_err(|e| EnvError::Case(e.to_string()))?;
-        let pf_options = PowerFlowOptions {
-            enforce_q_limits: true,
-            ..Default::default()
-        };
-        let options = DynamicOptions {
-            dt: config.dt(),
-            network_tolerance: config.network_tolerance_pu,
-            ..Default::default()
-        };
+        let options = dynamic_options(config);
         let mut points = Vec::new();
         let mut composite_loads = Vec::new();
         let mut action_sets: Vec<Vec<u32>> = Vec::new();
         let mut action_initial_mw = Vec::new();
         let mut observed: Vec<u32> = Vec::new();
         let mut load_bus_names = Vec::new();
+        let mut violations = Vec::new();
         for (k, op_name) in config.operating_points.iter().enumerate() {
             let op_err = |message: String| EnvError::OperatingPoint {
                 op: op_name.clone(),
                 message,
             };
             let op = OperatingPoint::by_name(op_name).expect("validated");
-            let case = op.build(&base).map_err(|e| op_err(e.to_string()))?;
-            let (net, pf) = solve(&case, pf_options).map_err(op_err)?;
-            let cc = expand(&case, &net, &pf, &dyn_data, &config.composite)
-                .map_err(|e| op_err(e.to_string()))?;
-            let (net2, pf2) = solve(&cc.case, pf_options).map_err(op_err)?;
+            let OperatingCase {
+                case,
+                composite: cc,
+                network: net2,
+                power_flow: pf2,
+            } = prepare_operating_case(&base, &dyn_data, config, &op)?;
             let sim = Simulator::with_motors(&net2, &pf2, &dyn_data, options, &cc.motor_specs())
                 .map_err(|source| EnvError::Dynamics {
                     op: op_name.clone(),
                     source: Box::new(source),
                 })?;
+            for w in sim.warnings() {
+                if let Some(v) = w.violation {
+                    violations.push(InitialLimitViolation {
+                        operating_point: op_name.clone(),
+                        unit: w.unit.clone(),
+                        model: w.model.clone(),
+                        parameter: w.parameter.clone(),
+                        initial: v.initial,
+                        given: v.given,
+                        relaxed: v.relaxed,
+                    });
+                }
+            }
             // Observed buses by zone and base voltage; action buses by zone and the load's MW
             // in the base case (so scaling an operating point never changes the set). Every
             // operating point must give the same lists.
@@ -398,6 +592,8 @@ impl FidvrEnv {
             max_shed_fraction: config.action.max_shed_fraction,
             reward: config.reward.clone(),
             composite_loads,
+            initial_limits: config.initial_limits,
+            initial_limit_violations: violations,
         };
         let n_act = info.action_size;
         Ok(FidvrEnv {
@@ -410,6 +606,7 @@ impl FidvrEnv {
             shed_fraction: vec![0.0; n_act],
             steps_taken: 0,
             finished: true,
+            full_length: false,
             info,
         })
     }
@@ -437,6 +634,15 @@ impl FidvrEnv {
     /// As [`Simulator::step`].
     pub fn step_simulation_only(&mut self) -> Result<(), DynamicError> {
         self.points[self.active].sim.step()
+    }
+
+    /// Full-length mode: every episode runs `episode_s` (unless the simulation diverges); a
+    /// failure or stop rule that fires is reported in [`StepInfo::end`] (and a firing failure
+    /// rule still gives that step the failure reward) but does not end the episode. The
+    /// reference semantics are the prefix up to the first such step; [`EpisodeJudge`] reads
+    /// both from one run.
+    pub fn set_full_length(&mut self, on: bool) {
+        self.full_length = on;
     }
 
     /// The scenario of the running episode.
@@ -507,14 +713,16 @@ impl Environment for FidvrEnv {
         let [r, x] = self.config.fault_impedance_pu;
         let sim = &mut self.points[k].sim;
         sim.reset().map_err(|e| err(e.to_string()))?;
-        sim.schedule(&Event::fault(
-            scenario.fault_bus,
-            scenario.fault_start_s,
-            scenario.fault_duration_s,
-            r,
-            x,
-        ))
-        .map_err(|e| err(e.to_string()))?;
+        if let Some(bus) = scenario.fault_bus {
+            sim.schedule(&Event::fault(
+                bus,
+                scenario.fault_start_s,
+                scenario.fault_duration_s,
+                r,
+                x,
+            ))
+            .map_err(|e| err(e.to_string()))?;
+        }
         self.active = k;
         self.scenario = Some(scenario.clone());
         self.remaining.iter_mut().for_each(|f| *f = 1.0);
@@ -663,10 +871,16 @@ impl FidvrEnv {
             end = Some(EpisodeEnd::Failed);
         } else if t > tc + rw.stop_delay_s + 1e-9 && lowest < rw.stop_level_pu {
             end = Some(EpisodeEnd::Stopped);
-        } else if self.steps_taken >= self.info.steps_per_episode {
+        }
+        let time_up = self.steps_taken >= self.info.steps_per_episode;
+        if time_up && end.is_none() {
             end = Some(EpisodeEnd::TimeUp);
         }
-        let done = end.is_some();
+        let done = if self.full_length {
+            time_up
+        } else {
+            end.is_some()
+        };
         self.finished = done;
         Step {
             obs: self.obs.clone(),

@@ -86,6 +86,9 @@ impl Esst1a {
                 model: "ESST1A",
                 parameter: name,
                 message: format!("initial Efd = {efd:.4} outside [{lo:.4}, {hi:.4}] ({action})"),
+                initial: efd,
+                given: if efd < lo { lo } else { hi },
+                relaxed: relax,
             });
             if relax {
                 if efd < lo {
@@ -106,6 +109,13 @@ impl Esst1a {
                 model: "ESST1A",
                 parameter: name,
                 message: format!("initial VA = {va:.4} violates {name}"),
+                initial: va,
+                given: if va > self.data.vamax {
+                    self.data.vamax
+                } else {
+                    self.data.vamin
+                },
+                relaxed: relax,
             });
             if relax {
                 if va > self.data.vamax {

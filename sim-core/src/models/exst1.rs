@@ -80,6 +80,9 @@ impl Exst1 {
                 model: "EXST1",
                 parameter: name,
                 message: format!("initial Efd = {efd:.4} outside [{lo:.4}, {hi:.4}] ({action})"),
+                initial: efd,
+                given: if efd < lo { lo } else { hi },
+                relaxed: relax,
             });
             if relax {
                 if efd < lo {
@@ -92,11 +95,16 @@ impl Exst1 {
         let y = efd / self.data.ka;
         self.vref = ec + y;
         if y > self.data.vimax || y < self.data.vimin {
-            issue.get_or_insert(InitIssue {
-                model: "EXST1",
-                parameter: "VIMAX/VIMIN",
-                message: format!("initial error signal {y:.4} outside [VIMIN, VIMAX]"),
-            });
+            let d = &mut self.data;
+            let found = super::check_initial_limit(
+                "EXST1",
+                "error signal",
+                y,
+                ("VIMIN", &mut d.vimin),
+                ("VIMAX", &mut d.vimax),
+                relax,
+            );
+            issue = issue.or(found);
         }
         ([ec, y, efd, efd], issue)
     }

@@ -8,6 +8,7 @@
 //! PMECH = x2 - DTURB dw
 //! ```
 
+use super::InitIssue;
 use crate::case::dyr::Gast as GastData;
 
 const X1: usize = 0;
@@ -44,20 +45,30 @@ impl Gast {
     }
 
     /// Initializes for mechanical power `pm`.
-    pub fn initialize(&mut self, pm: f64) -> ([f64; N_STATES], Option<String>) {
-        let d = &self.data;
+    /// With `relax`, a fuel limit or a load limit AT that the initial output violates moves
+    /// to it.
+    pub fn initialize(&mut self, pm: f64, relax: bool) -> ([f64; N_STATES], Option<InitIssue>) {
+        let d = &mut self.data;
         self.pref = pm;
-        let mut issue = (pm > d.vmax || pm < d.vmin).then(|| {
-            format!(
-                "initial fuel {pm:.4} outside [VMIN {}, VMAX {}]",
-                d.vmin, d.vmax
-            )
-        });
-        if pm > d.at {
-            issue = Some(format!(
-                "initial power {pm:.4} above the load limit AT = {}",
-                d.at
-            ));
+        let mut issue = super::check_initial_limit(
+            "GAST",
+            "fuel",
+            pm,
+            ("VMIN", &mut d.vmin),
+            ("VMAX", &mut d.vmax),
+            relax,
+        );
+        // The load limit bounds the output from above only.
+        let mut no_floor = f64::NEG_INFINITY;
+        if let Some(at) = super::check_initial_limit(
+            "GAST",
+            "power",
+            pm,
+            ("", &mut no_floor),
+            ("AT", &mut d.at),
+            relax,
+        ) {
+            issue = Some(at);
         }
         ([pm, pm, pm], issue)
     }
@@ -112,7 +123,7 @@ mod tests {
             dturb: 0.0,
         })
         .unwrap();
-        let (x, issue) = g.initialize(0.6);
+        let (x, issue) = g.initialize(0.6, false);
         assert!(issue.is_none());
         let mut dx = [0.0; N_STATES];
         g.derivatives(&x, 0.0, &mut dx);

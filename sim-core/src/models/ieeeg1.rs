@@ -10,6 +10,7 @@
 //! ```
 //! A stage with a zero time constant passes its input through.
 
+use super::InitIssue;
 use crate::case::dyr::Ieeeg1 as Ieeeg1Data;
 
 const XS: usize = 0;
@@ -55,16 +56,19 @@ impl Ieeeg1 {
     }
 
     /// Initializes for mechanical power `pm`.
-    pub fn initialize(&mut self, pm: f64) -> ([f64; N_STATES], Option<String>) {
-        let d = &self.data;
+    /// With `relax`, a valve limit that the initial position violates moves to it.
+    pub fn initialize(&mut self, pm: f64, relax: bool) -> ([f64; N_STATES], Option<InitIssue>) {
+        let d = &mut self.data;
         let xv = pm / (d.k1 + d.k3 + d.k5 + d.k7);
         self.p0 = xv;
-        let issue = (xv > d.pmax || xv < d.pmin).then(|| {
-            format!(
-                "initial valve position {xv:.4} outside [PMIN {}, PMAX {}]",
-                d.pmin, d.pmax
-            )
-        });
+        let issue = super::check_initial_limit(
+            "IEEEG1",
+            "valve position",
+            xv,
+            ("PMIN", &mut d.pmin),
+            ("PMAX", &mut d.pmax),
+            relax,
+        );
         ([0.0, xv, xv, xv, xv, xv], issue)
     }
 
@@ -161,7 +165,7 @@ mod tests {
     #[test]
     fn equilibrium_droop_and_rate_limit() {
         let mut g = Ieeeg1::new(&data(), [0, 0]).unwrap();
-        let (x, issue) = g.initialize(0.8);
+        let (x, issue) = g.initialize(0.8, false);
         assert!(issue.is_none());
         assert!((g.pm(&x, 0.0) - 0.8).abs() < 1e-12);
         let mut dx = [0.0; N_STATES];

@@ -8,6 +8,7 @@
 //! PMECH = (1 - K2) x4 + K2 (1 - K3) x5 + K2 K3 x6
 //! ```
 
+use super::InitIssue;
 use crate::case::dyr::Ieesgo as IeesgoData;
 
 const X1: usize = 0;
@@ -48,15 +49,18 @@ impl Ieesgo {
     }
 
     /// Initializes for mechanical power `pm`.
-    pub fn initialize(&mut self, pm: f64) -> ([f64; N_STATES], Option<String>) {
-        let d = &self.data;
+    /// With `relax`, a power limit that the initial power violates moves to it.
+    pub fn initialize(&mut self, pm: f64, relax: bool) -> ([f64; N_STATES], Option<InitIssue>) {
+        let d = &mut self.data;
         self.p0 = pm;
-        let issue = (pm > d.pmax || pm < d.pmin).then(|| {
-            format!(
-                "initial power {pm:.4} outside [PMIN {}, PMAX {}]",
-                d.pmin, d.pmax
-            )
-        });
+        let issue = super::check_initial_limit(
+            "IEESGO",
+            "power",
+            pm,
+            ("PMIN", &mut d.pmin),
+            ("PMAX", &mut d.pmax),
+            relax,
+        );
         ([0.0, 0.0, pm, pm, pm], issue)
     }
 
@@ -127,7 +131,7 @@ mod tests {
             pmin: 0.5,
         })
         .unwrap();
-        let (x, issue) = g.initialize(0.9);
+        let (x, issue) = g.initialize(0.9, false);
         assert!(issue.is_none());
         assert!((g.pm(&x, 0.0) - 0.9).abs() < 1e-12);
         let mut dx = [0.0; N_STATES];

@@ -131,6 +131,7 @@ pub fn check_initial_limit(
         "initial {signal} = {value:.4} violates {name} = {} ({action})",
         *limit
     );
+    let given = *limit;
     if relax {
         *limit = value;
     }
@@ -138,6 +139,9 @@ pub fn check_initial_limit(
         model,
         parameter: name,
         message,
+        initial: value,
+        given,
+        relaxed: relax,
     })
 }
 
@@ -150,6 +154,12 @@ pub struct InitIssue {
     pub parameter: &'static str,
     /// What happened.
     pub message: String,
+    /// The initial value of the limited signal.
+    pub initial: f64,
+    /// The limit as the data give it.
+    pub given: f64,
+    /// Whether the limit was moved to the initial value.
+    pub relaxed: bool,
 }
 
 #[cfg(test)]

@@ -6,6 +6,7 @@
 //! Pm = x2 + (T2/T3)(x1 - x2) - Dt dw
 //! ```
 
+use super::InitIssue;
 use crate::case::dyr::Tgov1 as Tgov1Data;
 
 /// Valve state.
@@ -63,15 +64,18 @@ impl Tgov1 {
 
     /// Initializes for mechanical power `pm` (machine base). Returns the states and whether
     /// `pm` lies outside the valve limits.
-    pub fn initialize(&mut self, pm: f64) -> ([f64; N_STATES], Option<String>) {
+    /// With `relax`, a valve limit that the initial position violates moves to it.
+    pub fn initialize(&mut self, pm: f64, relax: bool) -> ([f64; N_STATES], Option<InitIssue>) {
         self.pref = pm;
-        let d = &self.data;
-        let issue = (pm > d.vmax || pm < d.vmin).then(|| {
-            format!(
-                "initial valve position {pm:.4} outside [VMIN {}, VMAX {}]",
-                d.vmin, d.vmax
-            )
-        });
+        let d = &mut self.data;
+        let issue = super::check_initial_limit(
+            "TGOV1",
+            "valve position",
+            pm,
+            ("VMIN", &mut d.vmin),
+            ("VMAX", &mut d.vmax),
+            relax,
+        );
         ([pm, pm], issue)
     }
 
@@ -122,7 +126,7 @@ mod tests {
             dt: 0.0,
         })
         .unwrap();
-        let (x, issue) = g.initialize(0.8);
+        let (x, issue) = g.initialize(0.8, false);
         assert!(issue.is_none());
         assert_eq!(g.pm(&x, 0.0), 0.8);
         let mut dx = [0.0; 2];
@@ -134,5 +138,38 @@ mod tests {
         // An instantaneous valve step passes T2/T3 = 0.3 of itself at once.
         let y = g.pm(&[0.9, 0.8], 0.0);
         assert!((y - (0.8 + 0.3 * 0.1)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_valve_limit_below_the_initial_position_is_reported_and_optionally_relaxed() {
+        let data = Tgov1Data {
+            r: 0.05,
+            t1: 0.5,
+            vmax: 1.0,
+            vmin: 0.0,
+            t2: 1.0,
+            t3: 5.0,
+            dt: 0.0,
+        };
+        // Kept: the report names VMAX with the initial 1.2 and the given 1.0, and the valve
+        // is pushed back to 1.0 by the limiter (no equilibrium).
+        let mut kept = Tgov1::new(&data).unwrap();
+        let (_, issue) = kept.initialize(1.2, false);
+        let issue = issue.unwrap();
+        assert_eq!(
+            (issue.parameter, issue.initial, issue.given, issue.relaxed),
+            ("VMAX", 1.2, 1.0, false)
+        );
+        assert_eq!(kept.limit(), (X1, 0.0, 1.0));
+        // Relaxed: VMAX becomes 1.2 and the initial state is an equilibrium inside the limits.
+        let mut relaxed = Tgov1::new(&data).unwrap();
+        let (mut x, issue) = relaxed.initialize(1.2, true);
+        assert!(issue.unwrap().relaxed);
+        assert_eq!(relaxed.limit(), (X1, 0.0, 1.2));
+        relaxed.enforce_limits(&mut x);
+        let mut dx = [1.0; 2];
+        relaxed.derivatives(&x, 0.0, &mut dx);
+        assert_eq!(dx, [0.0, 0.0]);
+        assert_eq!(relaxed.pm(&x, 0.0), 1.2);
     }
 }

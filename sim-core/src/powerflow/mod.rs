@@ -31,15 +31,20 @@ pub struct PowerFlowOptions {
     pub max_q_limit_rounds: usize,
 }
 
+impl PowerFlowOptions {
+    /// The defaults, as a constant.
+    pub const DEFAULT: PowerFlowOptions = PowerFlowOptions {
+        tolerance_pu: 1e-8,
+        max_iterations: 30,
+        enforce_q_limits: false,
+        flat_start: false,
+        max_q_limit_rounds: 30,
+    };
+}
+
 impl Default for PowerFlowOptions {
     fn default() -> Self {
-        PowerFlowOptions {
-            tolerance_pu: 1e-8,
-            max_iterations: 30,
-            enforce_q_limits: false,
-            flat_start: false,
-            max_q_limit_rounds: 30,
-        }
+        PowerFlowOptions::DEFAULT
     }
 }
 
