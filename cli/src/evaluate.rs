@@ -69,6 +69,7 @@ struct Report<'a> {
     mean_reward: f64,
     mean_shed_mw: f64,
     wall_time_s: f64,
+    by_operating_point: Vec<OperatingPointSummary>,
     outcomes: &'a [Outcome],
 }
 
@@ -326,6 +327,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
             mean_reward: mean,
             mean_shed_mw: mean_shed,
             wall_time_s: wall,
+            by_operating_point: by_operating_point(&scenarios, &outcomes),
             outcomes: &outcomes,
         };
         println!(
@@ -373,8 +375,86 @@ pub fn run(args: Args) -> Result<(), Failure> {
             info.reward.failure_level_pu,
             info.reward.failure_delay_s,
         );
+        let by_op = by_operating_point(&scenarios, &outcomes);
+        if by_op.len() > 1 {
+            println!(
+                "{:<16} {:>9} {:>7} {:>9} {:>7} {:>11} {:>12}",
+                "operating point",
+                "scenarios",
+                "failed",
+                "sustained",
+                "paper",
+                "mean reward",
+                "mean shed MW"
+            );
+            for g in &by_op {
+                println!(
+                    "{:<16} {:>9} {:>7} {:>9} {:>7} {:>11.1} {:>12.1}",
+                    g.operating_point,
+                    g.scenarios,
+                    g.failed,
+                    g.failed_sustained,
+                    g.failed_paper_rule,
+                    g.mean_reward,
+                    g.mean_shed_mw
+                );
+            }
+        }
     }
     Ok(())
+}
+
+/// Counts and means of one operating point's scenarios.
+#[derive(Debug, Clone, Serialize)]
+struct OperatingPointSummary {
+    operating_point: String,
+    scenarios: usize,
+    failed: usize,
+    failed_sustained: usize,
+    failed_paper_rule: usize,
+    mean_reward: f64,
+    mean_shed_mw: f64,
+}
+
+/// The outcomes grouped by operating point, in the order they first appear.
+fn by_operating_point(
+    scenarios: &[FaultScenario],
+    outcomes: &[Outcome],
+) -> Vec<OperatingPointSummary> {
+    let mut groups: Vec<OperatingPointSummary> = Vec::new();
+    for (s, o) in scenarios.iter().zip(outcomes) {
+        let k = match groups
+            .iter()
+            .position(|g| g.operating_point == s.operating_point)
+        {
+            Some(k) => k,
+            None => {
+                groups.push(OperatingPointSummary {
+                    operating_point: s.operating_point.clone(),
+                    scenarios: 0,
+                    failed: 0,
+                    failed_sustained: 0,
+                    failed_paper_rule: 0,
+                    mean_reward: 0.0,
+                    mean_shed_mw: 0.0,
+                });
+                groups.len() - 1
+            }
+        };
+        let g = &mut groups[k];
+        let e = &o.outcome;
+        g.scenarios += 1;
+        g.failed += usize::from(e.failed);
+        g.failed_sustained += usize::from(e.failed_sustained == Some(true));
+        g.failed_paper_rule += usize::from(e.failed_paper_rule);
+        g.mean_reward += e.reward;
+        g.mean_shed_mw += e.shed_mw;
+    }
+    for g in &mut groups {
+        g.mean_reward /= g.scenarios as f64;
+        g.mean_shed_mw /= g.scenarios as f64;
+    }
+    groups
 }
 
 /// Refuses a scenario set with fault buses that the environment's case does not have.

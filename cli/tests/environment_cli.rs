@@ -138,3 +138,184 @@ fn bad_environment_input_is_reported() {
     assert_eq!(out.status.code(), Some(2));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn an_operating_point_runs_without_a_fault_and_stays_put() {
+    let dir = std::env::temp_dir().join(format!("fidvr-no-fault-{}", std::process::id()));
+    let d = dir.to_str().unwrap();
+    let out = fidvr(&[
+        "simulate",
+        "--scenario",
+        "pf3",
+        "--policy",
+        "none",
+        "--no-fault",
+        "--out",
+        d,
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    // The relaxed limits are reported once, naming units and amounts.
+    let err = stderr(&out);
+    assert_eq!(err.matches("controller limits").count(), 1, "{err}");
+    assert!(err.contains("pf3 10021_1 IEEET1 VRMAX"), "{err}");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["scenario"]["fault_bus"], serde_json::Value::Null);
+    let dv = summary["drift"]["max_observed_voltage_change_pu"]
+        .as_f64()
+        .unwrap();
+    let dw = summary["drift"]["max_speed_change_pu"].as_f64().unwrap();
+    assert!(dv < 1e-4 && dw < 1e-5, "{dv} {dw}");
+    // The whole 10 s were simulated (the early stop does not apply to a check run).
+    let volts = std::fs::read_to_string(dir.join("voltages.csv")).unwrap();
+    let t_last: f64 = volts
+        .lines()
+        .last()
+        .unwrap()
+        .split(',')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!((t_last - 10.0).abs() < 1e-6, "{t_last}");
+    // Without --no-fault an operating point is not a scenario.
+    let out = fidvr(&[
+        "simulate",
+        "--scenario",
+        "pf3",
+        "--policy",
+        "none",
+        "--out",
+        d,
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("--no-fault"), "{}", stderr(&out));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn evaluate_reports_the_sustained_check_and_the_threshold_rule_beats_no_control() {
+    let run = |policy: &str| {
+        let out = fidvr(&["evaluate", "--set", "train", "--policy", policy, "--json"]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+    };
+    let none = run("none");
+    let threshold = run("threshold");
+    let ops: Vec<&str> = threshold["by_operating_point"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|g| g["operating_point"].as_str().unwrap())
+        .collect();
+    assert_eq!(ops, ["pf1", "pf2", "pf3", "pf4"]);
+    for o in threshold["outcomes"].as_array().unwrap() {
+        // Every run reached its end, so the sustained check has an answer; a scenario that
+        // fails the reference rule (at 6.2 s) is below 0.9 pu inside the sustained window too.
+        let sustained = o["failed_sustained"].as_bool().unwrap();
+        if o["failed"].as_bool().unwrap() {
+            assert!(sustained, "{}", o["id"]);
+        }
+        assert_eq!(o["full_steps"], 100);
+    }
+    let mean = |v: &serde_json::Value| v["mean_reward"].as_f64().unwrap();
+    let failed = |v: &serde_json::Value| v["failed"].as_u64().unwrap();
+    assert!(
+        mean(&threshold) > mean(&none),
+        "{} {}",
+        mean(&threshold),
+        mean(&none)
+    );
+    assert!(failed(&threshold) < failed(&none));
+}
+
+#[test]
+fn a_case_given_on_the_command_line_replaces_the_base_case() {
+    // The shipped RAW by path gives the same bits as the embedded copy.
+    let run = |extra: &[&str]| {
+        let mut args = vec![
+            "evaluate",
+            "--set",
+            "train/pf2/bus5",
+            "--policy",
+            "uvls",
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        let out = fidvr(&args);
+        assert!(out.status.success(), "{}", stderr(&out));
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()["outcomes"].clone()
+    };
+    assert_eq!(
+        run(&[]),
+        run(&["--case", "data/ieee300/IEEE300Bus_modified_noHVDC_v2.raw"])
+    );
+    // Unknown and unsolvable cases are clear errors.
+    let out = fidvr(&["evaluate", "--set", "test", "--case", "missing.raw"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        stderr(&out).contains("no such file: missing.raw"),
+        "{}",
+        stderr(&out)
+    );
+    let out = fidvr(&[
+        "scenarios",
+        "--set",
+        "test",
+        "--case",
+        "data/ieee39/IEEE39bus_v30.raw",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        stderr(&out).contains("operating point pf4"),
+        "{}",
+        stderr(&out)
+    );
+    let out = fidvr(&[
+        "evaluate",
+        "--set",
+        "train",
+        "--case",
+        "data/ieee39/IEEE39bus_v30.raw",
+        "--policy",
+        "none",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).starts_with("error: "), "{}", stderr(&out));
+    // The base case lists all 136 test scenarios.
+    let out = fidvr(&[
+        "scenarios",
+        "--set",
+        "test",
+        "--case",
+        "data/ieee300/IEEE300Bus_modified_noHVDC_v2.raw",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(String::from_utf8_lossy(&out.stdout).lines().count(), 136);
+}
+
+#[test]
+fn env_info_measures_the_loadability_of_each_operating_point() {
+    let out = fidvr(&["env-info", "--loadability", "--json"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let rows = v.as_array().unwrap();
+    assert_eq!(rows.len(), 4);
+    for r in rows {
+        for key in ["with_q_limits", "without_q_limits"] {
+            let l = &r[key];
+            let (good, bad) = (
+                l["max_factor"].as_f64().unwrap(),
+                l["first_failure"].as_f64().unwrap(),
+            );
+            // A bracket of the nose no wider than the resolution asked for (0.001).
+            assert!(
+                good >= 1.0 && bad > good && bad - good <= 0.001 + 1e-12,
+                "{r}"
+            );
+        }
+    }
+    // pf3 (135 %) is the closest to its nose of the four.
+    let margin = |k: usize| rows[k]["without_q_limits"]["max_factor"].as_f64().unwrap();
+    assert!((0..4).all(|k| margin(2) <= margin(k)));
+}

@@ -318,3 +318,69 @@ fn a_diverging_simulation_ends_the_episode_as_a_failure() {
     let obs = e.reset(&sc).unwrap();
     assert!(obs[..108].iter().all(|v| *v > 0.9));
 }
+
+#[test]
+fn a_full_length_run_contains_the_reference_episode_bit_for_bit() {
+    use sim_core::env::{EpisodeJudge, Threshold};
+    let mut e = rlgc().lock().unwrap_or_else(|e| e.into_inner());
+    let info = e.info().clone();
+    let config = e.config().clone();
+    let sc = FaultScenario::by_id("train/pf2/bus12").unwrap();
+    let run = |e: &mut FidvrEnv, full: bool| {
+        e.set_full_length(full);
+        let mut p = Threshold::new(&info, config.threshold).unwrap();
+        let mut obs = e.reset(&sc).unwrap();
+        p.reset(&sc);
+        let mut a = vec![1.0; 46];
+        let mut judge = EpisodeJudge::new(&info, &sc);
+        let mut steps = Vec::new();
+        loop {
+            p.act(&obs, &mut a);
+            let st = e.step(&a);
+            judge.push(&st);
+            steps.push(st.clone());
+            obs = st.obs;
+            if st.done {
+                break;
+            }
+        }
+        e.set_full_length(false);
+        (steps, judge.finish())
+    };
+    let (reference, ref_outcome) = run(&mut e, false);
+    let (full, outcome) = run(&mut e, true);
+    // The reference episode ends early (stop or failure rule at 6.2 s); the full run goes on
+    // to 10 s and its first steps are the same steps, bit for bit, but for `done` on the
+    // step where the rule fires.
+    assert!(reference.len() < full.len() && full.len() == 100);
+    let n = reference.len();
+    let last = reference.last().unwrap();
+    assert!(last.done && last.info.end.is_some());
+    assert!(!full[n - 1].done && full[n - 1].info.end == last.info.end);
+    let same = full[..n].iter().zip(&reference).all(|(f, r)| {
+        f.obs == r.obs && f.reward.to_bits() == r.reward.to_bits() && f.info == r.info
+    });
+    assert!(
+        same,
+        "the full run's prefix differs from the reference episode"
+    );
+    let reward: f64 = reference.iter().map(|s| s.reward).sum();
+    assert_eq!(outcome.reward.to_bits(), reward.to_bits());
+    assert_eq!(
+        (outcome.steps, outcome.end),
+        (reference.len(), last.info.end)
+    );
+    assert_eq!(ref_outcome.reward.to_bits(), reward.to_bits());
+    // The reference run cannot judge the sustained window; the full run can, by its own
+    // definition: the lowest observed voltage at the control steps from 6.1 s to 10 s.
+    assert_eq!(ref_outcome.failed_sustained, None);
+    let lowest = full
+        .iter()
+        .filter(|s| s.info.time_s >= 6.1 - 1e-9)
+        .flat_map(|s| s.obs[..108].iter().copied())
+        .fold(f64::INFINITY, f64::min);
+    assert_eq!(outcome.min_voltage_sustained_pu, Some(lowest));
+    assert_eq!(outcome.failed_sustained, Some(lowest < 0.90));
+    let shed: f64 = full.iter().flat_map(|s| s.info.shed_mw.iter()).sum();
+    assert!((outcome.shed_full_mw - shed).abs() < 1e-9);
+}
