@@ -158,7 +158,10 @@ fn an_operating_point_runs_without_a_fault_and_stays_put() {
     let err = stderr(&out);
     assert_eq!(err.matches("controller limits").count(), 1, "{err}");
     assert!(err.contains("pf3 10021_1 IEEET1 VRMAX"), "{err}");
-    assert!(!err.contains('\u{1b}'), "no colour codes when stderr is not a terminal: {err}");
+    assert!(
+        !err.contains('\u{1b}'),
+        "no colour codes when stderr is not a terminal: {err}"
+    );
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["scenario"]["fault_bus"], serde_json::Value::Null);

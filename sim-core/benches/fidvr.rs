@@ -1,8 +1,10 @@
 //! FIDVR environment benchmarks on the 300-bus case with its 47 composite loads (dt = 1/240 s,
 //! `rlgc` config): a full 10 s run of the bus-3 fault with no control (the simulator driven
 //! straight through, since the environment ends a failing episode at 6.2 s), the same episode
-//! through the environment API (100 control steps or until it ends), and a reset of a prepared
-//! scenario.
+//! through the environment API (100 control steps or until it ends), a reset of a prepared
+//! scenario, and saving and restoring a running episode (after clearing, motors stalled: the
+//! common case of receding-horizon control; and with a refactorization, the snapshot taken
+//! before the fault was applied).
 
 use std::hint::black_box;
 
@@ -36,6 +38,43 @@ fn fidvr(c: &mut Criterion) {
                     break black_box(st.reward);
                 }
             }
+        })
+    });
+    // A snapshot at 2.0 s, after clearing, and one excursion of 0.1 s from it: a restore
+    // copies the states (no factorization, same epoch).
+    env.reset(&scenario).unwrap();
+    for _ in 0..20 {
+        env.step(&no_shedding);
+    }
+    let mut snap = env.snapshot();
+    g.bench_function("ieee300_cmld_save", |b| {
+        b.iter(|| {
+            env.save(&mut snap);
+            black_box(snap.steps_taken())
+        })
+    });
+    env.step(&no_shedding);
+    g.bench_function("ieee300_cmld_restore", |b| {
+        b.iter(|| {
+            env.restore(&snap).unwrap();
+            black_box(env.observation()[0])
+        })
+    });
+    // A snapshot at 1.0 s, the fault not yet applied, restored after the fault and its
+    // clearing: one numeric refactorization.
+    env.reset(&scenario).unwrap();
+    for _ in 0..10 {
+        env.step(&no_shedding);
+    }
+    let before_fault = env.snapshot();
+    env.step(&no_shedding);
+    env.step(&no_shedding);
+    let after_clearing = env.snapshot();
+    g.bench_function("ieee300_cmld_restore_across_an_event", |b| {
+        b.iter(|| {
+            env.restore(&before_fault).unwrap();
+            // Back to the factors of the cleared network for the next round.
+            env.restore(&after_clearing).unwrap();
         })
     });
     g.bench_function("ieee300_cmld_reset", |b| {

@@ -7,9 +7,7 @@
 //!
 //! `cargo run --release -p sim-core --example why_scenarios_fail [rlgc|paper]`
 
-use sim_core::env::{
-    EnvConfig, EnvInfo, Environment, EpisodeJudge, FidvrEnv, Policy, Threshold,
-};
+use sim_core::env::{EnvConfig, EnvInfo, Environment, EpisodeJudge, FidvrEnv, Policy, Threshold};
 use sim_core::scenario::{FaultScenario, ScenarioSet};
 
 fn main() {
@@ -28,7 +26,11 @@ fn main() {
                 .iter()
                 .copied()
                 .fold(f64::INFINITY, f64::min),
-            if below.is_empty() { "none".into() } else { below.join(", ") }
+            if below.is_empty() {
+                "none".into()
+            } else {
+                below.join(", ")
+            }
         );
         at_rest.insert(op.clone(), obs);
     }
@@ -100,7 +102,10 @@ fn main() {
                 if slipping.is_empty() { "none".into() } else { slipping.join(", ") }
             );
         }
-        println!("{}: {failing} scenarios fail one of the two rules under threshold", set.name());
+        println!(
+            "{}: {failing} scenarios fail one of the two rules under threshold",
+            set.name()
+        );
     }
 }
 

@@ -384,3 +384,87 @@ fn a_full_length_run_contains_the_reference_episode_bit_for_bit() {
     let shed: f64 = full.iter().flat_map(|s| s.info.shed_mw.iter()).sum();
     assert!((outcome.shed_full_mw - shed).abs() < 1e-9);
 }
+
+#[test]
+fn a_restored_snapshot_repeats_the_same_steps_bit_for_bit() {
+    let mut e = rlgc().lock().unwrap_or_else(|e| e.into_inner());
+    let sc = FaultScenario::by_id("train/pf2/bus12").unwrap();
+    // A plan that sheds at a few buses now and then (deterministic).
+    let plan = |k: usize, j: usize| if (k + j).is_multiple_of(7) { -0.6 } else { 1.0 };
+    let other = |k: usize, j: usize| {
+        if (k * 3 + j).is_multiple_of(5) {
+            -1.0
+        } else {
+            1.0
+        }
+    };
+    let run = |e: &mut FidvrEnv, a: &dyn Fn(usize, usize) -> f64, n: usize| {
+        let mut out = Vec::new();
+        for k in 0..n {
+            let act: Vec<f64> = (0..46).map(|j| a(k, j)).collect();
+            let st = e.step(&act);
+            let done = st.done;
+            out.push(st);
+            if done {
+                break;
+            }
+        }
+        out
+    };
+    let same = |a: &[sim_core::env::Step], b: &[sim_core::env::Step]| {
+        a.len() == b.len()
+            && a.iter().zip(b).all(|(x, y)| {
+                x.obs
+                    .iter()
+                    .zip(&y.obs)
+                    .all(|(p, q)| p.to_bits() == q.to_bits())
+                    && x.reward.to_bits() == y.reward.to_bits()
+                    && x.info == y.info
+                    && x.done == y.done
+            })
+    };
+    e.set_full_length(false);
+    e.reset(&sc).unwrap();
+    // 1. At t = 1.0 s, just before the fault is applied: the excursion crosses the fault and
+    //    its clearing (two refactorizations) and sheds; the restore must undo all of it.
+    run(&mut e, &|_, _| 1.0, 10);
+    let at_fault = e.snapshot();
+    let obs_at_fault = e.observation().to_vec();
+    let first = run(&mut e, &plan, 30);
+    assert_ne!(e.observation(), &obs_at_fault[..]);
+    e.restore(&at_fault).unwrap();
+    assert_eq!(e.observation(), &obs_at_fault[..]);
+    let again = run(&mut e, &plan, 30);
+    assert!(same(&first, &again), "restore at 1.0 s");
+    // The same after a different excursion (other buses shed, further in time).
+    e.restore(&at_fault).unwrap();
+    run(&mut e, &other, 40);
+    e.restore(&at_fault).unwrap();
+    let third = run(&mut e, &plan, 30);
+    assert!(same(&first, &third), "restore after another excursion");
+    // 2. In the middle of the fault (1.05 s, between control steps): the snapshot's factors
+    //    hold the fault.
+    e.reset(&sc).unwrap();
+    run(&mut e, &|_, _| 1.0, 10);
+    for _ in 0..12 {
+        e.step_simulation_only().unwrap();
+    }
+    let mid = e.snapshot();
+    let trace = |e: &mut FidvrEnv| {
+        let mut v = Vec::new();
+        for _ in 0..60 {
+            e.step_simulation_only().unwrap();
+            v.extend(
+                e.simulator()
+                    .voltages()
+                    .iter()
+                    .map(|c| (c.re.to_bits(), c.im.to_bits())),
+            );
+        }
+        v
+    };
+    let a = trace(&mut e);
+    e.restore(&mid).unwrap();
+    let b = trace(&mut e);
+    assert!(a == b, "restore in the middle of the fault");
+}

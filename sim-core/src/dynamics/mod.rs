@@ -17,7 +17,10 @@
 use num_complex::Complex64 as C64;
 use serde::Serialize;
 
+mod snapshot;
 mod units;
+
+pub use snapshot::SimSnapshot;
 
 use crate::case::dyr::{AcMotor as AcMotorData, DynamicData};
 use crate::models::ac_motor::{AcMotor, AcMotorState, LagFactors};
@@ -466,6 +469,10 @@ pub struct Simulator {
     /// `inj_a` holds the injections at the voltages in `v` (the last iteration converged or
     /// was taken as it is).
     injections_current: bool,
+    /// Names the factors in force: a fresh value at every factorization (from `epochs`), so
+    /// a snapshot restore knows whether it must refactor.
+    matrix_epoch: u64,
+    epochs: u64,
 }
 
 /// What a network solution is for.
@@ -818,6 +825,8 @@ impl Simulator {
             offset: 0.0,
             resolve_pending: false,
             injections_current: false,
+            matrix_epoch: 0,
+            epochs: 0,
         };
         sim.sources = vec![(C64::new(0.0, 0.0), C64::new(0.0, 0.0), 0.0); sim.machines.len()];
         sim.set_partial_pattern();
@@ -1090,6 +1099,8 @@ impl Simulator {
                 message: e.to_string(),
             })?;
         self.stats.factorizations += 1;
+        self.epochs += 1;
+        self.matrix_epoch = self.epochs;
         self.zdiag
             .iter_mut()
             .for_each(|z| *z = C64::new(f64::NAN, 0.0));

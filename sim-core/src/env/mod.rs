@@ -27,7 +27,7 @@ use crate::case::dyr::{read_dyr, DynamicData, DyrOptions};
 use crate::case::raw::read_raw;
 use crate::case::Case;
 use crate::composite_load::{expand, CompositeCase, CompositeLoad};
-use crate::dynamics::{DynamicError, DynamicOptions, Event, Simulator};
+use crate::dynamics::{DynamicError, DynamicOptions, Event, SimSnapshot, Simulator};
 use crate::network::{Network, NetworkOptions};
 use crate::powerflow::{PowerFlow, PowerFlowOptions, PowerFlowSolution};
 use crate::scenario::{FaultScenario, OperatingPoint};
@@ -385,6 +385,25 @@ pub fn dynamic_options(config: &EnvConfig) -> DynamicOptions {
     }
 }
 
+/// The state of a running episode ([`FidvrEnv::save`], [`FidvrEnv::restore`]).
+#[derive(Debug, Clone, Default)]
+pub struct EnvSnapshot {
+    sim: SimSnapshot,
+    active: usize,
+    scenario: Option<FaultScenario>,
+    remaining: Vec<f64>,
+    obs: Vec<f64>,
+    steps_taken: usize,
+    finished: bool,
+}
+
+impl EnvSnapshot {
+    /// Control steps taken when the snapshot was taken.
+    pub fn steps_taken(&self) -> usize {
+        self.steps_taken
+    }
+}
+
 /// One prepared operating point.
 struct Prepared {
     name: String,
@@ -643,6 +662,54 @@ impl FidvrEnv {
     /// both from one run.
     pub fn set_full_length(&mut self, on: bool) {
         self.full_length = on;
+    }
+
+    /// Saves the running episode (simulation and the environment's own bookkeeping) into
+    /// `snap`; allocation-free once `snap` has held a snapshot of this environment.
+    pub fn save(&self, snap: &mut EnvSnapshot) {
+        self.points[self.active].sim.save(&mut snap.sim);
+        snap.active = self.active;
+        match (&mut snap.scenario, &self.scenario) {
+            (Some(d), Some(s)) => d.clone_from(s),
+            (d, s) => d.clone_from(s),
+        }
+        snap.remaining.clone_from(&self.remaining);
+        snap.obs.clone_from(&self.obs);
+        snap.steps_taken = self.steps_taken;
+        snap.finished = self.finished;
+    }
+
+    /// A new snapshot of the running episode.
+    pub fn snapshot(&self) -> EnvSnapshot {
+        let mut s = EnvSnapshot::default();
+        self.save(&mut s);
+        s
+    }
+
+    /// Returns to a snapshot of this environment: the same actions from here give the same
+    /// observations and rewards, bit for bit, as they did from the moment it was taken. No
+    /// symbolic work: states are copied, and the network is refactored numerically only if an
+    /// event (a fault clearing, say) happened in between.
+    ///
+    /// # Errors
+    /// As [`Simulator::restore`].
+    pub fn restore(&mut self, snap: &EnvSnapshot) -> Result<(), DynamicError> {
+        self.active = snap.active;
+        self.points[self.active].sim.restore(&snap.sim)?;
+        match (&mut self.scenario, &snap.scenario) {
+            (Some(d), Some(s)) => d.clone_from(s),
+            (d, s) => d.clone_from(s),
+        }
+        self.remaining.copy_from_slice(&snap.remaining);
+        self.obs.copy_from_slice(&snap.obs);
+        self.steps_taken = snap.steps_taken;
+        self.finished = snap.finished;
+        Ok(())
+    }
+
+    /// The observation of the running episode's present state.
+    pub fn observation(&self) -> &[f64] {
+        &self.obs
     }
 
     /// The scenario of the running episode.

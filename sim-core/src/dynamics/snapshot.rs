@@ -1,0 +1,172 @@
+//! Saving and restoring the complete dynamic state of a running simulation (for receding-
+//! horizon control: try a plan, come back, try another).
+//!
+//! A snapshot holds everything that a step reads and that changes during a run: states,
+//! voltages, the sources of the last network solution, motor and frequency-filter states, load
+//! fractions, the iteration's history and injections, the position in the event list, and the
+//! events in force (faults, trips). The network factors are not copied: every factorization
+//! bumps an epoch, and a restore refactors (numerically, on the pivots chosen at the reset)
+//! only when the factors in force belong to another epoch, i.e. when an event happened in
+//! between. Restoring into buffers of the right size allocates nothing.
+
+use num_complex::Complex64 as C64;
+
+use super::{DynamicError, Event, RunStats, Simulator};
+use crate::models::ac_motor::AcMotorState;
+
+/// The dynamic state of a [`Simulator`] at one instant.
+#[derive(Debug, Clone, Default)]
+pub struct SimSnapshot {
+    x: Vec<f64>,
+    v: Vec<C64>,
+    sources: Vec<(C64, C64, f64)>,
+    load_factor: Vec<f64>,
+    shed_buses: Vec<usize>,
+    faults: Vec<(usize, C64)>,
+    tripped_branches: Vec<usize>,
+    in_service: Vec<bool>,
+    events: Vec<Event>,
+    next_event: usize,
+    step: usize,
+    offset: f64,
+    stats: RunStats,
+    freq_phasor: Vec<C64>,
+    freq: Vec<f64>,
+    motors: Vec<(AcMotorState, C64, f64)>,
+    rhs_base: Vec<C64>,
+    inj_a: Vec<C64>,
+    inj_b: Vec<C64>,
+    slot_z: Vec<C64>,
+    zdiag: Vec<C64>,
+    v_step: Vec<C64>,
+    v_prev: Vec<C64>,
+    h_prev: f64,
+    history: bool,
+    resolve_pending: bool,
+    injections_current: bool,
+    matrix_epoch: u64,
+}
+
+impl SimSnapshot {
+    /// Simulated time of the snapshot, s (`dt` the simulation's step).
+    pub fn time(&self, dt: f64) -> f64 {
+        self.step as f64 * dt + self.offset
+    }
+}
+
+/// `dst.clone_from(src)` for a vector (reuses the allocation when it is large enough).
+fn copy<T: Clone>(dst: &mut Vec<T>, src: &[T]) {
+    dst.clear();
+    dst.extend_from_slice(src);
+}
+
+impl Simulator {
+    /// Saves the dynamic state into `snap` (allocation-free once `snap` has held a snapshot of
+    /// this simulator).
+    pub fn save(&self, snap: &mut SimSnapshot) {
+        copy(&mut snap.x, &self.x);
+        copy(&mut snap.v, &self.v);
+        copy(&mut snap.sources, &self.sources);
+        copy(&mut snap.load_factor, &self.load_factor);
+        copy(&mut snap.shed_buses, &self.shed_buses);
+        copy(&mut snap.faults, &self.faults);
+        copy(&mut snap.tripped_branches, &self.tripped_branches);
+        snap.in_service.clear();
+        snap.in_service
+            .extend(self.machines.iter().map(|m| m.in_service));
+        snap.events.clone_from(&self.events);
+        snap.next_event = self.next_event;
+        snap.step = self.step;
+        snap.offset = self.offset;
+        snap.stats = self.stats;
+        copy(&mut snap.freq_phasor, &self.freq_phasor);
+        copy(&mut snap.freq, &self.freq);
+        snap.motors.clear();
+        snap.motors.extend(
+            self.motors
+                .iter()
+                .map(|m| (m.state.clone(), m.freq_phasor, m.freq)),
+        );
+        copy(&mut snap.rhs_base, &self.rhs_base);
+        copy(&mut snap.inj_a, &self.inj_a);
+        copy(&mut snap.inj_b, &self.inj_b);
+        copy(&mut snap.slot_z, &self.slot_z);
+        copy(&mut snap.zdiag, &self.zdiag);
+        copy(&mut snap.v_step, &self.v_step);
+        copy(&mut snap.v_prev, &self.v_prev);
+        snap.h_prev = self.h_prev;
+        snap.history = self.history;
+        snap.resolve_pending = self.resolve_pending;
+        snap.injections_current = self.injections_current;
+        snap.matrix_epoch = self.matrix_epoch;
+    }
+
+    /// A new snapshot of the present state.
+    pub fn snapshot(&self) -> SimSnapshot {
+        let mut s = SimSnapshot::default();
+        self.save(&mut s);
+        s
+    }
+
+    /// Returns to the state saved in `snap` (taken from this simulator). Continuing from it
+    /// with the same inputs gives the same bits as continuing from the moment it was taken.
+    ///
+    /// # Panics
+    /// A snapshot of another simulator (sizes differ).
+    ///
+    /// # Errors
+    /// The network matrix of the snapshot's events cannot be factorized (it could when the
+    /// snapshot was taken, so this does not happen in practice).
+    pub fn restore(&mut self, snap: &SimSnapshot) -> Result<(), DynamicError> {
+        assert!(
+            snap.x.len() == self.x.len()
+                && snap.v.len() == self.v.len()
+                && snap.motors.len() == self.motors.len(),
+            "a snapshot of another simulator"
+        );
+        self.x.copy_from_slice(&snap.x);
+        self.v.copy_from_slice(&snap.v);
+        self.sources.copy_from_slice(&snap.sources);
+        self.load_factor.copy_from_slice(&snap.load_factor);
+        copy(&mut self.shed_buses, &snap.shed_buses);
+        for (m, &s) in self.machines.iter_mut().zip(&snap.in_service) {
+            m.in_service = s;
+        }
+        self.events.clone_from(&snap.events);
+        self.next_event = snap.next_event;
+        self.step = snap.step;
+        self.offset = snap.offset;
+        self.freq_phasor.copy_from_slice(&snap.freq_phasor);
+        self.freq.copy_from_slice(&snap.freq);
+        for (m, (state, phasor, freq)) in self.motors.iter_mut().zip(&snap.motors) {
+            m.state.clone_from(state);
+            m.freq_phasor = *phasor;
+            m.freq = *freq;
+        }
+        copy(&mut self.rhs_base, &snap.rhs_base);
+        copy(&mut self.inj_a, &snap.inj_a);
+        copy(&mut self.inj_b, &snap.inj_b);
+        copy(&mut self.slot_z, &snap.slot_z);
+        self.v_step.copy_from_slice(&snap.v_step);
+        self.v_prev.copy_from_slice(&snap.v_prev);
+        self.h_prev = snap.h_prev;
+        self.history = snap.history;
+        self.resolve_pending = snap.resolve_pending;
+        self.injections_current = snap.injections_current;
+        copy(&mut self.faults, &snap.faults);
+        copy(&mut self.tripped_branches, &snap.tripped_branches);
+        if self.matrix_epoch != snap.matrix_epoch {
+            let t = snap.time(self.options.dt);
+            self.refactor(t)?;
+            // The factors are now those the snapshot's epoch names (epochs are unique).
+            self.matrix_epoch = snap.matrix_epoch;
+        }
+        // A shed bus that joined after the snapshot has widened the partial pattern; it stays
+        // wide: the extra rows carry zeros, so the solves give the same values.
+        // The cached driving-point impedances belong to the factors now in force.
+        self.zdiag.copy_from_slice(&snap.zdiag);
+        // The counters describe the run, not the excursions from it.
+        self.stats = snap.stats;
+        Ok(())
+    }
+}
