@@ -137,7 +137,59 @@ pub(crate) fn load_learned(
 }
 
 /// The built-in policies.
-pub(crate) const BASELINES: [&str; 3] = ["none", "uvls", "threshold"];
+pub(crate) const BASELINES: [&str; 4] = ["none", "uvls", "threshold", "mpc"];
+
+/// A controller of an episode: a policy that sees the observation, or the MPC baseline,
+/// which needs the environment itself (its model).
+pub(crate) enum Controller {
+    Policy(Box<dyn Policy>),
+    Mpc(Box<sim_core::env::Mpc>),
+}
+
+impl Controller {
+    /// A built-in controller by name.
+    pub(crate) fn builtin(name: &str, info: &EnvInfo, config: &EnvConfig) -> Result<Controller, Failure> {
+        if name == "mpc" {
+            return sim_core::env::Mpc::new(info, config)
+                .map(|m| Controller::Mpc(Box::new(m)))
+                .map_err(|e| Failure::Input(anyhow!(e)));
+        }
+        make_policy(name, info, config).map(Controller::Policy)
+    }
+
+    pub(crate) fn reset(&mut self, scenario: &FaultScenario) {
+        match self {
+            Controller::Policy(p) => p.reset(scenario),
+            Controller::Mpc(m) => m.reset(scenario),
+        }
+    }
+
+    /// The action for the running episode's present state.
+    pub(crate) fn act(
+        &mut self,
+        env: &mut FidvrEnv,
+        obs: &[f64],
+        action: &mut [f64],
+    ) -> Result<(), Failure> {
+        match self {
+            Controller::Policy(p) => {
+                p.act(obs, action);
+                Ok(())
+            }
+            Controller::Mpc(m) => m
+                .act(env, action)
+                .map_err(|e| Failure::Computation(anyhow!("MPC: {e}"))),
+        }
+    }
+
+    /// What the MPC spent (None for a policy).
+    pub(crate) fn mpc_stats(&self) -> Option<sim_core::env::MpcStats> {
+        match self {
+            Controller::Mpc(m) => Some(m.stats()),
+            Controller::Policy(_) => None,
+        }
+    }
+}
 
 pub(crate) fn make_policy(
     name: &str,
@@ -153,7 +205,7 @@ pub(crate) fn make_policy(
             Threshold::new(info, config.threshold).map_err(|e| Failure::Input(anyhow!(e)))?,
         )),
         _ => Err(Failure::Input(anyhow!(
-            "unknown policy {name:?}; expected none, uvls, threshold or a policy.json of `fidvr train`"
+            "unknown policy {name:?}; expected none, uvls, threshold, mpc or a policy.json of `fidvr train`"
         ))),
     }
 }
@@ -219,6 +271,8 @@ struct Summary<'a> {
     n_motors: usize,
     /// Largest change from t = 0 of an observed voltage (pu) and of a machine speed (pu).
     drift: Drift,
+    /// What the MPC baseline spent deciding (only with `--policy mpc`).
+    mpc: Option<sim_core::env::MpcStats>,
 }
 
 #[derive(Debug, Default, Clone, Serialize)]
@@ -297,15 +351,15 @@ pub fn run(args: Args) -> Result<(), Failure> {
     let policy_name = args.policy.as_deref().unwrap_or("none");
     if !BASELINES.contains(&policy_name) && !Path::new(policy_name).is_file() {
         return Err(Failure::Input(anyhow!(
-            "unknown policy {policy_name:?}: not a built-in policy (none, uvls, threshold) and no such file"
+            "unknown policy {policy_name:?}: not a built-in policy (none, uvls, threshold, mpc) and no such file"
         )));
     }
     let mut env = build_env(&config)?;
     let info = env.info().clone();
     let mut policy = if BASELINES.contains(&policy_name) {
-        make_policy(policy_name, &info, &config)?
+        Controller::builtin(policy_name, &info, &config)?
     } else {
-        load_learned(Path::new(policy_name), &info, &scenario)?
+        Controller::Policy(load_learned(Path::new(policy_name), &info, &scenario)?)
     };
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
@@ -365,7 +419,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
     let mut judge = sim_core::env::EpisodeJudge::new(&info, &scenario);
     let last = loop {
         let t0 = env.simulator().time();
-        policy.act(&obs, &mut action);
+        policy.act(&mut env, &obs, &mut action)?;
         let st = env.step_observed(&action, |s| {
             let t = s.time();
             times.push(t);
@@ -442,6 +496,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
         n_buses: n,
         n_motors: sim.n_motors(),
         drift: drift.clone(),
+        mpc: policy.mpc_stats(),
     };
     let f = std::fs::File::create(args.out.join("summary.json"))
         .context("cannot write summary.json")?;

@@ -6,11 +6,11 @@ use std::time::Instant;
 use anyhow::anyhow;
 use serde::Serialize;
 use sim_core::env::{
-    EnvConfig, EnvInfo, Environment, EpisodeJudge, EpisodeOutcome, FidvrEnv, Policy,
+    EnvConfig, EnvInfo, Environment, EpisodeJudge, EpisodeOutcome, FidvrEnv,
 };
 use sim_core::scenario::{FaultScenario, ScenarioSet};
 
-use crate::episode::{build_env, load_config, make_policy, with_case, BASELINES};
+use crate::episode::{build_env, load_config, with_case, Controller as Baseline, BASELINES};
 use crate::Failure;
 
 /// Arguments of `fidvr evaluate`.
@@ -43,6 +43,9 @@ pub struct Args {
     /// Print per-scenario results as JSON.
     #[arg(long)]
     json: bool,
+    /// Also write the per-scenario results to this CSV file.
+    #[arg(long, value_name = "FILE")]
+    csv: Option<std::path::PathBuf>,
 }
 
 /// One scenario's outcome.
@@ -55,6 +58,9 @@ pub struct Outcome {
     pub outcome: EpisodeOutcome,
     /// Rollouts spent adapting the latent (trained policies on unseen scenarios).
     pub adaptation_rollouts: usize,
+    /// What the MPC baseline spent deciding (`--policy mpc` only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mpc: Option<sim_core::env::MpcStats>,
 }
 
 #[derive(Serialize)]
@@ -78,10 +84,10 @@ struct Report<'a> {
 ///
 /// # Errors
 /// A scenario the environment cannot run.
-pub fn episode(
+pub(crate) fn episode(
     env: &mut FidvrEnv,
     info: &EnvInfo,
-    policy: &mut dyn Policy,
+    policy: &mut Baseline,
     scenario: &FaultScenario,
 ) -> Result<Outcome, Failure> {
     env.set_full_length(true);
@@ -92,7 +98,7 @@ pub fn episode(
     let mut judge = EpisodeJudge::new(info, scenario);
     let mut action = vec![1.0; info.action_size];
     loop {
-        policy.act(&obs, &mut action);
+        policy.act(env, &obs, &mut action)?;
         let st = env.step(&action);
         judge.push(&st);
         if st.done {
@@ -100,6 +106,7 @@ pub fn episode(
                 id: scenario.id.clone(),
                 outcome: judge.finish(),
                 adaptation_rollouts: 0,
+                mpc: policy.mpc_stats(),
             });
         }
         obs = st.obs;
@@ -214,6 +221,7 @@ fn learned_episode(
         id: scenario.id.clone(),
         outcome: judge.finish(),
         adaptation_rollouts: adaptation,
+        mpc: None,
     })
 }
 
@@ -245,7 +253,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
     let info = probe.info().clone();
     check_fault_buses(&probe, &scenarios, &config)?;
     let controller = if baseline {
-        make_policy(&args.policy, &info, &config)?;
+        Baseline::builtin(&args.policy, &info, &config)?;
         Controller::Baseline(args.policy.clone())
     } else {
         let tp = crate::episode::read_trained_policy(path, &info)?;
@@ -260,6 +268,14 @@ pub fn run(args: Args) -> Result<(), Failure> {
     let mut results: Vec<Option<Result<Outcome, String>>> = vec![None; scenarios.len()];
     let slots = std::sync::Mutex::new(&mut results);
     let mut first_env = Some(probe);
+    // Hidden when stderr is not a terminal.
+    let bar = indicatif::ProgressBar::new(scenarios.len() as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} scenarios, {elapsed} elapsed, ETA {eta}",
+        )
+        .map_err(|e| anyhow!(e))?,
+    );
     std::thread::scope(|scope| -> Result<(), Failure> {
         let mut handles = Vec::new();
         for _ in 0..threads {
@@ -267,7 +283,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
                 Some(e) => e,
                 None => FidvrEnv::new(&config).map_err(|e| Failure::Input(anyhow!(e)))?,
             };
-            let (next, slots, scenarios, info, controller, budget, config) = (
+            let (next, slots, scenarios, info, controller, budget, config, bar) = (
                 &next,
                 &slots,
                 &scenarios,
@@ -275,6 +291,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
                 &controller,
                 args.adapt_budget,
                 &config,
+                &bar,
             );
             handles.push(scope.spawn(move || {
                 let mut env = env;
@@ -282,14 +299,15 @@ pub fn run(args: Args) -> Result<(), Failure> {
                     let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                     let Some(sc) = scenarios.get(k) else { break };
                     let r = match controller {
-                        Controller::Baseline(name) => make_policy(name, info, config)
-                            .and_then(|mut p| episode(&mut env, info, p.as_mut(), sc)),
+                        Controller::Baseline(name) => Baseline::builtin(name, info, config)
+                            .and_then(|mut p| episode(&mut env, info, &mut p, sc)),
                         Controller::Learned(tp) => learned_episode(&mut env, info, tp, sc, budget),
                     }
                     .map_err(|e| match e {
                         Failure::Input(e) | Failure::Computation(e) => format!("{e:#}"),
                     });
                     slots.lock().unwrap_or_else(|e| e.into_inner())[k] = Some(r);
+                    bar.inc(1);
                 }
             }));
         }
@@ -299,6 +317,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
         }
         Ok(())
     })?;
+    bar.finish_and_clear();
     let wall = started.elapsed().as_secs_f64();
     let mut outcomes = Vec::with_capacity(scenarios.len());
     for r in results {
@@ -307,6 +326,9 @@ pub fn run(args: Args) -> Result<(), Failure> {
             Some(Err(e)) => return Err(Failure::Input(anyhow!(e))),
             None => return Err(Failure::Computation(anyhow!("a scenario was not run"))),
         }
+    }
+    if let Some(path) = &args.csv {
+        write_csv(path, &scenarios, &outcomes)?;
     }
     let count = |f: fn(&EpisodeOutcome) -> bool| outcomes.iter().filter(|o| f(&o.outcome)).count();
     let failed = count(|o| o.failed);
@@ -375,6 +397,19 @@ pub fn run(args: Args) -> Result<(), Failure> {
             info.reward.failure_level_pu,
             info.reward.failure_delay_s,
         );
+        let mpc: Vec<sim_core::env::MpcStats> = outcomes.iter().filter_map(|o| o.mpc).collect();
+        if !mpc.is_empty() {
+            let decisions: usize = mpc.iter().map(|m| m.decisions).sum();
+            let rollouts: usize = mpc.iter().map(|m| m.rollouts).sum();
+            let solve: f64 = mpc.iter().map(|m| m.solve_s).sum();
+            let longest = mpc.iter().map(|m| m.max_decision_s).fold(0.0, f64::max);
+            println!(
+                "MPC: {decisions} decisions, {rollouts} rollouts; {:.0} ms per decision on average (longest {:.0} ms), {:.1} s per scenario",
+                1e3 * solve / decisions.max(1) as f64,
+                1e3 * longest,
+                solve / mpc.len() as f64
+            );
+        }
         let by_op = by_operating_point(&scenarios, &outcomes);
         if by_op.len() > 1 {
             println!(
@@ -484,4 +519,49 @@ fn check_fault_buses(
                 .to_string()),
         absent
     )))
+}
+
+/// Writes one row per scenario.
+fn write_csv(
+    path: &std::path::Path,
+    scenarios: &[FaultScenario],
+    outcomes: &[Outcome],
+) -> Result<(), Failure> {
+    use std::io::Write;
+    let write = || -> std::io::Result<()> {
+        let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
+        writeln!(
+            f,
+            "id,operating_point,fault_bus,reward,steps,end,failed,failed_sustained,failed_paper_rule,min_voltage_sustained_pu,shed_mw,shed_full_mw,adaptation_rollouts,mpc_decisions,mpc_rollouts,mpc_solve_s,mpc_max_decision_s"
+        )?;
+        for (s, o) in scenarios.iter().zip(outcomes) {
+            let e = &o.outcome;
+            let opt = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x}"));
+            let m = o.mpc;
+            writeln!(
+                f,
+                "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                o.id,
+                s.operating_point,
+                s.fault_bus.map_or(String::new(), |b| b.to_string()),
+                e.reward,
+                e.steps,
+                e.end
+                    .map_or(String::new(), |x| format!("{x:?}").to_lowercase()),
+                e.failed,
+                e.failed_sustained.map_or(String::new(), |x| x.to_string()),
+                e.failed_paper_rule,
+                opt(e.min_voltage_sustained_pu),
+                e.shed_mw,
+                e.shed_full_mw,
+                o.adaptation_rollouts,
+                m.map_or(String::new(), |m| m.decisions.to_string()),
+                m.map_or(String::new(), |m| m.rollouts.to_string()),
+                opt(m.map(|m| m.solve_s)),
+                opt(m.map(|m| m.max_decision_s)),
+            )?;
+        }
+        f.flush()
+    };
+    write().map_err(|e| Failure::Input(anyhow!("cannot write {}: {e}", path.display())))
 }

@@ -60,6 +60,65 @@ pub struct EnvConfig {
     /// The `threshold` baseline policy.
     #[serde(default)]
     pub threshold: ThresholdConfig,
+    /// The `mpc` baseline (receding-horizon control with the simulator as its model).
+    #[serde(default)]
+    pub mpc: MpcConfig,
+}
+
+/// The MPC baseline: at every decision it saves the running episode, tries candidate plans on
+/// the simulator itself (perfect model) over the horizon, scores each by the environment's
+/// reward plus a terminal term, commits the best, and applies it until the next decision.
+///
+/// A plan is either a per-bus target (the share of each action bus's initial load shed by
+/// the end of the plan, reached at the full shedding rate) or a threshold rule (`level`,
+/// `cap`) run closed-loop over the horizon. The targets are searched by the cross-entropy
+/// method, warm-started from where the last committed plan ended; the rule plans and "shed
+/// nothing more" are always candidates, so the committed plan is never worse, on the model,
+/// than any of them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MpcConfig {
+    /// Look-ahead of a plan, s (a rollout also ends where the episode ends).
+    pub horizon_s: f64,
+    /// Time between two decisions, s (a multiple of the control step).
+    pub decision_interval_s: f64,
+    /// Target plans sampled per cross-entropy iteration.
+    pub candidates: usize,
+    /// Cross-entropy iterations per decision.
+    pub iterations: usize,
+    /// Share of each iteration's samples that form the next distribution.
+    pub elite_fraction: f64,
+    /// Initial standard deviation of the targets (shares of the initial load).
+    pub initial_std: f64,
+    /// Threshold-rule plans tried at every decision: `[level_pu, cap]` pairs.
+    pub rules: Vec<[f64; 2]>,
+    /// Terminal term: reward per pu of observed voltage below the failure level at the end of
+    /// a rollout that the horizon cut short (times -1).
+    pub terminal_weight: f64,
+    /// Seed of the candidate sampling.
+    pub seed: u64,
+}
+
+impl Default for MpcConfig {
+    fn default() -> Self {
+        MpcConfig {
+            horizon_s: 10.0,
+            decision_interval_s: 0.5,
+            candidates: 16,
+            iterations: 3,
+            elite_fraction: 0.25,
+            initial_std: 0.3,
+            rules: vec![
+                [0.90, 0.8],
+                [0.92, 0.8],
+                [0.94, 0.8],
+                [0.92, 1.0],
+                [0.95, 1.0],
+            ],
+            terminal_weight: 1000.0,
+            seed: 1,
+        }
+    }
 }
 
 /// What the environment does with controller limits that the initial condition violates.
@@ -353,6 +412,45 @@ impl EnvConfig {
         }
         if !rw.failure_reward.is_finite() {
             return bad("reward.failure_reward", "a finite number".into());
+        }
+        let m = &self.mpc;
+        if !(m.horizon_s >= self.control_step_s && m.horizon_s.is_finite()) {
+            return bad(
+                "mpc.horizon_s",
+                format!("at least one control step ({} s), got {}", self.control_step_s, m.horizon_s),
+            );
+        }
+        let k = m.decision_interval_s / self.control_step_s;
+        if !(k >= 1.0 - 1e-9) || (k - k.round()).abs() > 1e-9 {
+            return bad(
+                "mpc.decision_interval_s",
+                format!(
+                    "a positive multiple of control_step_s = {}, got {}",
+                    self.control_step_s, m.decision_interval_s
+                ),
+            );
+        }
+        if m.candidates == 0 && m.iterations > 0 {
+            return bad("mpc.candidates", "at least 1 when iterations > 0".into());
+        }
+        if !(m.elite_fraction > 0.0 && m.elite_fraction <= 1.0) {
+            return bad("mpc.elite_fraction", format!("in (0, 1], got {}", m.elite_fraction));
+        }
+        if !(m.initial_std > 0.0 && m.initial_std <= 1.0) {
+            return bad("mpc.initial_std", format!("in (0, 1], got {}", m.initial_std));
+        }
+        if m
+            .rules
+            .iter()
+            .any(|r| !(r[0] > 0.0 && r[0] < 1.5 && r[1] > 0.0 && r[1] <= 1.0))
+        {
+            return bad(
+                "mpc.rules",
+                "[[level_pu in (0, 1.5), cap in (0, 1]], ...]".into(),
+            );
+        }
+        if !(m.terminal_weight >= 0.0 && m.terminal_weight.is_finite()) {
+            return bad("mpc.terminal_weight", format!(">= 0, got {}", m.terminal_weight));
         }
         let th = &self.threshold;
         if !(th.level_pu > 0.0 && th.level_pu < 1.5) {

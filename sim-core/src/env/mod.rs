@@ -11,15 +11,17 @@
 //! factorization), so a reset only restores states and refactors numerically.
 
 pub mod config;
+pub mod mpc;
 pub mod outcome;
 pub mod policy;
 
 use serde::Serialize;
 
 pub use config::{
-    ActionScope, ConfigError, EnvConfig, InitialLimits, ObservationScope, RewardConfig,
-    ThresholdConfig,
+    ActionScope, ConfigError, EnvConfig, InitialLimits, MpcConfig, ObservationScope,
+    RewardConfig, ThresholdConfig,
 };
+pub use mpc::{Mpc, MpcStats};
 pub use outcome::{EpisodeJudge, EpisodeOutcome};
 pub use policy::{NoControl, Policy, Threshold, Uvls, UvlsStage};
 
@@ -662,6 +664,11 @@ impl FidvrEnv {
     /// both from one run.
     pub fn set_full_length(&mut self, on: bool) {
         self.full_length = on;
+    }
+
+    /// Whether full-length mode is on.
+    pub fn full_length(&self) -> bool {
+        self.full_length
     }
 
     /// Saves the running episode (simulation and the environment's own bookkeeping) into

@@ -20,13 +20,13 @@ pub trait Policy {
 
 /// The action that sheds `fraction` of a bus's initial load in one step, given the shed
 /// fraction of an action of -1 (`+1` sheds nothing, linear between).
-fn shed_action(fraction: f64, max_shed_fraction: f64) -> f64 {
+pub(crate) fn shed_action(fraction: f64, max_shed_fraction: f64) -> f64 {
     (1.0 - 2.0 * fraction / max_shed_fraction).clamp(-1.0, 1.0)
 }
 
 /// Per action bus: the position of its voltage in the observation, and of its remaining load
 /// fraction (the environment's own account of what has really been shed).
-fn action_positions(info: &EnvInfo) -> Result<(Vec<usize>, Vec<usize>), String> {
+pub(crate) fn action_positions(info: &EnvInfo) -> Result<(Vec<usize>, Vec<usize>), String> {
     let voltage = info.action_voltage_index()?;
     let n_v = info.observed_buses.len();
     let remaining = (0..info.action_size).map(|j| n_v + j).collect();
