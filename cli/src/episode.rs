@@ -148,7 +148,11 @@ pub(crate) enum Controller {
 
 impl Controller {
     /// A built-in controller by name.
-    pub(crate) fn builtin(name: &str, info: &EnvInfo, config: &EnvConfig) -> Result<Controller, Failure> {
+    pub(crate) fn builtin(
+        name: &str,
+        info: &EnvInfo,
+        config: &EnvConfig,
+    ) -> Result<Controller, Failure> {
         if name == "mpc" {
             return sim_core::env::Mpc::new(info, config)
                 .map(|m| Controller::Mpc(Box::new(m)))

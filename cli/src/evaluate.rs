@@ -5,9 +5,7 @@ use std::time::Instant;
 
 use anyhow::anyhow;
 use serde::Serialize;
-use sim_core::env::{
-    EnvConfig, EnvInfo, Environment, EpisodeJudge, EpisodeOutcome, FidvrEnv,
-};
+use sim_core::env::{EnvConfig, EnvInfo, Environment, EpisodeJudge, EpisodeOutcome, FidvrEnv};
 use sim_core::scenario::{FaultScenario, ScenarioSet};
 
 use crate::episode::{build_env, load_config, with_case, Controller as Baseline, BASELINES};

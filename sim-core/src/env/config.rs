@@ -417,7 +417,10 @@ impl EnvConfig {
         if !(m.horizon_s >= self.control_step_s && m.horizon_s.is_finite()) {
             return bad(
                 "mpc.horizon_s",
-                format!("at least one control step ({} s), got {}", self.control_step_s, m.horizon_s),
+                format!(
+                    "at least one control step ({} s), got {}",
+                    self.control_step_s, m.horizon_s
+                ),
             );
         }
         let k = m.decision_interval_s / self.control_step_s;
@@ -434,13 +437,18 @@ impl EnvConfig {
             return bad("mpc.candidates", "at least 1 when iterations > 0".into());
         }
         if !(m.elite_fraction > 0.0 && m.elite_fraction <= 1.0) {
-            return bad("mpc.elite_fraction", format!("in (0, 1], got {}", m.elite_fraction));
+            return bad(
+                "mpc.elite_fraction",
+                format!("in (0, 1], got {}", m.elite_fraction),
+            );
         }
         if !(m.initial_std > 0.0 && m.initial_std <= 1.0) {
-            return bad("mpc.initial_std", format!("in (0, 1], got {}", m.initial_std));
+            return bad(
+                "mpc.initial_std",
+                format!("in (0, 1], got {}", m.initial_std),
+            );
         }
-        if m
-            .rules
+        if m.rules
             .iter()
             .any(|r| !(r[0] > 0.0 && r[0] < 1.5 && r[1] > 0.0 && r[1] <= 1.0))
         {
@@ -450,7 +458,10 @@ impl EnvConfig {
             );
         }
         if !(m.terminal_weight >= 0.0 && m.terminal_weight.is_finite()) {
-            return bad("mpc.terminal_weight", format!(">= 0, got {}", m.terminal_weight));
+            return bad(
+                "mpc.terminal_weight",
+                format!(">= 0, got {}", m.terminal_weight),
+            );
         }
         let th = &self.threshold;
         if !(th.level_pu > 0.0 && th.level_pu < 1.5) {

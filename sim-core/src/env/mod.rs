@@ -18,8 +18,8 @@ pub mod policy;
 use serde::Serialize;
 
 pub use config::{
-    ActionScope, ConfigError, EnvConfig, InitialLimits, MpcConfig, ObservationScope,
-    RewardConfig, ThresholdConfig,
+    ActionScope, ConfigError, EnvConfig, InitialLimits, MpcConfig, ObservationScope, RewardConfig,
+    ThresholdConfig,
 };
 pub use mpc::{Mpc, MpcStats};
 pub use outcome::{EpisodeJudge, EpisodeOutcome};

@@ -173,9 +173,9 @@ impl Mpc {
         // The best plan so far: its score, and the shed shares where its rollout ended.
         let mut best: Option<(f64, Plan, Vec<f64>)> = None;
         let try_plan = |this: &mut Mpc,
-                            env: &mut FidvrEnv,
-                            best: &mut Option<(f64, Plan, Vec<f64>)>,
-                            plan: Plan|
+                        env: &mut FidvrEnv,
+                        best: &mut Option<(f64, Plan, Vec<f64>)>,
+                        plan: Plan|
          -> Result<f64, DynamicError> {
             let (score, end) = this.rollout(env, &plan)?;
             if best.as_ref().is_none_or(|b| score > b.0) {
@@ -229,8 +229,8 @@ impl Mpc {
             let elites = &scored[..n_elite.min(scored.len())];
             for j in 0..n {
                 let m = elites.iter().map(|e| e.1[j]).sum::<f64>() / elites.len() as f64;
-                let v = elites.iter().map(|e| (e.1[j] - m).powi(2)).sum::<f64>()
-                    / elites.len() as f64;
+                let v =
+                    elites.iter().map(|e| (e.1[j] - m).powi(2)).sum::<f64>() / elites.len() as f64;
                 mean[j] = m;
                 std[j] = v.sqrt().max(0.02);
             }
@@ -244,7 +244,11 @@ impl Mpc {
 
     /// Rolls `plan` out from the saved state: the reward until the episode ends or the horizon
     /// does, plus the terminal term for a cut-short rollout; and the shed shares at the end.
-    fn rollout(&mut self, env: &mut FidvrEnv, plan: &Plan) -> Result<(f64, Vec<f64>), DynamicError> {
+    fn rollout(
+        &mut self,
+        env: &mut FidvrEnv,
+        plan: &Plan,
+    ) -> Result<(f64, Vec<f64>), DynamicError> {
         env.restore(&self.snap)?;
         self.stats.rollouts += 1;
         let mut total = 0.0;
@@ -277,11 +281,7 @@ impl Mpc {
                 .sum();
             total -= self.cfg.terminal_weight * deficit;
         }
-        let end = self
-            .remaining_index
-            .iter()
-            .map(|&r| 1.0 - obs[r])
-            .collect();
+        let end = self.remaining_index.iter().map(|&r| 1.0 - obs[r]).collect();
         Ok((total, end))
     }
 }
