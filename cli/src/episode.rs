@@ -87,6 +87,8 @@ pub(crate) fn read_trained_policy(
         .map_err(|e| anyhow!("cannot read {}: {e}", path.display()))?;
     let tp: es_core::train::TrainedPolicy = serde_json::from_str(&text)
         .map_err(|e| anyhow!("{} is not a trained policy: {e}", path.display()))?;
+    tp.check()
+        .map_err(|e| anyhow!("{} is not a usable trained policy: {e}", path.display()))?;
     if tp.shape.observation != info.observation_size || tp.shape.actions != info.action_size {
         return Err(Failure::Input(anyhow!(
             "{} was trained for {} observations and {} actions; this environment has {} and {}",
@@ -254,7 +256,10 @@ struct Summary<'a> {
     control_steps: usize,
     end: Option<EpisodeEnd>,
     failed: bool,
-    diverged: Option<String>,
+    /// The simulation diverged (`divergence` says where).
+    diverged: bool,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    divergence: Option<String>,
     shed_mw: f64,
     final_time_s: f64,
     wall_time_s: f64,
@@ -483,7 +488,8 @@ pub fn run(args: Args) -> Result<(), Failure> {
         control_steps: outcome.steps,
         end: outcome.end,
         failed: outcome.failed,
-        diverged: last.info.diverged.clone(),
+        diverged: last.info.diverged.is_some(),
+        divergence: last.info.diverged.clone(),
         shed_mw: shed,
         final_time_s: last.info.time_s,
         wall_time_s: wall,

@@ -36,7 +36,7 @@ pub struct Args {
     #[arg(long, value_name = "DYR")]
     dyr: Option<std::path::PathBuf>,
     /// Worker threads (default: all cores). Results do not depend on it.
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = crate::simulate::parse_count)]
     threads: Option<usize>,
     /// Print per-scenario results as JSON.
     #[arg(long)]

@@ -59,7 +59,7 @@ pub struct Args {
     #[arg(long, value_name = "PU", default_value_t = 1e-6)]
     pub(crate) fault_x: f64,
     /// End time, s.
-    #[arg(long, value_name = "S", default_value_t = 10.0)]
+    #[arg(long, value_name = "S", default_value_t = 10.0, value_parser = parse_time)]
     pub(crate) t_end: f64,
     /// Integration step, s (a fraction such as 1/240 or a decimal); events between grid points get a partial step.
     #[arg(long, value_name = "S", default_value = "1/240", value_parser = parse_time)]
@@ -107,7 +107,15 @@ pub(crate) fn parse_time(s: &str) -> Result<f64, String> {
     if v.is_finite() && v > 0.0 {
         Ok(v)
     } else {
-        Err(format!("the step must be positive, got {s:?}"))
+        Err(format!("a positive time is needed, got {s:?}"))
+    }
+}
+
+/// A count of at least 1 (threads, workers).
+pub(crate) fn parse_count(s: &str) -> Result<usize, String> {
+    match s.trim().parse::<usize>() {
+        Ok(n) if n >= 1 => Ok(n),
+        _ => Err(format!("expected a whole number of at least 1, got {s:?}")),
     }
 }
 

@@ -35,7 +35,7 @@ pub struct Args {
     #[arg(long)]
     resume: bool,
     /// Simulation threads in all (default: all cores). Results do not depend on it.
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = crate::simulate::parse_count)]
     threads: Option<usize>,
     /// In-process workers the threads are split over (default 1). Results do not depend on it.
     #[arg(long, value_name = "N", default_value_t = 1)]

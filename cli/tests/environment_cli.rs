@@ -323,3 +323,60 @@ fn env_info_measures_the_loadability_of_each_operating_point() {
     let margin = |k: usize| rows[k]["without_q_limits"]["max_factor"].as_f64().unwrap();
     assert!((0..4).all(|k| margin(2) <= margin(k)));
 }
+
+#[test]
+fn bad_counts_times_and_policy_files_are_refused_with_a_message() {
+    let out = fidvr(&["evaluate", "--threads", "0"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("at least 1"), "{}", stderr(&out));
+    let dir = std::env::temp_dir().join(format!("fidvr-bad-policy-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let d = dir.to_str().unwrap();
+    let out = fidvr(&[
+        "simulate",
+        "--case",
+        "data/ieee39/IEEE39bus_v30.raw",
+        "--dyr",
+        "data/ieee39/IEEE39bus.dyr",
+        "--t-end=-1",
+        "--out",
+        d,
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("positive time"), "{}", stderr(&out));
+    // A policy whose parameter count does not match its shape: a message, not a panic.
+    use es_core::train::TrainedPolicy;
+    use es_core::{mask::MaskKind, mso::LatentTable, Normalizer, PolicyShape};
+    let shape = PolicyShape {
+        observation: 154,
+        latent: 0,
+        lstm: 2,
+        fc: 2,
+        actions: 46,
+        criteria: 0,
+    };
+    let tp = TrainedPolicy {
+        shape,
+        params: vec![0.0; shape.n_params() - 1],
+        normalizer: Normalizer::identity(154),
+        mask: MaskKind::None,
+        latents: LatentTable::new(0, Vec::<&str>::new()),
+    };
+    let file = dir.join("short.json");
+    std::fs::write(&file, serde_json::to_string(&tp).unwrap()).unwrap();
+    let out = fidvr(&[
+        "evaluate",
+        "--policy",
+        file.to_str().unwrap(),
+        "--set",
+        "train/pf1/bus3",
+    ]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("parameters for a policy of shape"),
+        "{}",
+        stderr(&out)
+    );
+    assert!(!stderr(&out).contains("panicked"), "{}", stderr(&out));
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -305,6 +305,55 @@ pub struct TrainedPolicy {
     pub latents: LatentTable,
 }
 
+impl TrainedPolicy {
+    /// Checks that the parts fit the shape (a file edited by hand, or written for another
+    /// shape, is refused here rather than failing deep inside a policy step).
+    ///
+    /// # Errors
+    /// The first part whose size does not match, or a non-finite parameter.
+    pub fn check(&self) -> Result<(), String> {
+        let s = &self.shape;
+        let want = s.n_params();
+        if self.params.len() != want {
+            return Err(format!(
+                "{} parameters for a policy of shape {s:?}, which has {want}",
+                self.params.len()
+            ));
+        }
+        if let Some(k) = self.params.iter().position(|p| !p.is_finite()) {
+            return Err(format!("parameter {k} is not finite ({})", self.params[k]));
+        }
+        let n = &self.normalizer;
+        if n.mean.len() != s.observation || n.inv_std.len() != s.observation {
+            return Err(format!(
+                "the observation normalization has {} means and {} scales for {} observations",
+                n.mean.len(),
+                n.inv_std.len(),
+                s.observation
+            ));
+        }
+        if self.latents.dim != s.latent {
+            return Err(format!(
+                "latents of length {} for a policy with a latent input of {}",
+                self.latents.dim, s.latent
+            ));
+        }
+        if let Some((id, l)) = self
+            .latents
+            .latents
+            .iter()
+            .find(|(_, l)| l.len() != s.latent)
+        {
+            return Err(format!(
+                "the latent of {id} has {} values, not {}",
+                l.len(),
+                s.latent
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// What a completed batch reports.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Progress {
