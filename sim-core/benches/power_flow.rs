@@ -11,7 +11,6 @@
 //!   faer's dense LU, to keep the choice of sparse solver measured.
 
 use std::hint::black_box;
-use std::rc::Rc;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use faer::linalg::solvers::Solve;
@@ -60,6 +59,44 @@ fn power_flow(c: &mut Criterion) {
     g.finish();
 }
 
+/// SuiteSparse KLU's refactorization with the existing numeric object (what ANDES uses).
+#[cfg(feature = "klu-bench")]
+fn klu_refactor(
+    g: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    n: usize,
+    col_ptr: &[usize],
+    row_idx: &[usize],
+    values: &[f64],
+    rhs: &[f64],
+    x: &mut [f64],
+) {
+    let columns: Vec<Vec<i32>> = (0..n)
+        .map(|c| {
+            row_idx[col_ptr[c]..col_ptr[c + 1]]
+                .iter()
+                .map(|&r| r as i32)
+                .collect()
+        })
+        .collect();
+    let spec = klu_rs::KluMatrixSpec::new(&columns, klu_rs::KluSettings::new());
+    let mut m = std::rc::Rc::clone(&spec).create_matrix::<f64>().unwrap();
+    for (k, v) in values.iter().enumerate() {
+        m.data()[k].set(*v);
+    }
+    assert!(!m.lu_factorize(None), "KLU factorization failed");
+    g.bench_function("klu_refactor", |b| {
+        b.iter(|| {
+            for (k, v) in values.iter().enumerate() {
+                m.data()[k].set(*v);
+            }
+            // An infinite rcond threshold keeps klu-rs from re-running the full factorization.
+            m.lu_factorize(Some(f64::INFINITY));
+            x.copy_from_slice(rhs);
+            m.solve_linear_system(x);
+        })
+    });
+}
+
 fn jacobian_lu(c: &mut Criterion) {
     let case = read_raw(RAW, "ieee300.raw").unwrap();
     let net = Network::from_case(&case, &NetworkOptions::default()).unwrap();
@@ -89,31 +126,10 @@ fn jacobian_lu(c: &mut Criterion) {
         })
     });
 
-    let columns: Vec<Vec<i32>> = (0..n)
-        .map(|c| {
-            row_idx[col_ptr[c]..col_ptr[c + 1]]
-                .iter()
-                .map(|&r| r as i32)
-                .collect()
-        })
-        .collect();
-    let spec = klu_rs::KluMatrixSpec::new(&columns, klu_rs::KluSettings::new());
-    let mut m = Rc::clone(&spec).create_matrix::<f64>().unwrap();
-    for (k, v) in values.iter().enumerate() {
-        m.data()[k].set(*v);
-    }
-    assert!(!m.lu_factorize(None), "KLU factorization failed");
-    g.bench_function("klu_refactor", |b| {
-        b.iter(|| {
-            for (k, v) in values.iter().enumerate() {
-                m.data()[k].set(*v);
-            }
-            // Refactor with the existing numeric object (klu_refactor); an infinite rcond threshold keeps klu-rs from re-running the full factorization.
-            m.lu_factorize(Some(f64::INFINITY));
-            x.copy_from_slice(&rhs);
-            m.solve_linear_system(&mut x);
-        })
-    });
+    #[cfg(feature = "klu-bench")]
+    klu_refactor(&mut g, n, &col_ptr, &row_idx, &values, &rhs, &mut x);
+    #[cfg(not(feature = "klu-bench"))]
+    eprintln!("klu_refactor skipped: build with --features sim-core/klu-bench to compare with KLU");
 
     let mut dense = faer::Mat::<f64>::zeros(n, n);
     g.bench_function("faer_dense", |b| {
