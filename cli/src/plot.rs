@@ -52,8 +52,22 @@ fn register_font() {
     });
 }
 
+/// Highest voltage a plot shows, pu: anything above (a diverging run) is drawn at this level
+/// and the caption says how many points were.
+const PLOT_CEILING_PU: f64 = 1.5;
+
+/// What a plot had to do to fit the data.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlotReport {
+    /// Top of the voltage axis, pu.
+    pub y_max: f64,
+    /// Points above [`PLOT_CEILING_PU`], drawn at it.
+    pub clipped_points: usize,
+}
+
 /// Draws the voltage magnitudes `vm` (row-major: `times.len()` rows of `n` buses) of the buses
-/// `observed` into a PNG.
+/// `observed` into a PNG. The voltage axis reaches the highest value (at least 1.2 pu, at most
+/// 1.5 pu); points above 1.5 pu are drawn at it and counted in the caption.
 pub fn plot_voltages(
     path: &Path,
     times: &[f64],
@@ -62,17 +76,33 @@ pub fn plot_voltages(
     observed: &[usize],
     envelope: Option<&Envelope>,
     title: &str,
-) -> anyhow::Result<()> {
+) -> anyhow::Result<PlotReport> {
     register_font();
     let t_end = times.last().copied().unwrap_or(1.0).max(1e-3);
+    let value = |s: usize, i: usize| f64::from(vm[s * n + i]);
+    let highest = (0..times.len())
+        .flat_map(|s| observed.iter().map(move |&i| (s, i)))
+        .map(|(s, i)| value(s, i))
+        .filter(|v| v.is_finite())
+        .fold(0.0f64, f64::max);
+    let y_max = ((highest / 0.05).ceil() * 0.05).clamp(1.2, PLOT_CEILING_PU);
+    let clipped_points = (0..times.len())
+        .flat_map(|s| observed.iter().map(move |&i| (s, i)))
+        .filter(|&(s, i)| !(value(s, i) <= PLOT_CEILING_PU))
+        .count();
+    let caption = if clipped_points > 0 {
+        format!("{title} ({clipped_points} points above {PLOT_CEILING_PU} pu drawn at it)")
+    } else {
+        title.to_string()
+    };
     let root = BitMapBackend::new(path, (1200, 700)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 24))
+        .caption(caption, ("sans-serif", 22))
         .margin(15)
         .x_label_area_size(45)
         .y_label_area_size(60)
-        .build_cartesian_2d(0.0..t_end, 0.0..1.2)
+        .build_cartesian_2d(0.0..t_end, 0.0..y_max)
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     chart
         .configure_mesh()
@@ -83,13 +113,25 @@ pub fn plot_voltages(
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     for (k, &i) in observed.iter().enumerate() {
         let color = Palette99::pick(k).mix(0.6);
-        let series = times
-            .iter()
-            .enumerate()
-            .map(|(s, &t)| (t, f64::from(vm[s * n + i]).min(1.2)));
-        chart
+        let series = times.iter().enumerate().map(|(s, &t)| {
+            let v = value(s, i);
+            (
+                t,
+                if v <= PLOT_CEILING_PU {
+                    v
+                } else {
+                    PLOT_CEILING_PU
+                },
+            )
+        });
+        let drawn = chart
             .draw_series(LineSeries::new(series, color.stroke_width(1)))
             .map_err(|e| anyhow::anyhow!("{e}"))?;
+        if k == 0 {
+            drawn
+                .label(format!("bus voltages ({} buses)", observed.len()))
+                .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLUE.stroke_width(2)));
+        }
     }
     if let Some(env) = envelope {
         let mut pts = Vec::new();
@@ -103,15 +145,87 @@ pub fn plot_voltages(
             .enumerate()
             .filter(|(k, _)| k % 2 == 0)
             .map(|(_, w)| (w[0], w[1]));
-        for (a, b) in dashed {
-            chart
+        for (k, (a, b)) in dashed.enumerate() {
+            let drawn = chart
                 .draw_series(DashedLineSeries::new([a, b], 8, 5, BLACK.stroke_width(2)))
                 .map_err(|e| anyhow::anyhow!("{e}"))?;
+            if k == 0 {
+                drawn
+                    .label("recovery envelope (minimum voltage after clearing)")
+                    .legend(|(x, y)| {
+                        PathElement::new([(x, y), (x + 20, y)], BLACK.stroke_width(2))
+                    });
+            }
         }
         chart
             .draw_series(LineSeries::new(pts, BLACK.mix(0.5).stroke_width(1)))
             .map_err(|e| anyhow::anyhow!("{e}"))?;
     }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 16))
+        .draw()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
     root.present().map_err(|e| anyhow::anyhow!("{e}"))?;
-    Ok(())
+    Ok(PlotReport {
+        y_max,
+        clipped_points,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn out_of_range_voltages_stay_visible_and_are_reported() {
+        let dir = std::env::temp_dir().join(format!("fidvr-plot-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let times = [0.0, 1.0, 2.0];
+        // Two buses: one rising to 1.32 pu (the axis grows to 1.35), one diverging to 3 pu
+        // at one point and NaN at another (both drawn at the 1.5 pu ceiling and counted).
+        let high = [1.0f32, 1.0, 1.1, 1.32, 1.0, 1.0];
+        let r = plot_voltages(&dir.join("a.png"), &times, &high, 2, &[0, 1], None, "t").unwrap();
+        assert_eq!(
+            r,
+            PlotReport {
+                y_max: 1.35,
+                clipped_points: 0
+            }
+        );
+        let wild = [1.0f32, 1.0, 3.0, 1.0, f32::NAN, 1.0];
+        let r = plot_voltages(&dir.join("b.png"), &times, &wild, 2, &[0, 1], None, "t").unwrap();
+        assert_eq!(
+            r,
+            PlotReport {
+                y_max: 1.5,
+                clipped_points: 2
+            }
+        );
+        // Normal voltages keep the usual 1.2 pu axis.
+        let calm = [1.0f32, 0.9, 0.5, 0.7, 1.0, 1.05];
+        let env = Envelope::reference(1.0);
+        let r = plot_voltages(
+            &dir.join("c.png"),
+            &times,
+            &calm,
+            2,
+            &[0, 1],
+            Some(&env),
+            "t",
+        )
+        .unwrap();
+        assert_eq!(
+            r,
+            PlotReport {
+                y_max: 1.2,
+                clipped_points: 0
+            }
+        );
+        assert!(std::fs::metadata(dir.join("c.png")).unwrap().len() > 1000);
+        std::fs::remove_dir_all(&dir).ok();
+    }
 }

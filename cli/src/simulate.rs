@@ -298,7 +298,24 @@ pub fn run(mut args: Args) -> Result<(), Failure> {
         n,
         &observed,
         envelope.as_ref(),
-        "bus voltages",
+        &format!(
+            "{}{}: bus voltages, {}",
+            case_path.file_name().map_or_else(
+                || case_path.display().to_string(),
+                |f| f.to_string_lossy().into_owned()
+            ),
+            args.scenario
+                .as_deref()
+                .map_or(String::new(), |s| format!(" ({s})")),
+            match args.fault_bus {
+                Some(b) => format!(
+                    "fault at bus {b} from {} s to {} s",
+                    args.fault_start,
+                    args.fault_start + args.fault_duration
+                ),
+                None => "no fault".to_string(),
+            }
+        ),
     )
     .context("cannot draw voltages.png")?;
     let summary = Summary {
