@@ -229,8 +229,31 @@ pub fn run(mut args: Args) -> Result<(), Failure> {
     };
     let mut sim =
         Simulator::with_motors(&net, &pf, &dyr, options, &motors).map_err(|e| anyhow!(e))?;
+    // Records the simulation ignores come in families (47 CMLDBLU2 records): one line each.
+    let mut ignored: Vec<(&str, &str, Vec<&str>)> = Vec::new();
     for w in sim.warnings() {
-        tracing::warn!("{} {} {}: {}", w.unit, w.model, w.parameter, w.message);
+        match w.message.split_once(": ignored: ") {
+            Some((_, why)) if w.violation.is_none() => {
+                match ignored.iter_mut().find(|g| g.0 == w.model && g.1 == why) {
+                    Some(g) => g.2.push(&w.unit),
+                    None => ignored.push((&w.model, why, vec![&w.unit])),
+                }
+            }
+            _ => tracing::warn!("{} {} {}: {}", w.unit, w.model, w.parameter, w.message),
+        }
+    }
+    for (model, why, units) in &ignored {
+        let shown: Vec<&str> = units.iter().take(5).copied().collect();
+        tracing::warn!(
+            "{} {model} record(s) ignored ({}{}): {why}",
+            units.len(),
+            shown.join(", "),
+            if units.len() > shown.len() {
+                ", ..."
+            } else {
+                ""
+            }
+        );
     }
     let mut events = Vec::new();
     if let Some(bus) = args.fault_bus {

@@ -143,3 +143,25 @@ fn scenario_sets_list_and_run() {
     assert_eq!(summary["scenario"], "train/pf2/bus23");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn ignored_records_of_one_kind_are_reported_in_one_line() {
+    let dir = std::env::temp_dir().join(format!("fidvr-ignored-{}", std::process::id()));
+    let out = fidvr(&[
+        "simulate",
+        "--case",
+        "data/ieee300/IEEE300Bus_modified_noHVDC_v2.raw",
+        "--dyr",
+        "data/ieee300/IEEE300_dyn_cmld_zone1.dyr",
+        "--t-end",
+        "0.1",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let err = stderr(&out);
+    let lines: Vec<&str> = err.lines().filter(|l| l.contains("CMLDBLU2")).collect();
+    assert_eq!(lines.len(), 1, "{err}");
+    assert!(lines[0].contains("47 CMLDBLU2 record(s) ignored"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
