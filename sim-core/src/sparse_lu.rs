@@ -975,6 +975,80 @@ impl<T: LuScalar> SparseLu<T> {
 mod tests {
     use super::*;
 
+    /// Random complex numbers over many magnitudes, with signed zeros and exact integers mixed
+    /// in (where the order of operations shows first).
+    fn random_complex(rng: &mut rand_chacha::ChaCha8Rng, n: usize) -> Vec<num_complex::Complex64> {
+        use rand_chacha::rand_core::RngCore;
+        let mut part = |rng: &mut rand_chacha::ChaCha8Rng| {
+            let r = rng.next_u64();
+            match r % 8 {
+                0 => 0.0,
+                1 => -0.0,
+                2 => ((r >> 8) % 7) as f64 - 3.0,
+                _ => {
+                    let mantissa = (r >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
+                    mantissa * 10f64.powi(((r >> 3) % 13) as i32 - 6)
+                }
+            }
+        };
+        (0..n)
+            .map(|_| num_complex::Complex64::new(part(rng), part(rng)))
+            .collect()
+    }
+
+    /// The SSE2 kernels give the bits of the scalar `num_complex` arithmetic.
+    #[test]
+    fn complex_kernels_match_the_scalar_arithmetic_bit_for_bit() {
+        use rand_chacha::rand_core::{RngCore, SeedableRng};
+        type C = num_complex::Complex64;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let n = 64;
+        let same = |a: &[C], b: &[C]| {
+            a.iter()
+                .zip(b)
+                .all(|(x, y)| x.re.to_bits() == y.re.to_bits() && x.im.to_bits() == y.im.to_bits())
+        };
+        for _ in 0..200 {
+            let z0 = random_complex(&mut rng, n);
+            let values = random_complex(&mut rng, 300);
+            let updates: Vec<Update<C>> = values
+                .iter()
+                .map(|&value| Update {
+                    target: (rng.next_u32() % n as u32),
+                    source: (rng.next_u32() % n as u32),
+                    value,
+                })
+                .collect();
+            let mut kernel = z0.clone();
+            // SAFETY: every index is below n.
+            #[allow(unsafe_code)]
+            unsafe {
+                <C as LuScalar>::apply_updates(&mut kernel, &updates);
+            }
+            let mut scalar = z0.clone();
+            for u in &updates {
+                let zs = scalar[u.source as usize];
+                scalar[u.target as usize] -= u.value * zs;
+            }
+            assert!(same(&kernel, &scalar), "apply_updates");
+            let d = random_complex(&mut rng, n);
+            let pairs: Vec<(u32, u32)> = (0..n as u32)
+                .map(|col| (rng.next_u32() % n as u32, col))
+                .collect();
+            let mut out_kernel = vec![C::new(0.0, 0.0); n];
+            // SAFETY: every index is below n.
+            #[allow(unsafe_code)]
+            unsafe {
+                <C as LuScalar>::scatter_scaled(&mut out_kernel, &scalar, &d, &pairs);
+            }
+            let mut out_scalar = vec![C::new(0.0, 0.0); n];
+            for &(pos, col) in &pairs {
+                out_scalar[col as usize] = scalar[pos as usize] * d[pos as usize];
+            }
+            assert!(same(&out_kernel, &out_scalar), "scatter_scaled");
+        }
+    }
+
     #[test]
     fn solves_and_refactors() {
         // A = [[4, 1, 0], [1, 3, 0], [0, 2, 5]] in CSC.
