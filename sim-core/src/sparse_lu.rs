@@ -979,7 +979,7 @@ mod tests {
     /// in (where the order of operations shows first).
     fn random_complex(rng: &mut rand_chacha::ChaCha8Rng, n: usize) -> Vec<num_complex::Complex64> {
         use rand_chacha::rand_core::RngCore;
-        let mut part = |rng: &mut rand_chacha::ChaCha8Rng| {
+        let part = |rng: &mut rand_chacha::ChaCha8Rng| {
             let r = rng.next_u64();
             match r % 8 {
                 0 => 0.0,
