@@ -441,6 +441,30 @@ pub struct SparseLu<T: LuScalar> {
     partial: Partial<T>,
     /// For each pivot column, the positions in `values` of its entries and their pivot rows.
     a_rows: Vec<usize>,
+    /// Bumped by every factorization and every new partial pattern: a [`PartialSolve`] is
+    /// completable only under the epoch that filled it.
+    epoch: u64,
+}
+
+/// The caller's workspace of a partial solve: [`SparseLu::solve_partial`] fills it,
+/// [`SparseLu::complete_partial`] consumes it. Between the two, other solves (which use their
+/// own workspace) are harmless; completing a workspace that no `solve_partial` filled under the
+/// factors and pattern in force panics instead of returning wrong numbers.
+#[derive(Debug, Clone)]
+pub struct PartialSolve<T> {
+    z: Vec<T>,
+    /// The epoch of the `solve_partial` that filled it, until it is completed.
+    filled: Option<u64>,
+}
+
+impl<T: LuScalar> PartialSolve<T> {
+    /// A workspace for an `n x n` system.
+    pub fn new(n: usize) -> Self {
+        PartialSolve {
+            z: vec![T::ZERO; n],
+            filled: None,
+        }
+    }
 }
 
 impl<T: LuScalar> std::fmt::Debug for SparseLu<T> {
@@ -489,6 +513,7 @@ impl<T: LuScalar> SparseLu<T> {
             factors: Factors::new(),
             work: vec![T::ZERO; n],
             solve_work: vec![T::ZERO; n],
+            epoch: 0,
             partial: Partial::new(n),
             a_rows: vec![0; row_idx.len()],
         })
@@ -530,6 +555,7 @@ impl<T: LuScalar> SparseLu<T> {
             self.row_idx.len(),
             "values must match the analyzed pattern"
         );
+        self.epoch += 1;
         if self.factored && self.refactor(values) {
             self.n_factorizations += 1;
             return Ok(());
@@ -548,6 +574,7 @@ impl<T: LuScalar> SparseLu<T> {
         );
         let a = SparseColMatRef::new(sym, values);
         self.factored = false;
+        self.epoch += 1;
         let col_perm = PermRef::new_checked(&self.col_perm, &self.col_perm_inv, self.n);
         factorize_simplicial_numeric_lu(
             &mut self.row_perm,
@@ -836,6 +863,7 @@ impl<T: LuScalar> SparseLu<T> {
         }
         p.set = true;
         p.planned = false;
+        self.epoch += 1;
         if self.factored {
             self.plan_partial();
         }
@@ -862,25 +890,25 @@ impl<T: LuScalar> SparseLu<T> {
     /// Solves `A x = rhs` for a right-hand side that vanishes outside the pattern's rows
     /// (`rhs` is read only at those rows, whatever it holds elsewhere), writing only the
     /// wanted entries of `x` (and those they depend on) into `rhs`; the others keep their
-    /// input values until [`SparseLu::complete_partial`]. On the 300-bus
+    /// input values until [`SparseLu::complete_partial`] with the same `work`. On the 300-bus
     /// network with generator injections this does about two thirds of a full solve's work.
     ///
     /// # Panics
     /// Without a pattern or a successful factorization, or if `rhs.len() != n`.
     #[track_caller]
-    pub fn solve_partial(&mut self, rhs: &mut [T]) {
-        self.solve_partial_into(rhs, true);
+    pub fn solve_partial(&self, rhs: &mut [T], work: &mut PartialSolve<T>) {
+        self.solve_partial_into(rhs, &mut work.z, true);
+        work.filled = Some(self.epoch);
     }
 
     #[track_caller]
-    fn solve_partial_into(&mut self, rhs: &mut [T], all_needed: bool) {
+    fn solve_partial_into(&self, rhs: &mut [T], z: &mut [T], all_needed: bool) {
         self.check_partial(rhs.len());
         let p = &self.partial;
-        let z = &mut self.solve_work;
         p.load(z, rhs, false);
         // SAFETY: the plan's positions and columns are below n (see `Partial::plan`), its
         // update lists are subsets of the full ones (indices below n), and `z`, `rhs` and the
-        // diagonal have n entries.
+        // diagonal have n entries (`load` checked `z`).
         #[allow(unsafe_code)]
         unsafe {
             T::apply_updates(z, &p.forward);
@@ -918,31 +946,41 @@ impl<T: LuScalar> SparseLu<T> {
     }
 
     /// [`SparseLu::solve_partial`] that writes only the wanted entries into `rhs` (not the
-    /// others it computed on the way), for a solution that will not be completed.
+    /// others it computed on the way), for a solution that will not be completed (`work`
+    /// cannot be completed afterwards).
     ///
     /// # Panics
     /// Without a pattern or a successful factorization, or if `rhs.len() != n`.
     #[track_caller]
-    pub fn solve_wanted(&mut self, rhs: &mut [T]) {
-        self.solve_partial_into(rhs, false);
+    pub fn solve_wanted(&self, rhs: &mut [T], work: &mut PartialSolve<T>) {
+        self.solve_partial_into(rhs, &mut work.z, false);
+        work.filled = None;
     }
 
-    /// Writes the remaining entries of the last [`SparseLu::solve_partial`] into `x` (the
-    /// wanted ones are left alone): `x` then holds the full solution, bit for bit what
-    /// [`SparseLu::solve_in_place`] gives.
+    /// Writes the remaining entries of the [`SparseLu::solve_partial`] that filled `work` into
+    /// `x` (the wanted ones are left alone): `x` then holds the full solution, bit for bit what
+    /// [`SparseLu::solve_in_place`] gives. Consumes `work`.
     ///
     /// # Panics
-    /// Without a pattern or a successful factorization, or if `x.len() != n`.
+    /// If no `solve_partial` filled `work` under the factors and pattern in force (none at
+    /// all, a `solve_wanted` since, a refactorization or a new pattern since, or already
+    /// completed), or if `x.len() != n`.
     #[track_caller]
-    pub fn complete_partial(&mut self, x: &mut [T]) {
+    pub fn complete_partial(&self, x: &mut [T], work: &mut PartialSolve<T>) {
         self.check_partial(x.len());
+        assert!(
+            work.filled == Some(self.epoch),
+            "complete_partial needs the workspace of a solve_partial under the factors and pattern in force"
+        );
+        work.filled = None;
         let p = &self.partial;
-        let z = &mut self.solve_work;
+        let z = &mut work.z;
+        assert_eq!(z.len(), self.n, "a workspace of another size");
         // Positions outside the reach and the needed set were not loaded: they are zero.
         for &j in &p.rest_zero {
             z[j as usize] = T::ZERO;
         }
-        // SAFETY: as in `solve_partial`.
+        // SAFETY: as in `solve_partial`; `z` has n entries (checked above).
         #[allow(unsafe_code)]
         unsafe {
             T::apply_updates(z, &p.rest);
@@ -1218,6 +1256,52 @@ mod tests {
     }
 
     #[test]
+    fn a_partial_solve_completes_only_under_the_factors_and_pattern_that_filled_it() {
+        use num_complex::Complex64 as C;
+        use std::panic::{catch_unwind, AssertUnwindSafe};
+        let n = 30;
+        let (col_ptr, row_idx, re) = random_matrix(n, 5);
+        let a: Vec<C> = re.iter().map(|&v| C::new(v, 0.1)).collect();
+        let mut lu = SparseLu::<C>::new(n, &col_ptr, &row_idx).unwrap();
+        lu.set_partial_pattern([2usize, 7], [2usize, 11]);
+        lu.factor(&a).unwrap();
+        let mut b = vec![C::new(0.0, 0.0); n];
+        b[2] = C::new(1.0, 0.5);
+        b[7] = C::new(-2.0, 0.0);
+        let mut full = b.clone();
+        lu.solve_in_place(&mut full);
+        let mut work = PartialSolve::new(n);
+        let refused = |lu: &SparseLu<C>, work: &mut PartialSolve<C>| {
+            let mut x = b.clone();
+            catch_unwind(AssertUnwindSafe(|| lu.complete_partial(&mut x, work))).is_err()
+        };
+        // Never filled.
+        assert!(refused(&lu, &mut work));
+        // Filled: a full solve in between uses its own workspace and changes nothing.
+        let mut x = b.clone();
+        lu.solve_partial(&mut x, &mut work);
+        let mut other = b.clone();
+        lu.solve_in_place(&mut other);
+        lu.complete_partial(&mut x, &mut work);
+        assert_eq!(x, full);
+        // Completed once already.
+        assert!(refused(&lu, &mut work));
+        // Filled by solve_wanted, which does not scatter what completion needs.
+        let mut x = b.clone();
+        lu.solve_wanted(&mut x, &mut work);
+        assert!(refused(&lu, &mut work));
+        // Filled, then refactorized, or given a new pattern.
+        let mut x = b.clone();
+        lu.solve_partial(&mut x, &mut work);
+        lu.factor(&a).unwrap();
+        assert!(refused(&lu, &mut work));
+        let mut x = b.clone();
+        lu.solve_partial(&mut x, &mut work);
+        lu.set_partial_pattern([2usize, 7], [2usize, 12]);
+        assert!(refused(&lu, &mut work));
+    }
+
+    #[test]
     fn partial_solves_match_the_full_solve() {
         use num_complex::Complex64 as C;
         let n = 60;
@@ -1236,15 +1320,17 @@ mod tests {
         }
         let mut full = b.clone();
         lu.solve_in_place(&mut full);
+        let mut work = PartialSolve::new(n);
+        let mut other = PartialSolve::new(n);
         let mut part = b.clone();
         // Whatever lies outside the pattern's rows is not read.
         part[0] = C::new(1e9, -7.0);
         part[41] = C::new(f64::NAN, 0.0);
-        lu.solve_partial(&mut part);
+        lu.solve_partial(&mut part, &mut work);
         for &c in &wanted {
             assert_eq!(part[c], full[c], "wanted entry {c}");
         }
-        lu.complete_partial(&mut part);
+        lu.complete_partial(&mut part, &mut work);
         assert_eq!(part, full);
         let mut once = b.clone();
         once[0] = C::new(-3.0, 1e12);
@@ -1261,12 +1347,12 @@ mod tests {
         let mut full = b.clone();
         lu.solve_in_place(&mut full);
         let mut part = b.clone();
-        lu.solve_partial(&mut part);
+        lu.solve_partial(&mut part, &mut work);
         assert_eq!((part[8], part[30]), (full[8], full[30]));
         let mut wanted_only = b.clone();
-        lu.solve_wanted(&mut wanted_only);
+        lu.solve_wanted(&mut wanted_only, &mut other);
         assert_eq!((wanted_only[8], wanted_only[30]), (full[8], full[30]));
-        lu.complete_partial(&mut part);
+        lu.complete_partial(&mut part, &mut work);
         assert_eq!(part, full);
         assert!(residual_c(&col_ptr, &row_idx, &a2, &full, &b) < 1e-12);
         // Fresh pivots on the same values keep the pattern (the solve lists are refreshed,
@@ -1279,7 +1365,7 @@ mod tests {
         lu.solve_in_place(&mut again);
         assert!(residual_c(&col_ptr, &row_idx, &a2, &again, &b) < 1e-12);
         let mut part = b.clone();
-        lu.solve_partial(&mut part);
+        lu.solve_partial(&mut part, &mut work);
         assert_eq!(part[30], again[30]);
     }
 

@@ -27,7 +27,7 @@ use crate::models::ac_motor::{AcMotor, AcMotorState, LagFactors};
 use crate::models::genrou::{Electrical, GenrouForm};
 use crate::network::{BranchKind, Network, YBus};
 use crate::powerflow::PowerFlowSolution;
-use crate::sparse_lu::SparseLu;
+use crate::sparse_lu::{PartialSolve, SparseLu};
 use units::{Exciter, Governor, MachineModel};
 
 /// Most right-hand-side iterations of one network solution. Near voltage collapse a running
@@ -473,6 +473,8 @@ pub struct Simulator {
     /// a snapshot restore knows whether it must refactor.
     matrix_epoch: u64,
     epochs: u64,
+    /// The workspace of the network iteration's partial solves, completed at its end.
+    partial_solve: PartialSolve<C64>,
 }
 
 /// What a network solution is for.
@@ -827,6 +829,7 @@ impl Simulator {
             injections_current: false,
             matrix_epoch: 0,
             epochs: 0,
+            partial_solve: PartialSolve::new(n),
         };
         sim.sources = vec![(C64::new(0.0, 0.0), C64::new(0.0, 0.0), 0.0); sim.machines.len()];
         sim.set_partial_pattern();
@@ -1264,7 +1267,7 @@ impl Simulator {
             if full {
                 self.lu.solve_from_pattern(&mut self.rhs);
             } else {
-                self.lu.solve_wanted(&mut self.rhs);
+                self.lu.solve_wanted(&mut self.rhs, &mut self.partial_solve);
             }
             self.stats.network_solves += 1;
             // The old voltages are not needed: the right-hand side is rebuilt every time.
@@ -1296,9 +1299,10 @@ impl Simulator {
                 self.rhs[b] += used[k];
             }
             if full {
-                self.lu.solve_partial(&mut self.rhs);
+                self.lu
+                    .solve_partial(&mut self.rhs, &mut self.partial_solve);
             } else {
-                self.lu.solve_wanted(&mut self.rhs);
+                self.lu.solve_wanted(&mut self.rhs, &mut self.partial_solve);
             }
             self.stats.network_solves += 1;
             if iteration > 0 {
@@ -1344,7 +1348,8 @@ impl Simulator {
         self.inj_a = used;
         self.inj_b = fresh;
         if full {
-            self.lu.complete_partial(&mut self.v);
+            self.lu
+                .complete_partial(&mut self.v, &mut self.partial_solve);
         }
     }
 
