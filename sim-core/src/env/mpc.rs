@@ -56,15 +56,12 @@ pub struct MpcStats {
 #[derive(Debug)]
 pub struct Mpc {
     cfg: MpcConfig,
-    obs_index: Vec<usize>,
-    remaining_index: Vec<usize>,
-    max_shed: f64,
+    buses: ActionBuses,
     interval_steps: usize,
     horizon_steps: usize,
     failure_level: f64,
     n_voltages: usize,
     fault_start: f64,
-    t_clear: f64,
     /// The committed plan and control steps since it was chosen.
     plan: Option<Plan>,
     since_plan: usize,
@@ -89,13 +86,15 @@ impl Mpc {
             interval_steps: steps(cfg.decision_interval_s),
             horizon_steps: steps(cfg.horizon_s),
             cfg,
-            obs_index,
-            remaining_index,
-            max_shed: info.max_shed_fraction,
+            buses: ActionBuses {
+                voltage: obs_index,
+                remaining: remaining_index,
+                max_shed: info.max_shed_fraction,
+                t_clear: 0.0,
+            },
             failure_level: info.reward.failure_level_pu,
             n_voltages: info.observed_buses.len(),
             fault_start: 0.0,
-            t_clear: 0.0,
             plan: None,
             since_plan: 0,
             warm: vec![0.0; info.action_size],
@@ -108,7 +107,7 @@ impl Mpc {
     /// Starts an episode of `scenario`.
     pub fn reset(&mut self, scenario: &FaultScenario) {
         self.fault_start = scenario.fault_start_s;
-        self.t_clear = scenario.fault_start_s + scenario.fault_duration_s;
+        self.buses.t_clear = scenario.fault_start_s + scenario.fault_duration_s;
         self.plan = None;
         self.since_plan = 0;
         self.warm.iter_mut().for_each(|w| *w = 0.0);
@@ -145,16 +144,7 @@ impl Mpc {
         }
         self.since_plan += 1;
         let plan = self.plan.as_ref().expect("decided");
-        plan_action(
-            plan,
-            env.observation(),
-            t,
-            self.t_clear,
-            &self.obs_index,
-            &self.remaining_index,
-            self.max_shed,
-            action,
-        );
+        self.buses.action(plan, env.observation(), t, action);
         Ok(())
     }
 
@@ -163,13 +153,9 @@ impl Mpc {
         env.save(&mut self.snap);
         let full_length = env.full_length();
         env.set_full_length(false);
-        let n = self.obs_index.len();
+        let n = self.buses.voltage.len();
         // Shed shares so far: the floor of any target.
-        let shed: Vec<f64> = self
-            .remaining_index
-            .iter()
-            .map(|&r| 1.0 - env.observation()[r])
-            .collect();
+        let shed = self.buses.shed(env.observation());
         // The best plan so far: its score, and the shed shares where its rollout ended.
         let mut best: Option<(f64, Plan, Vec<f64>)> = None;
         let try_plan = |this: &mut Mpc,
@@ -255,16 +241,8 @@ impl Mpc {
         let mut done = false;
         for _ in 0..self.horizon_steps {
             let t = env.simulator().time();
-            plan_action(
-                plan,
-                env.observation(),
-                t,
-                self.t_clear,
-                &self.obs_index,
-                &self.remaining_index,
-                self.max_shed,
-                &mut self.action,
-            );
+            self.buses
+                .action(plan, env.observation(), t, &mut self.action);
             let st = env.step(&self.action);
             self.stats.rollout_steps += 1;
             total += st.reward;
@@ -281,40 +259,49 @@ impl Mpc {
                 .sum();
             total -= self.cfg.terminal_weight * deficit;
         }
-        let end = self.remaining_index.iter().map(|&r| 1.0 - obs[r]).collect();
-        Ok((total, end))
+        Ok((total, self.buses.shed(obs)))
     }
 }
 
-/// The action of `plan` for observation `obs` at time `t` (start of the control step).
-#[allow(clippy::too_many_arguments)]
-fn plan_action(
-    plan: &Plan,
-    obs: &[f64],
-    t: f64,
-    t_clear: f64,
-    obs_index: &[usize],
-    remaining_index: &[usize],
+/// Where the action buses' quantities sit in the observation, and how a plan turns into
+/// actions.
+#[derive(Debug, Clone)]
+struct ActionBuses {
+    /// Position of each action bus's voltage and remaining load fraction in the observation.
+    voltage: Vec<usize>,
+    remaining: Vec<usize>,
+    /// Shed share of an action of -1.
     max_shed: f64,
-    action: &mut [f64],
-) {
-    for (j, (&i, &r)) in obs_index.iter().zip(remaining_index).enumerate() {
-        let remaining = obs[r];
-        let shed = 1.0 - remaining;
-        let amount = match plan {
-            Plan::Targets(target) => (target[j] - shed).min(remaining),
-            Plan::Rule { level, cap } => {
-                if t >= t_clear - 1e-9 && obs[i] < *level {
-                    (cap - shed).min(remaining)
-                } else {
-                    0.0
+    /// Clearing time of the running episode, s.
+    t_clear: f64,
+}
+
+impl ActionBuses {
+    /// The action of `plan` for observation `obs` at time `t` (start of the control step).
+    fn action(&self, plan: &Plan, obs: &[f64], t: f64, action: &mut [f64]) {
+        for (j, (&i, &r)) in self.voltage.iter().zip(&self.remaining).enumerate() {
+            let remaining = obs[r];
+            let shed = 1.0 - remaining;
+            let amount = match plan {
+                Plan::Targets(target) => (target[j] - shed).min(remaining),
+                Plan::Rule { level, cap } => {
+                    if t >= self.t_clear - 1e-9 && obs[i] < *level {
+                        (cap - shed).min(remaining)
+                    } else {
+                        0.0
+                    }
                 }
-            }
-        };
-        action[j] = if amount > 1e-9 {
-            shed_action(amount.min(max_shed), max_shed)
-        } else {
-            1.0
-        };
+            };
+            action[j] = if amount > 1e-9 {
+                shed_action(amount.min(self.max_shed), self.max_shed)
+            } else {
+                1.0
+            };
+        }
+    }
+
+    /// Shed shares of the action buses in observation `obs`.
+    fn shed(&self, obs: &[f64]) -> Vec<f64> {
+        self.remaining.iter().map(|&r| 1.0 - obs[r]).collect()
     }
 }
