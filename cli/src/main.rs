@@ -94,6 +94,10 @@ fn main() -> ExitCode {
         .init();
     let result = match cli.command {
         Command::Powerflow(args) => powerflow::run(args),
+        // With a policy or an environment config, `simulate` runs an environment episode.
+        Command::Simulate(args) if args.policy.is_some() || args.env_config.is_some() => {
+            episode::run(args)
+        }
         Command::Simulate(args) => simulate::run(args),
         Command::Scenarios(args) => scenarios::run(args),
         Command::EnvInfo(args) => episode::info(args),

@@ -152,11 +152,9 @@ struct Summary<'a> {
     n_motors: usize,
 }
 
-/// Runs `fidvr simulate`.
+/// Runs `fidvr simulate` without `--policy`: a plain dynamic simulation (`main` sends the
+/// environment's episodes elsewhere).
 pub fn run(mut args: Args) -> Result<(), Failure> {
-    if args.policy.is_some() || args.env_config.is_some() {
-        return crate::episode::run(args);
-    }
     if args.no_fault {
         return Err(Failure::Input(anyhow!(
             "--no-fault is for the FIDVR environment (with --policy); a plain simulation without --fault-bus has no fault"

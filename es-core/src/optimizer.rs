@@ -33,7 +33,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::noise::{fill_normal, Domain};
+use crate::noise::{fill_normal, perturbation_in_basis, Domain};
 use crate::normalizer::Normalizer;
 use crate::subspace::Subspace;
 use crate::work::VersionContext;
@@ -473,40 +473,6 @@ pub fn perturbation(
             perturbation_in_basis(seed, iteration, direction, s.basis(), s.k(), alpha, out)
         }
         None => perturbation_in_basis(seed, iteration, direction, &[], 0, 1.0, out),
-    }
-}
-
-/// The perturbation of `(seed, iteration, direction)` with covariance
-/// `alpha I + (1 - alpha)(n / k) U U^T` for the column-major `n x k` orthonormal basis `U`
-/// (`k = 0`: isotropic). What a worker calls with the basis published for the iteration; the
-/// optimizer calls it too, so both compute the same bits.
-pub fn perturbation_in_basis(
-    seed: u64,
-    iteration: u64,
-    direction: u32,
-    basis: &[f64],
-    k: usize,
-    alpha: f64,
-    out: &mut [f64],
-) {
-    let n = out.len();
-    if k == 0 {
-        fill_normal(seed, Domain::Perturbation, iteration, direction, out);
-        return;
-    }
-    debug_assert_eq!(basis.len(), n * k);
-    let mut draw = vec![0.0; n + k];
-    fill_normal(seed, Domain::Perturbation, iteration, direction, &mut draw);
-    let a = alpha.sqrt();
-    for (o, d) in out.iter_mut().zip(&draw[..n]) {
-        *o = a * d;
-    }
-    let c = ((1.0 - alpha) * n as f64 / k as f64).sqrt();
-    for (j, cj) in draw[n..].iter().enumerate() {
-        let col = &basis[j * n..(j + 1) * n];
-        for (o, u) in out.iter_mut().zip(col) {
-            *o += c * cj * u;
-        }
     }
 }
 

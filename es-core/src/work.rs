@@ -11,8 +11,8 @@ use sim_core::env::{EnvError, Environment};
 use sim_core::scenario::FaultScenario;
 
 use crate::mask::MaskKind;
+use crate::noise::perturbation_in_basis;
 use crate::normalizer::{Normalizer, RunningStat};
-use crate::optimizer::perturbation_in_basis;
 use crate::policy::{LstmPolicy, PolicyShape};
 use crate::rollout::{rollout, RolloutBuffers, RolloutSpec};
 
