@@ -215,9 +215,23 @@ fn test_scenarios_clear_between_grid_points() {
     for _ in 0..5 {
         e.step(&a);
     }
-    let st = e.step(&a);
+    let mut times = Vec::new();
+    let st = e.step_observed(&a, |s| times.push(s.time()));
     assert!((st.info.time_s - 0.6).abs() < 1e-9);
-    // 0.5 s to 0.6 s: 24 grid steps and one partial step at 0.58 s.
+    // 0.5 s to 0.6 s: 24 grid steps, one of them split at 0.58 s into a partial step that
+    // ends on the clearing and the rest of the interval: 25 steps in all.
+    assert_eq!(times.len(), 25, "{times:?}");
+    assert!(
+        times.iter().any(|&t| (t - 0.58).abs() < 1e-12),
+        "a step ends on the clearing: {times:?}"
+    );
+    // Every other step ends on the 1/240 s grid.
+    let off_grid: Vec<f64> = times
+        .iter()
+        .copied()
+        .filter(|t| ((t * 240.0) - (t * 240.0).round()).abs() > 1e-6)
+        .collect();
+    assert_eq!(off_grid.len(), 1, "{off_grid:?}");
     assert!(st.obs[..108].iter().all(|v| v.is_finite()));
 }
 
@@ -265,13 +279,22 @@ fn bad_scenarios_and_actions_are_reported() {
     let mut sc = FaultScenario::by_id("train/pf1/bus3").unwrap();
     sc.operating_point = "pf9".into();
     assert!(e.reset(&sc).is_err());
-    // NaN actions shed nothing and count as invalid.
+    // NaN actions shed nothing and count as invalid (after the fault started, where an
+    // action of -1 at another bus does shed).
     let sc = FaultScenario::by_id("train/pf1/bus3").unwrap();
     e.reset(&sc).unwrap();
     let mut a = vec![1.0; 46];
+    for _ in 0..10 {
+        e.step(&a);
+    }
     a[3] = f64::NAN;
+    a[4] = -1.0;
     let st = e.step(&a);
     assert_eq!(st.info.invalid_actions, 1);
+    assert_eq!(st.info.shed_mw[3], 0.0);
+    assert!(st.info.shed_mw[4] > 0.0);
+    assert_eq!(st.obs[108 + 3], 1.0, "nothing left bus 3");
+    assert!((st.obs[108 + 4] - 0.8).abs() < 1e-12, "-1 sheds 20 % at bus 4");
 }
 
 #[test]
