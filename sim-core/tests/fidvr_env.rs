@@ -294,7 +294,10 @@ fn bad_scenarios_and_actions_are_reported() {
     assert_eq!(st.info.shed_mw[3], 0.0);
     assert!(st.info.shed_mw[4] > 0.0);
     assert_eq!(st.obs[108 + 3], 1.0, "nothing left bus 3");
-    assert!((st.obs[108 + 4] - 0.8).abs() < 1e-12, "-1 sheds 20 % at bus 4");
+    assert!(
+        (st.obs[108 + 4] - 0.8).abs() < 1e-12,
+        "-1 sheds 20 % at bus 4"
+    );
 }
 
 #[test]

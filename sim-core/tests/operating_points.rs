@@ -1,6 +1,6 @@
 //! The paper's four operating points, built two ways: by scaling the base case
 //! ([`OperatingPoint`]) and from the shipped scaled RAW files. All must converge; how the two
-//! compare per bus is printed (run with `--nocapture`) and bounded.
+//! compare per bus is printed (run with `--nocapture`) and pinned, their total loads checked.
 
 mod common;
 
@@ -97,7 +97,26 @@ fn scaled_and_shipped_operating_points_compare() {
             println!(
                 "{name} scaled vs shipped, Q limits {q:5}: max |dV| {dv:.4} pu at bus {bv} (rms {rms:.4}), max |dVA| {da:.2} deg at bus {ba}"
             );
+            // Regression pins (measured 0.0161 / 0.0438 / 0.0603 pu max, 0.0042 / 0.0105 /
+            // 0.0053 pu rms): the two builds differ by their dispatch (see the README), so
+            // there is no independent value to hold them to, only how far they were apart
+            // when the difference was explained. A change in scaling shows up here.
+            let (max_pin, rms_pin) = match name {
+                "pf2" => (0.017, 0.0045),
+                "pf3" => (0.045, 0.011),
+                _ => (0.061, 0.0055),
+            };
+            assert!(dv < max_pin && rms < rms_pin, "{name}: {dv} {rms}");
         }
+        // What is independent: both scale the same loads by the paper's factors, so the
+        // totals agree to the files' rounding (0.01 %), except pf4, whose file scales zone 1 by
+        // 1.5151 instead of 1.5 and leaves five loads out (0.2 % of the total).
+        let (a, b) = (scaled.total_load_mw(), shipped.total_load_mw());
+        let tolerance = if name == "pf4" { 3e-3 } else { 1e-4 };
+        assert!(
+            ((a - b) / b).abs() < tolerance,
+            "{name}: scaled load {a} MW against shipped {b} MW"
+        );
     }
 }
 
