@@ -1,5 +1,6 @@
 //! Every shipped case/dynamic-data pair initializes to an equilibrium (all derivatives zero,
-//! the network solution reproducing the power flow) and survives a fault without diverging.
+//! the network solution reproducing the power flow) and, after a temporary fault, returns
+//! close to its pre-fault operating point.
 
 mod common;
 
@@ -54,14 +55,35 @@ fn check(raw: &str, dyr: &str, fault_bus: u32) {
     assert!(drift < 1e-6, "{raw}: flat drift {drift}");
     sim.schedule(&Event::fault(fault_bus, 1.0, 0.1, 0.0, 1e-4))
         .unwrap();
-    sim.run(5.0, |_| {}).unwrap();
-    let vmin = sim
+    sim.run(10.0, |_| {}).unwrap();
+    // The fault was temporary and nothing tripped, so the system returns towards its
+    // pre-fault operating point (the independent value: the power-flow voltages).
+    let back = sim
         .voltages()
         .iter()
-        .map(|v| v.norm())
-        .fold(f64::INFINITY, f64::min);
-    assert!(vmin > 0.5, "{raw}: voltage still {vmin} after the fault");
+        .zip(&v0)
+        .map(|(v, a)| (v.norm() - a).abs())
+        .fold(0.0, f64::max);
+    let speed = (0..sim.n_machines())
+        .map(|k| (sim.machine_speed_angle(k).0 - 1.0).abs())
+        .fold(0.0, f64::max);
+    println!("  8.9 s after clearing: max |V - V0| {back:.2e} pu, max |speed - 1| {speed:.2e} pu");
+    assert!(
+        back < BACK_PU,
+        "{raw}: voltages {back} pu from the pre-fault point"
+    );
+    assert!(
+        speed < SPEED_PU,
+        "{raw}: a machine {speed} pu off synchronous speed"
+    );
 }
+
+/// How close to the pre-fault state a case is 8.9 s after clearing: the swings are damped but
+/// not gone (the 39-bus cases' inter-area mode), so not to round-off. Measured worst cases:
+/// 1.06e-2 pu of voltage and 1.81e-3 pu of speed (39-bus with GENSAL/ESST1A); the bounds
+/// leave about a factor of two, so a model that damps worse or settles elsewhere fails.
+const BACK_PU: f64 = 0.02;
+const SPEED_PU: f64 = 3e-3;
 
 #[test]
 fn ieee39_genrou_ieeet1_ieeeg1_ieesgo_gast_tgov1_gencls() {
