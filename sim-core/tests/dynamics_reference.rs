@@ -145,6 +145,21 @@ fn fault_at_bus_3_matches_andes_with_its_model_forms() {
     assert_eq!(sim.stats().factorizations, 3);
 }
 
+/// Largest relative-angle difference between two runs of the same grid (same sample times)
+/// after `t_from`, deg.
+fn angle_gap(a: &Run, b: &Run, t_from: f64) -> f64 {
+    assert_eq!(a.t, b.t);
+    let mut gap = 0.0f64;
+    for (k, &t) in a.t.iter().enumerate() {
+        if t > t_from {
+            for u in UNITS {
+                gap = gap.max((a.ang[&u][k] - b.ang[&u][k]).abs());
+            }
+        }
+    }
+    gap
+}
+
 #[test]
 fn fault_at_bus_3_with_psse_forms_differs_from_andes_by_the_torque_conversion() {
     // PSS/E's GENROU divides mechanical power by speed; ANDES does not. That alone moves the
@@ -157,6 +172,26 @@ fn fault_at_bus_3_with_psse_forms_differs_from_andes_by_the_torque_conversion() 
     assert!(rms < 0.005, "voltage rms {rms}");
     assert!(vmax < 0.02, "voltage max {vmax}");
     assert!(wmax < 1e-3, "speed max {wmax}");
+    // That the angle difference is the torque conversion and nothing else: the same engine
+    // with ANDES's forms (which matches ANDES to 0.06 deg, the test above) differs from this
+    // run by as much as ANDES does, to within that residual; and the difference fades as the
+    // swing is damped (0.01 deg by 10 s).
+    let (andes_forms, _) = simulate(
+        true,
+        DynamicOptions {
+            genrou_form: GenrouForm::ANDES,
+            ..Default::default()
+        },
+    );
+    let forms_gap = angle_gap(&run, &andes_forms, 1.15);
+    println!("PSS/E forms against ANDES forms, same engine: angle max {forms_gap:.3} deg");
+    assert!(
+        (amax - forms_gap).abs() < 0.2,
+        "against ANDES {amax} deg, against its forms {forms_gap} deg"
+    );
+    let late = angle_gap(&run, &andes_forms, 9.0);
+    assert!(late < 0.05, "still {late} deg apart after 9 s");
+    // Regression pin (measured 2.1 deg): the size of the conversion's effect on this fault.
     assert!(amax < 2.5, "angle max {amax}");
 }
 
