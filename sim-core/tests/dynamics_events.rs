@@ -224,3 +224,104 @@ fn an_unstable_integration_is_reported_not_a_panic() {
         "{err}"
     );
 }
+
+#[test]
+fn the_initial_rate_of_change_of_frequency_after_a_trip_follows_the_swing_equation() {
+    use sim_core::case::dyr::DynModel;
+    let case = case(IEEE300);
+    let (net, pf) = solve(&case, true);
+    let dyr = read_dyr_file(&data("ieee300/IEEE300_dyn_v2.dyr"), DyrOptions::default()).unwrap();
+    let mut s = Simulator::new(
+        &net,
+        &pf,
+        &dyr,
+        DynamicOptions {
+            relax_violated_limits: true,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    // Stored energy H S (MW s) of every machine but the tripped one, from the data.
+    let trip = (10010u32, "1");
+    let mut weights = Vec::new();
+    let mut lost_mw = 0.0;
+    for (k, name) in s
+        .machine_names()
+        .map(str::to_string)
+        .collect::<Vec<_>>()
+        .iter()
+        .enumerate()
+    {
+        let (bus, id) = name.split_once('_').unwrap();
+        let bus: u32 = bus.parse().unwrap();
+        let g = net
+            .gens
+            .iter()
+            .position(|g| net.buses[g.bus].number == bus && g.id.trim() == id)
+            .unwrap();
+        if (bus, id) == trip {
+            lost_mw = pf.gen_p_pu[g] * net.sbase_mva;
+            continue;
+        }
+        let h = dyr
+            .records
+            .iter()
+            .find_map(|r| match &r.model {
+                DynModel::Genrou(d) if r.bus == bus && r.id.trim() == id => Some(d.h),
+                DynModel::Gencls(d) if r.bus == bus && r.id.trim() == id => Some(d.h),
+                _ => None,
+            })
+            .unwrap();
+        weights.push((k, h * net.gens[g].mbase_mva));
+    }
+    let total_hs: f64 = weights.iter().map(|w| w.1).sum();
+    let coi = |s: &Simulator| {
+        weights
+            .iter()
+            .map(|&(k, hs)| hs * s.machine_speed_angle(k).0)
+            .sum::<f64>()
+            / total_hs
+    };
+    s.schedule(&[Event {
+        t: 0.5,
+        kind: EventKind::TripGenerator {
+            bus: trip.0,
+            id: trip.1.into(),
+        },
+    }])
+    .unwrap();
+    // The loads are constant impedances in this simulation: each draws P0 (V / V0)^2.
+    let v_pf = pf.voltages();
+    let load_mw = |s: &Simulator| {
+        net.loads
+            .iter()
+            .map(|l| {
+                let v0 = v_pf[l.bus].norm();
+                let g = (l.s_pu.re + l.i_pu.re * v0) / (v0 * v0) + l.y_pu.re;
+                g * s.voltages()[l.bus].norm_sqr() * net.sbase_mva
+            })
+            .sum::<f64>()
+    };
+    s.run(0.5, |_| {}).unwrap();
+    let (w0, p0) = (coi(&s), load_mw(&s));
+    // The mean deficit over the window: the lost output less what the loads shed by the
+    // voltage dip the trip causes (governors need seconds; the 50 ms window is before them).
+    let (mut relief, mut samples) = (0.0, 0);
+    s.run(0.55, |s| {
+        relief += p0 - load_mw(s);
+        samples += 1;
+    })
+    .unwrap();
+    let relief = relief / samples as f64;
+    let rocof = (coi(&s) - w0) / 0.05;
+    // The swing equation summed over the remaining machines: 2 (sum H S) d w / dt = -deficit.
+    let swing = -(lost_mw - relief) / (2.0 * total_hs);
+    println!("lost {lost_mw:.1} MW, load relief {relief:.1} MW, sum H S {total_hs:.0} MW s: ROCOF {rocof:.5} pu/s, swing equation {swing:.5} pu/s");
+    // Measured 5 % apart (-0.00444 against -0.00469 pu/s): the network losses also fall with
+    // the dip, which this balance leaves out. 15 % still tells a wrong inertia, base or sign.
+    assert!(rocof < 0.0);
+    assert!(
+        (rocof / swing - 1.0).abs() < 0.15,
+        "ROCOF {rocof} against -(P lost - relief)/(2 sum H S) = {swing}"
+    );
+}
