@@ -48,7 +48,8 @@ fn shedding_load_is_a_right_hand_side_change() {
         vm(&s, &net, 5) > v_before + 1e-3,
         "shedding 20 % at bus 5 raises its voltage"
     );
-    // Restoring the load brings the system back towards the initial state.
+    // Restoring the load half a second later brings the system back to its initial
+    // equilibrium (the independent value: the power-flow voltage), once the swing has died.
     let mut r = sim(DynamicOptions::default()).0;
     r.schedule(&[
         Event {
@@ -59,7 +60,7 @@ fn shedding_load_is_a_right_hand_side_change() {
             },
         },
         Event {
-            t: 0.5,
+            t: 1.0,
             kind: EventKind::ScaleLoad {
                 bus: 5,
                 factor: 1.0,
@@ -68,7 +69,16 @@ fn shedding_load_is_a_right_hand_side_change() {
     ])
     .unwrap();
     r.run(1.0, |_| {}).unwrap();
-    assert!((vm(&r, &net, 5) - v_before).abs() < 1e-9);
+    let at_restore = vm(&r, &net, 5);
+    assert!(at_restore > v_before + 1e-3, "shed for 0.5 s: {at_restore}");
+    r.run(10.0, |_| {}).unwrap();
+    let back = (vm(&r, &net, 5) - v_before).abs();
+    println!("bus 5: {v_before:.6} pu before, {at_restore:.6} shed, {back:.1e} off 9 s after the restore");
+    // Measured 3.1e-7 pu: what is left of the damped swing 9 s on.
+    assert!(
+        back < 1e-5,
+        "bus 5 still {back} pu from its initial voltage"
+    );
 }
 
 #[test]
