@@ -159,9 +159,12 @@ fn reward_terms_follow_the_reference() {
         assert_eq!(st.info.invalid_actions, usize::from(k == 5));
         let remaining = (1.0 - 0.2 * (k + 1).min(5) as f64).max(0.0);
         assert!((st.obs[108] - remaining).abs() < 1e-12, "{}", st.obs[108]);
-        // Reward = 30 * deficit sum - 150 * shed pu - 3 * invalid.
-        let t = st.info.time_s - 1.1;
-        let level = info.reward.level(t).unwrap();
+        // Reward = 30 * deficit sum - 150 * shed pu - 3 * invalid, with the reference's
+        // envelope written out by hand (notes 2.4: 0.70 pu until 0.33 s after clearing, 0.80
+        // until 0.5 s, 0.90 until 1.5 s): these steps end 0.1 ... 0.6 s after clearing. At
+        // 0.5 s exactly the reference's strict inequalities leave the level open; the
+        // environment takes the next one.
+        let level = [0.70, 0.70, 0.70, 0.80, 0.90, 0.90][k];
         let deficit: f64 = st.obs[..108].iter().map(|v| (v - level).min(0.0)).sum();
         let expected = 30.0 * deficit - 150.0 * expected_shed / 100.0 - 3.0 * (k == 5) as u8 as f64;
         assert!(
