@@ -110,18 +110,12 @@ pub(crate) fn load_learned(
 ) -> Result<Box<dyn Policy>, Failure> {
     let tp = read_trained_policy(path, info)?;
     let index = info.action_voltage_index().map_err(|e| anyhow!(e))?;
-    let dim = tp.latents.dim;
     let latent = tp
         .latents
         .latents
         .get(&scenario.id)
         .cloned()
-        .unwrap_or_else(|| {
-            let n = tp.latents.latents.len().max(1) as f64;
-            (0..dim)
-                .map(|k| tp.latents.latents.values().map(|l| l[k]).sum::<f64>() / n)
-                .collect()
-        });
+        .unwrap_or_else(|| tp.latents.mean());
     let policy = es_core::LstmPolicy::new(tp.shape);
     Ok(Box::new(Learned {
         state: es_core::PolicyState::new(&tp.shape),

@@ -131,14 +131,7 @@ fn learned_episode(
     let policy = es_core::LstmPolicy::new(tp.shape);
     let index = info.action_voltage_index().map_err(|e| anyhow!(e))?;
     let dim = tp.latents.dim;
-    let mean_latent: Vec<f64> = if tp.latents.latents.is_empty() {
-        vec![0.0; dim]
-    } else {
-        let n = tp.latents.latents.len() as f64;
-        (0..dim)
-            .map(|k| tp.latents.latents.values().map(|l| l[k]).sum::<f64>() / n)
-            .collect()
-    };
+    let mean_latent = tp.latents.mean();
     let mut buffers = RolloutBuffers::new(&policy);
     fn spec<'a>(
         policy: &'a es_core::LstmPolicy,

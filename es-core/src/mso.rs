@@ -49,6 +49,18 @@ pub struct LatentTable {
 }
 
 impl LatentTable {
+    /// The mean of the latents (zeros when there are none): what a trained policy uses on a
+    /// scenario it was not trained on without adaptation.
+    pub fn mean(&self) -> Vec<f64> {
+        if self.latents.is_empty() {
+            return vec![0.0; self.dim];
+        }
+        let n = self.latents.len() as f64;
+        (0..self.dim)
+            .map(|k| self.latents.values().map(|l| l[k]).sum::<f64>() / n)
+            .collect()
+    }
+
     /// Zero latents for `ids`.
     pub fn new<'a>(dim: usize, ids: impl IntoIterator<Item = &'a str>) -> LatentTable {
         LatentTable {

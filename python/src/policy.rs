@@ -262,17 +262,9 @@ impl LearnedCore {
         };
         let tp = read_trained_policy(&path, &shared)?;
         let index = shared.info.action_voltage_index().map_err(value_error)?;
-        let dim = tp.latents.dim;
         // As `fidvr evaluate --adapt-budget 0`: the mean of the training latents (zeros
         // without any).
-        let mean_latent: Vec<f64> = if tp.latents.latents.is_empty() {
-            vec![0.0; dim]
-        } else {
-            let n = tp.latents.latents.len() as f64;
-            (0..dim)
-                .map(|k| tp.latents.latents.values().map(|l| l[k]).sum::<f64>() / n)
-                .collect()
-        };
+        let mean_latent = tp.latents.mean();
         let policy = LstmPolicy::new(tp.shape);
         Ok(LearnedCore {
             state: PolicyState::new(&tp.shape),
