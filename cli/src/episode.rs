@@ -210,13 +210,14 @@ pub(crate) fn make_policy(
     }
 }
 
-/// Applies `--case`/`--dyr` to a config: the RAW becomes the base operating point (pf1, and
-/// the others scaled from it).
-pub(crate) fn with_case(
-    mut config: EnvConfig,
+/// The config of `--env-config` (built-in name or TOML file) with `--case`/`--dyr` applied:
+/// the RAW becomes the base operating point (pf1, and the others scaled from it).
+pub(crate) fn config_for(
+    name: Option<&str>,
     case: Option<&Path>,
     dyr: Option<&Path>,
 ) -> Result<EnvConfig, Failure> {
+    let mut config = load_config(name)?;
     for p in case.iter().chain(dyr.iter()) {
         if !p.is_file() {
             return Err(Failure::Input(anyhow!("no such file: {}", p.display())));
@@ -337,8 +338,8 @@ fn scenario_for(id: &str, no_fault: bool) -> Result<FaultScenario, Failure> {
 
 /// Runs one episode.
 pub fn run(args: Args) -> Result<(), Failure> {
-    let config = with_case(
-        load_config(args.env_config.as_deref())?,
+    let config = config_for(
+        args.env_config.as_deref(),
         args.case.as_deref(),
         args.dyr.as_deref(),
     )?;
@@ -599,8 +600,8 @@ pub struct InfoArgs {
 
 /// Runs `fidvr env-info`.
 pub fn info(args: InfoArgs) -> Result<(), Failure> {
-    let config = with_case(
-        load_config(args.env_config.as_deref())?,
+    let config = config_for(
+        args.env_config.as_deref(),
         args.case.as_deref(),
         args.dyr.as_deref(),
     )?;

@@ -8,7 +8,7 @@ use serde::Serialize;
 use sim_core::env::{EnvConfig, EnvInfo, Environment, EpisodeJudge, EpisodeOutcome, FidvrEnv};
 use sim_core::scenario::{FaultScenario, ScenarioSet};
 
-use crate::episode::{build_env, load_config, with_case, Controller as Baseline, BASELINES};
+use crate::episode::{build_env, config_for, Controller as Baseline, BASELINES};
 use crate::Failure;
 
 /// Arguments of `fidvr evaluate`.
@@ -218,8 +218,8 @@ fn learned_episode(
 
 /// Runs `fidvr evaluate`.
 pub fn run(args: Args) -> Result<(), Failure> {
-    let config = with_case(
-        load_config(args.env_config.as_deref())?,
+    let config = config_for(
+        args.env_config.as_deref(),
         args.case.as_deref(),
         args.dyr.as_deref(),
     )?;
