@@ -66,39 +66,41 @@ impl Simulator {
     pub fn save(&self, snap: &mut SimSnapshot) {
         copy(&mut snap.x, &self.x);
         copy(&mut snap.v, &self.v);
-        copy(&mut snap.sources, &self.sources);
-        copy(&mut snap.load_factor, &self.load_factor);
-        copy(&mut snap.shed_buses, &self.shed_buses);
-        copy(&mut snap.faults, &self.faults);
-        copy(&mut snap.tripped_branches, &self.tripped_branches);
+        copy(&mut snap.sources, &self.machines.sources);
+        copy(&mut snap.load_factor, &self.loads.factor);
+        copy(&mut snap.shed_buses, &self.loads.shed_buses);
+        copy(&mut snap.faults, &self.matrix.faults);
+        copy(&mut snap.tripped_branches, &self.matrix.tripped_branches);
         snap.in_service.clear();
         snap.in_service
-            .extend(self.machines.iter().map(|m| m.in_service));
-        snap.events.clone_from(&self.events);
-        snap.next_event = self.next_event;
+            .extend(self.machines.units.iter().map(|m| m.in_service));
+        snap.events.clone_from(&self.queue.events);
+        snap.next_event = self.queue.next;
         snap.step = self.step;
         snap.offset = self.offset;
         snap.stats = self.stats;
-        copy(&mut snap.freq_phasor, &self.freq_phasor);
-        copy(&mut snap.freq, &self.freq);
+        copy(&mut snap.freq_phasor, &self.tracked.phasor);
+        copy(&mut snap.freq, &self.tracked.freq);
         snap.motors.clear();
         snap.motors.extend(
-            self.motors
+            self.loads
+                .motors
                 .iter()
                 .map(|m| (m.state.clone(), m.freq_phasor, m.freq)),
         );
-        copy(&mut snap.rhs_base, &self.rhs_base);
-        copy(&mut snap.inj_a, &self.inj_a);
-        copy(&mut snap.inj_b, &self.inj_b);
-        copy(&mut snap.slot_z, &self.slot_z);
-        copy(&mut snap.zdiag, &self.zdiag);
-        copy(&mut snap.v_step, &self.v_step);
-        copy(&mut snap.v_prev, &self.v_prev);
-        snap.h_prev = self.h_prev;
-        snap.history = self.history;
+        let it = &self.iteration;
+        copy(&mut snap.rhs_base, &it.rhs_base);
+        copy(&mut snap.inj_a, &it.inj_a);
+        copy(&mut snap.inj_b, &it.inj_b);
+        copy(&mut snap.slot_z, &it.slot_z);
+        copy(&mut snap.zdiag, &self.matrix.zdiag);
+        copy(&mut snap.v_step, &it.v_step);
+        copy(&mut snap.v_prev, &it.v_prev);
+        snap.h_prev = it.h_prev;
+        snap.history = it.history;
         snap.resolve_pending = self.resolve_pending;
-        snap.injections_current = self.injections_current;
-        snap.matrix_epoch = self.matrix_epoch;
+        snap.injections_current = it.injections_current;
+        snap.matrix_epoch = self.matrix.matrix_epoch;
     }
 
     /// A new snapshot of the present state.
@@ -121,50 +123,51 @@ impl Simulator {
         assert!(
             snap.x.len() == self.x.len()
                 && snap.v.len() == self.v.len()
-                && snap.motors.len() == self.motors.len(),
+                && snap.motors.len() == self.loads.motors.len(),
             "a snapshot of another simulator"
         );
         self.x.copy_from_slice(&snap.x);
         self.v.copy_from_slice(&snap.v);
-        self.sources.copy_from_slice(&snap.sources);
-        self.load_factor.copy_from_slice(&snap.load_factor);
-        copy(&mut self.shed_buses, &snap.shed_buses);
-        for (m, &s) in self.machines.iter_mut().zip(&snap.in_service) {
+        self.machines.sources.copy_from_slice(&snap.sources);
+        self.loads.factor.copy_from_slice(&snap.load_factor);
+        copy(&mut self.loads.shed_buses, &snap.shed_buses);
+        for (m, &s) in self.machines.units.iter_mut().zip(&snap.in_service) {
             m.in_service = s;
         }
-        self.events.clone_from(&snap.events);
-        self.next_event = snap.next_event;
+        self.queue.events.clone_from(&snap.events);
+        self.queue.next = snap.next_event;
         self.step = snap.step;
         self.offset = snap.offset;
-        self.freq_phasor.copy_from_slice(&snap.freq_phasor);
-        self.freq.copy_from_slice(&snap.freq);
-        for (m, (state, phasor, freq)) in self.motors.iter_mut().zip(&snap.motors) {
+        self.tracked.phasor.copy_from_slice(&snap.freq_phasor);
+        self.tracked.freq.copy_from_slice(&snap.freq);
+        for (m, (state, phasor, freq)) in self.loads.motors.iter_mut().zip(&snap.motors) {
             m.state.clone_from(state);
             m.freq_phasor = *phasor;
             m.freq = *freq;
         }
-        copy(&mut self.rhs_base, &snap.rhs_base);
-        copy(&mut self.inj_a, &snap.inj_a);
-        copy(&mut self.inj_b, &snap.inj_b);
-        copy(&mut self.slot_z, &snap.slot_z);
-        self.v_step.copy_from_slice(&snap.v_step);
-        self.v_prev.copy_from_slice(&snap.v_prev);
-        self.h_prev = snap.h_prev;
-        self.history = snap.history;
+        let it = &mut self.iteration;
+        copy(&mut it.rhs_base, &snap.rhs_base);
+        copy(&mut it.inj_a, &snap.inj_a);
+        copy(&mut it.inj_b, &snap.inj_b);
+        copy(&mut it.slot_z, &snap.slot_z);
+        it.v_step.copy_from_slice(&snap.v_step);
+        it.v_prev.copy_from_slice(&snap.v_prev);
+        it.h_prev = snap.h_prev;
+        it.history = snap.history;
+        it.injections_current = snap.injections_current;
         self.resolve_pending = snap.resolve_pending;
-        self.injections_current = snap.injections_current;
-        copy(&mut self.faults, &snap.faults);
-        copy(&mut self.tripped_branches, &snap.tripped_branches);
-        if self.matrix_epoch != snap.matrix_epoch {
+        copy(&mut self.matrix.faults, &snap.faults);
+        copy(&mut self.matrix.tripped_branches, &snap.tripped_branches);
+        if self.matrix.matrix_epoch != snap.matrix_epoch {
             let t = snap.time(self.options.dt);
             self.refactor(t)?;
             // The factors are now those the snapshot's epoch names (epochs are unique).
-            self.matrix_epoch = snap.matrix_epoch;
+            self.matrix.matrix_epoch = snap.matrix_epoch;
         }
         // A shed bus that joined after the snapshot has widened the partial pattern; it stays
         // wide: the extra rows carry zeros, so the solves give the same values.
         // The cached driving-point impedances belong to the factors now in force.
-        self.zdiag.copy_from_slice(&snap.zdiag);
+        self.matrix.zdiag.copy_from_slice(&snap.zdiag);
         // The counters describe the run, not the excursions from it.
         self.stats = snap.stats;
         Ok(())
