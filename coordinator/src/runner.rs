@@ -193,6 +193,7 @@ async fn run_job(
             }) => {
                 let line = serde_json::json!({"iteration": 0, "eval_reward": eval_reward,
                     "eval_failed": eval_failed, "episodes": episodes,
+                    "control_steps": trainer.checkpoint.control_steps,
                     "wall_s": started.elapsed().as_secs_f64()});
                 job.push_metrics(0, line.to_string())
                     .map_err(|e| e.to_string())?;

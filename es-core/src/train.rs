@@ -269,6 +269,10 @@ pub struct IterationMetrics {
     pub eval_failed: Option<usize>,
     /// Episodes run so far (all rollouts, latent searches and evaluations included).
     pub episodes: u64,
+    /// Control steps of those episodes (the simulation work: episodes end at different
+    /// times, so throughput is compared in steps).
+    #[serde(default)]
+    pub control_steps: u64,
     /// Wall time so far, s.
     pub wall_s: f64,
     /// The optimizer's report.
@@ -288,6 +292,9 @@ pub struct Checkpoint {
     pub latents: LatentTable,
     /// Episodes so far.
     pub episodes: u64,
+    /// Their control steps.
+    #[serde(default)]
+    pub control_steps: u64,
 }
 
 /// A trained policy: what evaluation and deployment need.
@@ -440,6 +447,7 @@ pub struct Trainer {
     outstanding: Option<usize>,
     /// Episodes run in the open iteration (committed when it closes).
     open_episodes: u64,
+    open_steps: u64,
     started: Instant,
 }
 
@@ -498,6 +506,7 @@ impl Trainer {
                 stats: RunningStat::new(observation),
                 latents,
                 episodes: 0,
+                control_steps: 0,
             },
             policy,
             scenarios,
@@ -505,6 +514,7 @@ impl Trainer {
             phase: Phase::StartEvaluation,
             outstanding: None,
             open_episodes: 0,
+            open_steps: 0,
             started: Instant::now(),
         })
     }
@@ -669,6 +679,7 @@ impl Trainer {
             chosen.push(pool.swap_remove(k));
         }
         self.open_episodes = 0;
+        self.open_steps = 0;
         if cfg.method.meta() && it.is_multiple_of(cfg.mso.inner_iterations) {
             let mso = &cfg.mso;
             let round = it / mso.inner_iterations;
@@ -721,6 +732,7 @@ impl Trainer {
         }
         self.outstanding = None;
         let n = outcomes.len() as u64;
+        let steps: u64 = outcomes.iter().map(|o| u64::from(o.steps)).sum();
         let mean_failed = |o: &[TaskOutcome]| {
             (
                 o.iter().map(|r| r.reward).sum::<f64>() / o.len().max(1) as f64,
@@ -730,6 +742,7 @@ impl Trainer {
         match std::mem::replace(&mut self.phase, Phase::Idle) {
             Phase::StartEvaluation => {
                 self.checkpoint.episodes += n;
+                self.checkpoint.control_steps += steps;
                 let (eval_reward, eval_failed) = mean_failed(outcomes);
                 Ok(Some(Progress::Start {
                     eval_reward,
@@ -746,6 +759,7 @@ impl Trainer {
                 asked,
             } => {
                 self.open_episodes += n;
+                self.open_steps += steps;
                 let mut at = 0;
                 for (es, cands) in searches.iter_mut().zip(&asked) {
                     let values: Vec<f64> = outcomes[at..at + cands.len()]
@@ -798,7 +812,9 @@ impl Trainer {
                 let update = self.checkpoint.optimizer.tell(&pairs);
                 self.checkpoint.latents = latents;
                 self.checkpoint.episodes += self.open_episodes + n;
+                self.checkpoint.control_steps += self.open_steps + steps;
                 self.open_episodes = 0;
+                self.open_steps = 0;
                 let cfg = &self.checkpoint.config;
                 let metrics = IterationMetrics {
                     iteration: it + 1,
@@ -808,6 +824,7 @@ impl Trainer {
                     eval_reward: None,
                     eval_failed: None,
                     episodes: self.checkpoint.episodes,
+                    control_steps: self.checkpoint.control_steps,
                     wall_s: self.started.elapsed().as_secs_f64(),
                     update,
                 };
@@ -823,10 +840,12 @@ impl Trainer {
             Phase::Evaluation { mut metrics } => {
                 // The iteration is already in the checkpoint; its evaluation only reports.
                 self.checkpoint.episodes += n;
+                self.checkpoint.control_steps += steps;
                 let (r, f) = mean_failed(outcomes);
                 metrics.eval_reward = Some(r);
                 metrics.eval_failed = Some(f);
                 metrics.episodes = self.checkpoint.episodes;
+                metrics.control_steps = self.checkpoint.control_steps;
                 metrics.wall_s = self.started.elapsed().as_secs_f64();
                 Ok(Some(Progress::Iteration(*metrics)))
             }
@@ -891,6 +910,7 @@ impl Trainer {
         };
         let out = self.run_local(envs, &batch)?;
         self.checkpoint.episodes += out.len() as u64;
+        self.checkpoint.control_steps += out.iter().map(|o| u64::from(o.steps)).sum::<u64>();
         let mean = out.iter().map(|r| r.reward).sum::<f64>() / out.len().max(1) as f64;
         Ok((mean, out.iter().filter(|r| r.failed).count()))
     }

@@ -1,18 +1,24 @@
 //! End-to-end training throughput on the real environment through the whole service path
 //! (`fidvr train`: a loopback coordinator, in-process workers over gRPC): episodes per second
 //! with 1 and with 2 workers of one thread each, median of three runs, and their ratio
-//! (target: at least 1.9).
+//! (target: at least 1.9). Also the service's efficiency: control steps per worker-second
+//! inside training iterations (policy, perturbations, observation statistics, gRPC and the
+//! coordinator included) against the bare environment's on one thread, stepping the same
+//! training scenarios with no control (target: at least 0.9). Steps, not episodes, because
+//! training episodes end at different times (the environment stops a failing one early).
 //!
 //! `cargo bench -p fidvr-tests --bench scaling` (after `cargo build --release -p cli`);
 //! `FIDVR_SCALING_WORKERS=1,2,4,8` measures more worker counts on a larger machine.
 
 use fidvr_tests::{fidvr, temp_dir};
+use sim_core::env::{EnvConfig, Environment, FidvrEnv};
+use sim_core::scenario::ScenarioSet;
 
 const SPEC: &str = r#"
 environment = "rlgc"
 method = "ars"
 iterations = 6
-scenarios_per_direction = 2
+scenarios_per_direction = SCENARIOS
 eval_every = 1000
 checkpoint_every = 1000
 [policy]
@@ -20,19 +26,23 @@ lstm = 8
 fc = 8
 init = "no-shedding"
 [optimizer]
-directions = 32
-top_directions = 16
-sigma = 0.5
+directions = DIRECTIONS
+top_directions = DIRECTIONS
+sigma = SIGMA
 step_size = 0.05
 seed = 7
 "#;
 
-/// Episodes per second over iterations 2..=5 (after the start evaluation and the first
-/// iteration, whose workers are still building their environments).
-fn rate(workers: usize, run: usize) -> f64 {
+/// Episodes and control steps per second over iterations 2..=5 (after the start evaluation
+/// and the first iteration, whose workers are still building their environments).
+fn rate(workers: usize, run: usize, sigma: f64, directions: usize, scenarios: usize) -> (f64, f64) {
     let dir = temp_dir(&format!("scaling-{workers}-{run}"));
     let spec = dir.join("spec.toml");
-    std::fs::write(&spec, SPEC).unwrap();
+    let text = SPEC
+        .replace("SIGMA", &sigma.to_string())
+        .replace("DIRECTIONS", &directions.to_string())
+        .replace("SCENARIOS", &scenarios.to_string());
+    std::fs::write(&spec, text).unwrap();
     let w = workers.to_string();
     let out = fidvr(&[
         "train",
@@ -62,13 +72,42 @@ fn rate(workers: usize, run: usize) -> f64 {
             .unwrap();
         (
             l["episodes"].as_f64().unwrap(),
+            l["control_steps"].as_f64().unwrap(),
             l["wall_s"].as_f64().unwrap(),
         )
     };
     // The last iteration carries the final evaluation: stop before it.
-    let (e1, t1) = at(1);
-    let (e3, t3) = at(5);
-    (e3 - e1) / (t3 - t1)
+    let (e1, s1, t1) = at(1);
+    let (e3, s3, t3) = at(5);
+    ((e3 - e1) / (t3 - t1), (s3 - s1) / (t3 - t1))
+}
+
+/// The bare environment on one thread: control steps per second over the 36 training
+/// scenarios, each to the environment's end (median of three passes), with the action the
+/// "no-shedding" start policy takes (zero weights: `tanh` of its +3 action biases, a sliver
+/// of shedding every step, which costs a network re-solution per control step).
+fn bare_steps_per_second() -> f64 {
+    let mut env = FidvrEnv::new(&EnvConfig::builtin("rlgc").unwrap()).unwrap();
+    let scenarios = ScenarioSet::Train.scenarios();
+    let keep = vec![3.0f64.tanh(); env.action_size()];
+    let mut rates: Vec<f64> = (0..3)
+        .map(|_| {
+            let start = std::time::Instant::now();
+            let mut steps = 0u64;
+            for s in &scenarios {
+                env.reset(s).unwrap();
+                loop {
+                    steps += 1;
+                    if env.step(&keep).done {
+                        break;
+                    }
+                }
+            }
+            steps as f64 / start.elapsed().as_secs_f64()
+        })
+        .collect();
+    rates.sort_by(f64::total_cmp);
+    rates[1]
 }
 
 /// The machine's own scaling, without the service: `fidvr evaluate` on the 136 test scenarios
@@ -106,9 +145,24 @@ fn main() {
         .ok()
         .map(|s| s.split(',').filter_map(|x| x.trim().parse().ok()).collect())
         .unwrap_or_else(|| vec![1, 2]);
+    // The service's efficiency: one worker, two directions, every training scenario per
+    // direction, perturbations of sigma 1e-9 around the start policy: the same episodes as the
+    // bare environment's, so the two differ only by what the service adds.
+    let bare = bare_steps_per_second();
+    let mut service: Vec<f64> = (0..3).map(|k| rate(1, k, 1e-9, 2, 36).1).collect();
+    service.sort_by(f64::total_cmp);
+    println!(
+        "control steps/s on one core: bare environment {bare:.0}, inside training iterations \
+         {:.0} (median of {:.0}, {:.0}, {:.0}): {:.2} of the bare environment",
+        service[1],
+        service[0],
+        service[1],
+        service[2],
+        service[1] / bare
+    );
     let mut medians = Vec::new();
     for &w in &counts {
-        let mut r: Vec<f64> = (0..3).map(|k| rate(w, k)).collect();
+        let mut r: Vec<f64> = (0..3).map(|k| rate(w, k, 0.5, 32, 2).0).collect();
         r.sort_by(f64::total_cmp);
         println!(
             "{w} worker(s): {:.1} episodes/s (median of {:.1}, {:.1}, {:.1})",
