@@ -9,7 +9,8 @@
 //! 2. The FIDVR environment in full-length mode (10 s): every training and test scenario under
 //!    `none`, `uvls` and `threshold` at 240, 120, 60 and 960 steps per second. The observed
 //!    voltages of every control step are compared with the 960 and 240 runs, and the outcomes
-//!    are judged as `fidvr evaluate` judges them.
+//!    are judged as `fidvr evaluate` judges them. Every 7th scenario is rerun under `none` at
+//!    1920 steps per second, to see how converged the 960 run is.
 //! 3. The wall time of every episode, single thread. The four step sizes of a scenario and
 //!    policy run back to back, so the load of a shared machine falls on all of them alike.
 //!
@@ -45,6 +46,10 @@ const STEPS_PER_SECOND: [u32; 4] = [240, 120, 60, 960];
 const REFERENCE: u32 = 240;
 /// Our own scheme near convergence (4 times finer; its grid holds every other grid).
 const FINEST: u32 = 960;
+/// How converged the finest run is: a step half as long again, on every `TRUTH_CHECK_EVERY`-th
+/// scenario under `none` (no controller, so every difference is the simulation's own).
+const TRUTH_CHECK: u32 = 1920;
+const TRUTH_CHECK_EVERY: usize = 7;
 /// The acceptance level for the trajectory error, pu RMS.
 const RMS_LIMIT_PU: f64 = 0.002;
 
@@ -117,8 +122,10 @@ fn main() -> Result<()> {
     write_episode_csv(&args.out.join("episodes.csv"), &study)?;
     let summary = summarize(&study);
     write_summary_csv(&args.out.join("summary.csv"), &summary)?;
+    let truth = truth_check(&config, args.limit)?;
+    write_truth_csv(&args.out.join("truth_check.csv"), &truth)?;
     let total_s = started.elapsed().as_secs_f64();
-    let readme = report(&config, &andes, &study, &summary, total_s);
+    let readme = report(&config, &andes, &study, &summary, &truth, total_s);
     std::fs::write(args.out.join("README.md"), &readme)?;
     println!("{readme}");
     Ok(())
@@ -605,6 +612,53 @@ fn fidvr_study(config: &EnvConfig, limit: Option<usize>) -> Result<Study> {
     })
 }
 
+/// One scenario of the convergence check: per-episode RMS of the observed voltages between
+/// the step pairs, and the outcomes (reference rule, sustained) at 240, 960 and 1920.
+struct TruthRow {
+    id: String,
+    /// By [`TRUTH_PAIRS`].
+    rms: [f64; 3],
+    outcomes: [(bool, bool); 3],
+}
+
+/// The compared runs of the convergence check: name, and the two runs' positions in
+/// [`TruthRow::outcomes`] (240, 960, 1920).
+const TRUTH_PAIRS: [(&str, usize, usize); 3] = [
+    ("1/240 s vs 1/960 s", 0, 1),
+    ("1/960 s vs 1/1920 s", 1, 2),
+    ("1/240 s vs 1/1920 s", 0, 2),
+];
+
+/// Reruns every `TRUTH_CHECK_EVERY`-th scenario under `none` at 240, 960 and 1920 steps per
+/// second (episodes repeat bit for bit, so the 240 and 960 runs are those of the study).
+fn truth_check(config: &EnvConfig, limit: Option<usize>) -> Result<Vec<TruthRow>> {
+    let mut envs: Vec<StudyEnv> = [REFERENCE, FINEST, TRUTH_CHECK]
+        .iter()
+        .map(|&sps| StudyEnv::new(config, sps))
+        .collect::<Result<_>>()?;
+    let rms = |a: &Episode, b: &Episode| {
+        let mut g = Gap::default();
+        for (x, y) in a.volts.iter().zip(&b.volts) {
+            g.add(x - y);
+        }
+        g.rms()
+    };
+    let mut rows = Vec::new();
+    for sc in scenarios(limit).iter().step_by(TRUTH_CHECK_EVERY) {
+        let e: Vec<Episode> = envs
+            .iter_mut()
+            .map(|env| env.episode(0, sc))
+            .collect::<Result<_>>()?;
+        let judged = |e: &Episode| (e.outcome.failed, failed_sustained(&e.outcome));
+        rows.push(TruthRow {
+            id: sc.id.clone(),
+            rms: TRUTH_PAIRS.map(|(_, a, b)| rms(&e[a], &e[b])),
+            outcomes: [judged(&e[0]), judged(&e[1]), judged(&e[2])],
+        });
+    }
+    Ok(rows)
+}
+
 fn failed_sustained(o: &EpisodeOutcome) -> bool {
     o.failed_sustained == Some(true)
 }
@@ -909,6 +963,24 @@ fn write_summary_csv(path: &Path, summary: &[Summary]) -> Result<()> {
     Ok(())
 }
 
+fn write_truth_csv(path: &Path, rows: &[TruthRow]) -> Result<()> {
+    let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
+    writeln!(
+        f,
+        "scenario,policy,v_rms_240_vs_960_pu,v_rms_960_vs_1920_pu,v_rms_240_vs_1920_pu,failed_240,failed_sustained_240,failed_960,failed_sustained_960,failed_1920,failed_sustained_1920"
+    )?;
+    for r in rows {
+        let [a, b, c] = r.outcomes;
+        writeln!(
+            f,
+            "{},none,{:.4e},{:.4e},{:.4e},{},{},{},{},{},{}",
+            r.id, r.rms[0], r.rms[1], r.rms[2], a.0, a.1, b.0, b.1, c.0, c.1
+        )?;
+    }
+    f.flush()?;
+    Ok(())
+}
+
 fn git_commit() -> String {
     let git = |args: &[&str]| {
         std::process::Command::new("git")
@@ -970,6 +1042,7 @@ fn report(
     andes: &[AndesRow],
     study: &Study,
     summary: &[Summary],
+    truth: &[TruthRow],
     total_s: f64,
 ) -> String {
     let mut m = String::new();
@@ -1175,6 +1248,32 @@ fn report(
             );
         }
     }
+    let _ = writeln!(
+        m,
+        "\n### How converged is the 1/960 s run\n\nEvery {TRUTH_CHECK_EVERY}th scenario ({} of them) under `none`, rerun at 1/{TRUTH_CHECK} s. Per-episode RMS of the observed voltages:\n",
+        truth.len()
+    );
+    let _ = writeln!(
+        m,
+        "| pair | median episode | worst episode | episodes >= {RMS_LIMIT_PU} | outcome changes (ref / sustained) |"
+    );
+    let _ = writeln!(m, "|---|---|---|---|---|");
+    for (k, (name, a, b)) in TRUTH_PAIRS.into_iter().enumerate() {
+        let sp = spread(truth.iter().map(|r| (r.rms[k], r.id.clone())).collect());
+        let ref_changes = truth
+            .iter()
+            .filter(|r| r.outcomes[a].0 != r.outcomes[b].0)
+            .count();
+        let sustained_changes = truth
+            .iter()
+            .filter(|r| r.outcomes[a].1 != r.outcomes[b].1)
+            .count();
+        let _ = writeln!(
+            m,
+            "| {name} | {:.2e} | {:.2e} ({}) | {} | {ref_changes} / {sustained_changes} |",
+            sp.median, sp.worst, sp.worst_id, sp.above_limit
+        );
+    }
     let _ = writeln!(m, "\n## 3. Speed\n");
     let _ = writeln!(
         m,
@@ -1251,9 +1350,18 @@ fn report(
         worst_over_policies(&|s| s.vs_finest_resolved.rms(), REFERENCE),
         changes(FINEST)
     );
+    let fine = spread(truth.iter().map(|r| (r.rms[1], r.id.clone())).collect());
     let _ = writeln!(
         m,
-        "\nThe default stays 1/240 s, the reference's step.\n\nFiles: `andes.csv` (part 1), `episodes.csv` (one row per scenario, policy and step), `summary.csv` (per policy and step; `all` pools the three policies)."
+        "- And 1/960 s against 1/1920 s ({} episodes under `none`): median episode RMS {:.2e} pu, {} episodes at or above {RMS_LIMIT_PU} pu, worst {:.2e} pu.",
+        truth.len(),
+        fine.median,
+        fine.above_limit,
+        fine.worst
+    );
+    let _ = writeln!(
+        m,
+        "\nThe default stays 1/240 s, the reference's step.\n\nFiles: `andes.csv` (part 1), `episodes.csv` (one row per scenario, policy and step), `summary.csv` (per policy and step; `all` pools the three policies), `truth_check.csv` (the 1/1920 s check)."
     );
     m
 }
