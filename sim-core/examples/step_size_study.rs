@@ -1108,16 +1108,35 @@ fn report(
             1e3 * r.wall_s
         );
     }
+    // Median lowest late voltage (and count) of the reference step's resolved or unresolved
+    // episodes.
+    let late_vmin = |resolved: bool| {
+        let mut v: Vec<f64> = study
+            .rows
+            .iter()
+            .filter(|r| {
+                r.steps_per_second == REFERENCE
+                    && (r.vs_finest.total().rms() < RMS_LIMIT_PU) == resolved
+            })
+            .filter_map(|r| r.outcome.min_voltage_sustained_pu)
+            .collect();
+        let n = v.len();
+        (median(&mut v), n)
+    };
     let _ = writeln!(m, "\n## 2. FIDVR episodes\n");
     let _ = writeln!(
         m,
-        "{} scenarios (training and test) x {} policies x {} step sizes, full-length {} s episodes judged as `fidvr evaluate` judges them. The error is that of the {} observed voltages at every control step ({} s), in pu: RMS over all episodes' control steps and buses, the median and the largest per-episode RMS, and how many episodes are at or above {RMS_LIMIT_PU} pu. \"Resolved\": the episodes whose 1/240 s run is itself within {RMS_LIMIT_PU} pu RMS of its 1/960 s run (the rest, voltage collapses mostly, are not converged at the reference step either).\n",
+        "{} scenarios (training and test) x {} policies x {} step sizes, full-length {} s episodes judged as `fidvr evaluate` judges them. The error is that of the {} observed voltages at every control step ({} s), in pu: RMS over all episodes' control steps and buses, the median and the largest per-episode RMS, and how many episodes are at or above {RMS_LIMIT_PU} pu. \"Resolved\": the episodes whose 1/240 s run is itself within {RMS_LIMIT_PU} pu RMS of its 1/960 s run; the others are not converged at the reference step either. They are mostly deeply depressed ones: the median of the lowest observed voltage in the sustained window is {:.3} pu over the {} unresolved episodes, {:.3} pu over the {} resolved ones (at 1/240 s).\n",
         study.n_scenarios,
         POLICIES.len(),
         STEPS_PER_SECOND.len(),
         config.episode_s,
         study.n_observed,
         config.control_step_s,
+        late_vmin(false).0,
+        late_vmin(false).1,
+        late_vmin(true).0,
+        late_vmin(true).1,
     );
     let _ = writeln!(
         m,
