@@ -176,6 +176,141 @@ pub fn plot_voltages(
     })
 }
 
+/// One iteration of a training run, as `metrics.jsonl` has it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrainingPoint {
+    /// Iterations completed (0: the starting policy).
+    pub iteration: u64,
+    /// Mean reward of the iteration's perturbed policies (absent for the start).
+    pub directions_mean: Option<f64>,
+    /// The current policy's mean reward over the training scenarios, where evaluated.
+    pub eval_reward: Option<f64>,
+    /// Its failed training scenarios, where evaluated.
+    pub eval_failed: Option<u64>,
+}
+
+impl TrainingPoint {
+    /// Reads the points of a `metrics.jsonl` (lines that are not JSON objects with an
+    /// iteration are skipped).
+    pub fn read_jsonl(text: &str) -> Vec<TrainingPoint> {
+        text.lines()
+            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+            .filter_map(|m| {
+                Some(TrainingPoint {
+                    iteration: m["iteration"].as_u64()?,
+                    directions_mean: m["mean_reward"].as_f64(),
+                    eval_reward: m["eval_reward"].as_f64(),
+                    eval_failed: m["eval_failed"].as_u64(),
+                })
+            })
+            .collect()
+    }
+}
+
+/// Draws a training curve into a PNG: the reward of the policy (evaluated on every training
+/// scenario) and the mean reward of each iteration's perturbed policies against the
+/// iteration, and below it the failed training scenarios.
+pub fn plot_training(path: &Path, points: &[TrainingPoint], title: &str) -> anyhow::Result<()> {
+    register_font();
+    let err = |e: &dyn std::fmt::Display| anyhow::anyhow!("{e}");
+    let last = points.iter().map(|p| p.iteration).max().unwrap_or(1).max(1);
+    let rewards: Vec<f64> = points
+        .iter()
+        .flat_map(|p| [p.directions_mean, p.eval_reward])
+        .flatten()
+        .filter(|r| r.is_finite())
+        .collect();
+    let (lo, hi) = rewards
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &r| {
+            (a.min(r), b.max(r))
+        });
+    let (lo, hi) = if lo.is_finite() {
+        let pad = ((hi - lo) * 0.08).max(1.0);
+        (lo - pad, hi + pad)
+    } else {
+        (-1.0, 1.0)
+    };
+    let failed_max = points
+        .iter()
+        .filter_map(|p| p.eval_failed)
+        .max()
+        .unwrap_or(1)
+        .max(1) as f64;
+    let root = BitMapBackend::new(path, (1200, 800)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let root = root
+        .titled(title, ("sans-serif", 22))
+        .map_err(|e| err(&e))?;
+    let (top, bottom) = root.split_vertically(500);
+    let mut chart = ChartBuilder::on(&top)
+        .margin(15)
+        .x_label_area_size(35)
+        .y_label_area_size(80)
+        .build_cartesian_2d(0.0..last as f64, lo..hi)
+        .map_err(|e| err(&e))?;
+    chart
+        .configure_mesh()
+        .y_desc("mean reward")
+        .label_style(("sans-serif", 16))
+        .draw()
+        .map_err(|e| err(&e))?;
+    let directions: Vec<(f64, f64)> = points
+        .iter()
+        .filter_map(|p| Some((p.iteration as f64, p.directions_mean?)))
+        .collect();
+    chart
+        .draw_series(LineSeries::new(directions, BLUE.mix(0.5).stroke_width(1)))
+        .map_err(|e| err(&e))?
+        .label("perturbed policies of the iteration (mean)")
+        .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLUE.mix(0.5).stroke_width(2)));
+    let evals: Vec<(f64, f64)> = points
+        .iter()
+        .filter_map(|p| Some((p.iteration as f64, p.eval_reward?)))
+        .collect();
+    chart
+        .draw_series(LineSeries::new(evals.clone(), RED.stroke_width(2)))
+        .map_err(|e| err(&e))?
+        .label("policy on the training scenarios")
+        .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RED.stroke_width(2)));
+    chart
+        .draw_series(evals.iter().map(|&p| Circle::new(p, 3, RED.filled())))
+        .map_err(|e| err(&e))?;
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 16))
+        .draw()
+        .map_err(|e| err(&e))?;
+    let mut lower = ChartBuilder::on(&bottom)
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(80)
+        .build_cartesian_2d(0.0..last as f64, 0.0..failed_max * 1.1)
+        .map_err(|e| err(&e))?;
+    lower
+        .configure_mesh()
+        .x_desc("iteration")
+        .y_desc("failed scenarios")
+        .label_style(("sans-serif", 16))
+        .draw()
+        .map_err(|e| err(&e))?;
+    let failed: Vec<(f64, f64)> = points
+        .iter()
+        .filter_map(|p| Some((p.iteration as f64, p.eval_failed? as f64)))
+        .collect();
+    lower
+        .draw_series(LineSeries::new(failed.clone(), BLACK.stroke_width(2)))
+        .map_err(|e| err(&e))?;
+    lower
+        .draw_series(failed.iter().map(|&p| Circle::new(p, 3, BLACK.filled())))
+        .map_err(|e| err(&e))?;
+    root.present().map_err(|e| err(&e))?;
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -226,6 +361,25 @@ mod tests {
             }
         );
         assert!(std::fs::metadata(dir.join("c.png")).unwrap().len() > 1000);
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn a_training_curve_reads_metrics_and_draws() {
+        let jsonl = r#"{"iteration":0,"eval_reward":-7100.5,"eval_failed":6,"episodes":36}
+{"iteration":1,"mean_reward":-7050.0,"max_reward":-6000.0,"episodes":100}
+not json
+{"iteration":2,"mean_reward":-6900.0,"eval_reward":-6800.0,"eval_failed":5,"episodes":200}"#;
+        let points = TrainingPoint::read_jsonl(jsonl);
+        assert_eq!(points.len(), 3);
+        assert_eq!(points[0].eval_failed, Some(6));
+        assert_eq!(points[1].directions_mean, Some(-7050.0));
+        assert_eq!(points[1].eval_reward, None);
+        let dir = std::env::temp_dir().join(format!("fidvr-train-plot-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let png = dir.join("training.png");
+        plot_training(&png, &points, "ars").unwrap();
+        assert!(std::fs::metadata(&png).unwrap().len() > 1000);
         std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -21,7 +21,8 @@ pub struct Args {
     /// Training config (TOML): `configs/train/<method>.toml`.
     #[arg(long, value_name = "FILE")]
     config: PathBuf,
-    /// Output directory: metrics.jsonl, checkpoint.json, policy.json.
+    /// Output directory: metrics.jsonl, checkpoint.json, policy.json, training.png. A
+    /// directory that already holds a run is refused unless `--resume` or `--force`.
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
     /// The environment config: rlgc (default), paper, or a TOML file.
@@ -32,8 +33,11 @@ pub struct Args {
     #[arg(long)]
     quick: bool,
     /// Continue from DIR/checkpoint.json.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "force")]
     resume: bool,
+    /// Replace the run already in DIR.
+    #[arg(long)]
+    force: bool,
     /// Simulation threads in all (default: all cores). Results do not depend on it.
     #[arg(long, value_name = "N", value_parser = crate::simulate::parse_count)]
     threads: Option<usize>,
@@ -67,6 +71,47 @@ fn quick(mut c: TrainConfig) -> TrainConfig {
     c
 }
 
+/// What a training run writes into its output directory.
+pub(crate) const RUN_FILES: [&str; 4] = [
+    "metrics.jsonl",
+    "checkpoint.json",
+    "policy.json",
+    "training.png",
+];
+
+/// Refuses to train into a directory that holds a run, unless it is continued (`resume`) or
+/// replaced (`force`: its run files and state go first).
+pub(crate) fn claim_output(out: &Path, resume: bool, force: bool) -> Result<(), Failure> {
+    let present: Vec<&str> = RUN_FILES
+        .iter()
+        .copied()
+        .filter(|f| out.join(f).exists())
+        .collect();
+    if present.is_empty() || resume {
+        return Ok(());
+    }
+    if !force {
+        return Err(Failure::Input(anyhow!(
+            "{} already holds a training run ({}): continue it with --resume or replace it with --force",
+            out.display(),
+            present.join(", ")
+        )));
+    }
+    for f in present {
+        std::fs::remove_file(out.join(f))
+            .with_context(|| format!("cannot remove {}", out.join(f).display()))?;
+    }
+    Ok(())
+}
+
+/// Draws `training.png` from `metrics.jsonl` in `out`.
+pub(crate) fn draw_training_curve(out: &Path, title: &str) -> anyhow::Result<()> {
+    let text =
+        std::fs::read_to_string(out.join("metrics.jsonl")).context("cannot read metrics.jsonl")?;
+    let points = crate::plot::TrainingPoint::read_jsonl(&text);
+    crate::plot::plot_training(&out.join("training.png"), &points, title)
+}
+
 fn copy_atomic(from: &Path, to: &Path) -> anyhow::Result<()> {
     // Copy to a temporary file and rename: a crash never leaves a torn checkpoint.
     let tmp = to.with_extension("json.tmp");
@@ -94,6 +139,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
         .max(1);
     let n_workers = args.workers.clamp(1, threads);
+    claim_output(&args.out, args.resume, args.force)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     let checkpoint_path = args.out.join("checkpoint.json");
@@ -241,6 +287,14 @@ pub fn run(args: Args) -> Result<(), Failure> {
         Ok((first_eval, last_eval))
     })?;
     let (first_eval, last_eval) = outcome;
+    let title = format!(
+        "{method:?}, {} ({} iterations)",
+        args.config.display(),
+        total
+    );
+    if let Err(e) = draw_training_curve(&args.out, &title) {
+        tracing::warn!("no training.png: {e:#}");
+    }
     match last_eval {
         Some((r, f)) => println!(
             "trained {method:?} for {total} iterations in {:.1} s: mean reward over the 36 training scenarios {r:.1} ({f} failed){}; outputs in {}",

@@ -361,6 +361,7 @@ fn bad_counts_times_and_policy_files_are_refused_with_a_message() {
         normalizer: Normalizer::identity(154),
         mask: MaskKind::None,
         latents: LatentTable::new(0, Vec::<&str>::new()),
+        provenance: None,
     };
     let file = dir.join("short.json");
     std::fs::write(&file, serde_json::to_string(&tp).unwrap()).unwrap();

@@ -56,6 +56,35 @@ fn a_short_run_writes_metrics_checkpoint_and_policy_the_same_on_any_thread_count
     );
     assert!(lines[2]["episodes"].as_u64().unwrap() > 36);
     assert!(one.join("checkpoint.json").is_file());
+    assert!(
+        std::fs::metadata(one.join("training.png")).unwrap().len() > 1000,
+        "the run draws its training curve"
+    );
+    // A directory holding a run is not overwritten by accident.
+    let again = fidvr(&[
+        "train",
+        "--config",
+        "configs/train/ars.toml",
+        "--quick",
+        "--iterations",
+        "1",
+        "--out",
+        one.to_str().unwrap(),
+    ]);
+    assert_eq!(again.status.code(), Some(2), "{}", stderr(&again));
+    assert!(
+        stderr(&again).contains("already holds a training run")
+            && stderr(&again).contains("--force"),
+        "{}",
+        stderr(&again)
+    );
+    let policy: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(one.join("policy.json")).unwrap()).unwrap();
+    let provenance = &policy["provenance"];
+    assert_eq!(provenance["method"], "ars", "{provenance}");
+    assert_eq!(provenance["iteration"], 2);
+    assert_eq!(provenance["environment"], "rlgc");
+    assert_eq!(provenance["case_digest"].as_str().unwrap().len(), 64);
     // Resuming a finished run to 3 iterations equals a 3-iteration run.
     let three = {
         let dir = base.join("three-direct");
@@ -149,6 +178,7 @@ fn evaluate_runs_a_trained_policy_and_adapts_its_latent_to_an_unseen_scenario() 
         normalizer: Normalizer::identity(154),
         mask: MaskKind::Trainable,
         latents: LatentTable::new(2, ["train/pf1/bus3"]),
+        provenance: None,
     };
     let file = dir.join("policy.json");
     std::fs::write(&file, serde_json::to_string(&tp).unwrap()).unwrap();

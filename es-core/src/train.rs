@@ -310,9 +310,57 @@ pub struct TrainedPolicy {
     pub mask: MaskKind,
     /// Training scenarios' latents.
     pub latents: LatentTable,
+    /// How it was trained (absent in files written before it was recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub provenance: Option<Provenance>,
+}
+
+/// Where a trained policy comes from: enough to rerun its training and to refuse using it on
+/// an environment it was not trained for.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Provenance {
+    /// Method.
+    pub method: TrainMethod,
+    /// The optimizer's seed.
+    pub seed: u64,
+    /// Iterations completed when the policy was taken.
+    pub iteration: u64,
+    /// The environment config's name (`EnvInfo::config`).
+    pub environment: String,
+    /// SHA-256 of the case files the environment was built from (`EnvInfo::case_digest`).
+    pub case_digest: String,
+    /// The fidvr version that trained it.
+    pub fidvr_version: String,
+    /// The whole training config.
+    pub training: TrainConfig,
 }
 
 impl TrainedPolicy {
+    /// Checks that the policy was trained for this environment: the environment config's name
+    /// and the case files' digest. A policy without provenance (an older file) passes: there
+    /// is nothing to check it against.
+    ///
+    /// # Errors
+    /// The first of the two that differs, with both values.
+    pub fn check_environment(&self, environment: &str, case_digest: &str) -> Result<(), String> {
+        let Some(p) = &self.provenance else {
+            return Ok(());
+        };
+        if p.environment != environment {
+            return Err(format!(
+                "it was trained for the environment config '{}', not '{environment}'",
+                p.environment
+            ));
+        }
+        if p.case_digest != case_digest {
+            return Err(format!(
+                "it was trained on other case files (digest {}, this environment's is {case_digest})",
+                short(&p.case_digest)
+            ));
+        }
+        Ok(())
+    }
+
     /// Checks that the parts fit the shape (a file edited by hand, or written for another
     /// shape, is refused here rather than failing deep inside a policy step).
     ///
@@ -449,6 +497,13 @@ pub struct Trainer {
     open_episodes: u64,
     open_steps: u64,
     started: Instant,
+    /// The environment's config name and case digest, recorded in trained policies.
+    environment: Option<(String, String)>,
+}
+
+/// The first 12 hex digits of a digest (enough to tell two apart in a message).
+fn short(digest: &str) -> &str {
+    digest.get(..12).unwrap_or(digest)
 }
 
 impl Trainer {
@@ -516,6 +571,7 @@ impl Trainer {
             open_episodes: 0,
             open_steps: 0,
             started: Instant::now(),
+            environment: None,
         })
     }
 
@@ -552,14 +608,31 @@ impl Trainer {
         Ok(t)
     }
 
-    /// The policy as trained so far.
+    /// Records the environment being trained for (its config name and case digest), so that
+    /// trained policies carry it.
+    pub fn set_environment(&mut self, config: &str, case_digest: &str) {
+        self.environment = Some((config.to_string(), case_digest.to_string()));
+    }
+
+    /// The policy as trained so far, with its provenance when the environment is known
+    /// ([`Trainer::set_environment`]).
     pub fn trained_policy(&self) -> TrainedPolicy {
+        let config = &self.checkpoint.config;
         TrainedPolicy {
             shape: self.policy.shape,
             params: self.checkpoint.optimizer.params().to_vec(),
             normalizer: self.checkpoint.stats.snapshot(),
-            mask: self.checkpoint.config.method.mask(),
+            mask: config.method.mask(),
             latents: self.checkpoint.latents.clone(),
+            provenance: self.environment.as_ref().map(|(env, digest)| Provenance {
+                method: config.method,
+                seed: config.optimizer.seed,
+                iteration: self.iteration(),
+                environment: env.clone(),
+                case_digest: digest.clone(),
+                fidvr_version: env!("CARGO_PKG_VERSION").to_string(),
+                training: config.clone(),
+            }),
         }
     }
 

@@ -158,3 +158,34 @@ fn a_checkpoint_resumes_on_the_same_bits() {
     assert!(resumed.trained_policy() == full.trained_policy());
     assert!(resumed.checkpoint == full.checkpoint);
 }
+
+#[test]
+fn a_trained_policy_says_what_it_is_and_refuses_another_environment() {
+    let (mut t, _) = train("ars", 1, 2);
+    // Without the environment the provenance is unknown, and nothing is refused.
+    let anonymous = t.trained_policy();
+    assert!(anonymous.provenance.is_none());
+    assert!(anonymous.check_environment("rlgc", "abc").is_ok());
+    t.set_environment("rlgc", "0123456789abcdef");
+    let tp = t.trained_policy();
+    let p = tp.provenance.as_ref().unwrap();
+    assert_eq!(p.method, es_core::train::TrainMethod::Ars);
+    assert_eq!(p.seed, config("ars").optimizer.seed);
+    assert_eq!(p.iteration, 2);
+    assert_eq!(p.fidvr_version, env!("CARGO_PKG_VERSION"));
+    assert_eq!(p.training.method, es_core::train::TrainMethod::Ars);
+    assert!(tp.check_environment("rlgc", "0123456789abcdef").is_ok());
+    let other_config = tp
+        .check_environment("paper", "0123456789abcdef")
+        .unwrap_err();
+    assert!(
+        other_config.contains("'rlgc'") && other_config.contains("'paper'"),
+        "{other_config}"
+    );
+    let other_case = tp.check_environment("rlgc", "fedcba").unwrap_err();
+    assert!(other_case.contains("0123456789ab"), "{other_case}");
+    // It survives the JSON round trip (policy.json).
+    let back: es_core::train::TrainedPolicy =
+        serde_json::from_str(&serde_json::to_string(&tp).unwrap()).unwrap();
+    assert_eq!(back, tp);
+}

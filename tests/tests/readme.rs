@@ -21,7 +21,10 @@ fn readme_main_job_runs() {
     let main_job = readme_commands().remove(0);
     // `cargo run --release -p cli -- ARGS`: run the already-built binary with ARGS.
     let (_, args) = main_job.split_once(" -- ").expect("cargo run ... -- ARGS");
-    let args: Vec<&str> = args.split_whitespace().collect();
+    let mut args: Vec<&str> = args.split_whitespace().collect();
+    // A second run of the tests finds the first one's outputs, which `train` refuses to
+    // overwrite without `--force` (a user's rerun should be refused; the test's may replace).
+    args.push("--force");
     let out = fidvr(&args);
     assert!(
         out.status.success(),
