@@ -138,12 +138,86 @@ pub fn run(args: Args) -> Result<(), Failure> {
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
         .max(1);
-    let n_workers = args.workers.clamp(1, threads);
     claim_output(&args.out, args.resume, args.force)?;
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create {}", args.out.display()))?;
-    let checkpoint_path = args.out.join("checkpoint.json");
-    let resume = if args.resume {
+    let name = args
+        .config
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let place = Place {
+        threads,
+        workers: args.workers,
+        remote: None,
+    };
+    let method = spec.train.method;
+    let total = spec.train.iterations;
+    let title = format!("{method:?}, {} ({total} iterations)", args.config.display());
+    let Some(t) = train_into(spec, &name, &title, &args.out, args.resume, &place)? else {
+        return Ok(());
+    };
+    match t.last_eval {
+        Some((r, f)) => println!(
+            "trained {method:?} for {total} iterations in {:.1} s: mean reward over the 36 training scenarios {r:.1} ({f} failed){}; outputs in {}",
+            t.wall_s,
+            t.first_eval
+                .map(|(r0, f0)| format!(", from {r0:.1} ({f0} failed) at the start"))
+                .unwrap_or_default(),
+            args.out.display()
+        ),
+        None => println!(
+            "trained {method:?} for {total} iterations in {:.1} s; outputs in {}",
+            t.wall_s,
+            args.out.display()
+        ),
+    }
+    Ok(())
+}
+
+/// Where a training job runs: an in-process coordinator with local workers, or a remote
+/// coordinator (its own workers).
+#[derive(Debug, Clone)]
+pub(crate) struct Place {
+    /// Simulation threads in all, split over `workers` in-process workers (local only).
+    pub(crate) threads: usize,
+    pub(crate) workers: usize,
+    pub(crate) remote: Option<Remote>,
+}
+
+/// A coordinator elsewhere.
+#[derive(Debug, Clone)]
+pub(crate) struct Remote {
+    pub(crate) url: String,
+    pub(crate) ca: Option<Vec<u8>>,
+    pub(crate) domain: Option<String>,
+    pub(crate) token: Option<String>,
+}
+
+/// How a training job went.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Trained {
+    /// The starting and the final policy's mean reward and failures on the training set.
+    pub(crate) first_eval: Option<(f64, u64)>,
+    pub(crate) last_eval: Option<(f64, u64)>,
+    /// Wall time of this call, s.
+    pub(crate) wall_s: f64,
+}
+
+/// Trains `spec` as a job into `out` (metrics.jsonl, checkpoint.json, policy.json,
+/// training.png), continuing from `out/checkpoint.json` when `resume`. Returns `None` when
+/// the checkpoint already has every iteration.
+pub(crate) fn train_into(
+    mut spec: proto::job::JobSpec,
+    name: &str,
+    title: &str,
+    out: &Path,
+    resume: bool,
+    place: &Place,
+) -> Result<Option<Trained>, Failure> {
+    let threads = place.threads.max(1);
+    let n_workers = place.workers.clamp(1, threads);
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let checkpoint_path = out.join("checkpoint.json");
+    let resume_bytes = if resume {
         let bytes = std::fs::read(&checkpoint_path)
             .with_context(|| format!("cannot read {}", checkpoint_path.display()))?;
         let cp: es_core::train::Checkpoint = serde_json::from_slice(&bytes)
@@ -153,7 +227,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
                 "nothing to do: the checkpoint already has {} iterations",
                 cp.optimizer.iteration()
             );
-            return Ok(());
+            return Ok(None);
         }
         // The checkpoint carries its own config; only the iteration count follows the
         // command line.
@@ -165,17 +239,17 @@ pub fn run(args: Args) -> Result<(), Failure> {
         Vec::new()
     };
     // A fresh coordinator state every run: the job's checkpoint lives in OUT.
-    let state = args.out.join("state");
+    let state = out.join("state");
     if state.exists() {
         std::fs::remove_dir_all(&state)
             .with_context(|| format!("cannot clear {}", state.display()))?;
     }
     let mut metrics = std::fs::OpenOptions::new()
         .create(true)
-        .append(args.resume)
+        .append(resume)
         .write(true)
-        .truncate(!args.resume)
-        .open(args.out.join("metrics.jsonl"))
+        .truncate(!resume)
+        .open(out.join("metrics.jsonl"))
         .context("cannot open metrics.jsonl")?;
     let method = spec.train.method;
     let total = spec.train.iterations;
@@ -183,38 +257,57 @@ pub fn run(args: Args) -> Result<(), Failure> {
     let started = Instant::now();
     let rt = runtime()?;
     let outcome = rt.block_on(async {
-        let running = coordinator::start(coordinator::CoordinatorConfig::local(state.clone()))
-            .await
-            .map_err(|e| Failure::Computation(anyhow!(e)))?;
-        let url = format!("http://{}", running.grpc_addr);
+        // Local: an in-process coordinator on loopback and workers; remote: the given one.
+        let (local, url) = match &place.remote {
+            None => {
+                let running =
+                    coordinator::start(coordinator::CoordinatorConfig::local(state.clone()))
+                        .await
+                        .map_err(|e| Failure::Computation(anyhow!(e)))?;
+                let url = format!("http://{}", running.grpc_addr);
+                (Some(running), url)
+            }
+            Some(r) => (None, r.url.clone()),
+        };
         let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
         let mut workers = Vec::new();
-        for k in 0..n_workers {
-            // Threads split as evenly as possible.
-            let t = threads / n_workers + usize::from(k < threads % n_workers);
-            let cfg = worker::WorkerConfig::new(url.clone(), t);
-            workers.push(tokio::spawn(worker::run(cfg, stop_rx.clone())));
+        if local.is_some() {
+            for k in 0..n_workers {
+                // Threads split as evenly as possible.
+                let t = threads / n_workers + usize::from(k < threads % n_workers);
+                let cfg = worker::WorkerConfig::new(url.clone(), t);
+                workers.push(tokio::spawn(worker::run(cfg, stop_rx.clone())));
+            }
+            tracing::info!(
+                "training {method:?} for {total} iterations on {threads} threads ({n_workers} local workers, {} config)",
+                spec.env.name
+            );
+        } else {
+            tracing::info!("training {method:?} for {total} iterations on {url}");
         }
-        tracing::info!(
-            "training {method:?} for {total} iterations on {threads} threads ({n_workers} local workers, {} config)",
-            spec.env.name
-        );
-        let mut client = jobs_client(&url, None, None, None).await?;
+        let stop = |local: Option<coordinator::Running>| async {
+            stop_tx.send_replace(true);
+            if let Some(r) = local {
+                r.shutdown().await;
+            }
+        };
+        let (ca, domain, token) = match &place.remote {
+            Some(r) => (r.ca.clone(), r.domain.clone(), r.token.clone()),
+            None => (None, None, None),
+        };
+        let mut client = jobs_client(&url, ca, domain, token).await?;
         let id = client
             .submit(v1::SubmitRequest {
                 spec_toml: spec.to_toml(),
-                name: args
-                    .config
-                    .file_stem()
-                    .map(|s| s.to_string_lossy().into_owned())
-                    .unwrap_or_default(),
-                resume_checkpoint: resume,
+                name: name.to_string(),
+                resume_checkpoint: resume_bytes,
             })
             .await
-            .map_err(|s| Failure::Input(anyhow!("{}: {}", args.config.display(), s.message())))?
+            .map_err(|s| Failure::Input(anyhow!("{name}: {}", s.message())))?
             .into_inner()
             .job_id;
-        let job_dir = state.join("jobs").join(&id);
+        // The job's own checkpoint is readable only from an in-process coordinator.
+        let job_dir = local.as_ref().map(|_| state.join("jobs").join(&id));
         let bar = crate::cluster::iteration_bar(total, std::io::stderr().is_terminal())?;
         let mut first_eval = None;
         let mut last_eval = None;
@@ -230,9 +323,11 @@ pub fn run(args: Args) -> Result<(), Failure> {
                 }
                 last_eval = Some((r, f));
             }
-            if p.iteration > 0 && (p.iteration % every == 0 || p.iteration == total) {
-                if let Err(e) = copy_atomic(&job_dir.join("checkpoint.json"), &checkpoint_path) {
-                    tracing::error!("{e:#}");
+            if let Some(dir) = &job_dir {
+                if p.iteration > 0 && (p.iteration % every == 0 || p.iteration == total) {
+                    if let Err(e) = copy_atomic(&dir.join("checkpoint.json"), &checkpoint_path) {
+                        tracing::error!("{e:#}");
+                    }
                 }
             }
             let line = crate::cluster::progress_line(p);
@@ -247,9 +342,11 @@ pub fn run(args: Args) -> Result<(), Failure> {
             s = follow_job => s?,
             _ = crate::cluster::termination() => {
                 eprintln!("interrupted: checkpointing");
-                stop_tx.send_replace(true);
-                running.shutdown().await;
-                let _ = copy_atomic(&job_dir.join("checkpoint.json"), &checkpoint_path);
+                let dir = job_dir.clone();
+                stop(local).await;
+                if let Some(dir) = dir {
+                    let _ = copy_atomic(&dir.join("checkpoint.json"), &checkpoint_path);
+                }
                 return Err(Failure::Computation(anyhow!(
                     "interrupted; continue with --resume from {}",
                     checkpoint_path.display()
@@ -258,11 +355,11 @@ pub fn run(args: Args) -> Result<(), Failure> {
         };
         bar.finish_and_clear();
         if let Some(e) = write_error {
+            stop(local).await;
             return Err(Failure::Computation(anyhow!("cannot write metrics.jsonl: {e}")));
         }
         if status.state != v1::JobState::Succeeded as i32 {
-            stop_tx.send_replace(true);
-            running.shutdown().await;
+            stop(local).await;
             return Err(Failure::Computation(anyhow!(
                 "training {}: {}",
                 state_name(status.state),
@@ -274,41 +371,29 @@ pub fn run(args: Args) -> Result<(), Failure> {
             .await
             .map_err(|s| Failure::Computation(anyhow!(s.message().to_string())))?
             .into_inner();
-        std::fs::write(args.out.join("policy.json"), &policy.policy_json)
+        std::fs::write(out.join("policy.json"), &policy.policy_json)
             .context("cannot write policy.json")?;
-        copy_atomic(&job_dir.join("checkpoint.json"), &checkpoint_path)?;
+        if let Some(dir) = &job_dir {
+            copy_atomic(&dir.join("checkpoint.json"), &checkpoint_path)?;
+        }
         stop_tx.send_replace(true);
         for w in workers {
             if let Ok(Err(e)) = w.await {
                 tracing::warn!("local worker: {e}");
             }
         }
-        running.shutdown().await;
+        if let Some(r) = local {
+            r.shutdown().await;
+        }
         Ok((first_eval, last_eval))
     })?;
     let (first_eval, last_eval) = outcome;
-    let title = format!(
-        "{method:?}, {} ({} iterations)",
-        args.config.display(),
-        total
-    );
-    if let Err(e) = draw_training_curve(&args.out, &title) {
+    if let Err(e) = draw_training_curve(out, title) {
         tracing::warn!("no training.png: {e:#}");
     }
-    match last_eval {
-        Some((r, f)) => println!(
-            "trained {method:?} for {total} iterations in {:.1} s: mean reward over the 36 training scenarios {r:.1} ({f} failed){}; outputs in {}",
-            started.elapsed().as_secs_f64(),
-            first_eval
-                .map(|(r0, f0)| format!(", from {r0:.1} ({f0} failed) at the start"))
-                .unwrap_or_default(),
-            args.out.display()
-        ),
-        None => println!(
-            "trained {method:?} for {total} iterations in {:.1} s; outputs in {}",
-            started.elapsed().as_secs_f64(),
-            args.out.display()
-        ),
-    }
-    Ok(())
+    Ok(Some(Trained {
+        first_eval,
+        last_eval,
+        wall_s: started.elapsed().as_secs_f64(),
+    }))
 }

@@ -11,6 +11,7 @@
 //! case files or builds networks.
 
 pub mod cmaes;
+pub mod experiment;
 pub mod mask;
 pub mod mso;
 pub mod noise;
