@@ -369,6 +369,33 @@ step_size = 0.02
     }
 
     #[test]
+    fn the_shipped_presets_parse_and_give_every_method_the_same_budget() {
+        for (name, text) in [
+            ("smoke", include_str!("../../configs/experiments/smoke.toml")),
+            ("two-core", include_str!("../../configs/experiments/two-core.toml")),
+            ("paper", include_str!("../../configs/experiments/paper.toml")),
+        ] {
+            let c = ExperimentConfig::from_toml(text, name).unwrap();
+            assert_eq!(c.methods.len(), 5, "{name}");
+            let budgets: Vec<_> = c
+                .methods
+                .iter()
+                .map(|&m| {
+                    let t = c.train_config(m, c.seeds[0]).unwrap();
+                    (
+                        t.iterations,
+                        t.optimizer.directions,
+                        t.scenarios_per_direction,
+                        t.rollout_length,
+                        t.policy.lstm,
+                    )
+                })
+                .collect();
+            assert!(budgets.windows(2).all(|w| w[0] == w[1]), "{name}: {budgets:?}");
+        }
+    }
+
+    #[test]
     fn a_summary_is_the_mean_and_spread_over_seeds() {
         let r = |reward: f64, failed: bool| ScenarioResult {
             scenario: "s".into(),
