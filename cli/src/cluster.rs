@@ -19,7 +19,7 @@ fn read_file(path: &Path) -> anyhow::Result<Vec<u8>> {
     std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))
 }
 
-fn read_token(path: Option<&Path>, env: &str) -> anyhow::Result<Option<String>> {
+pub(crate) fn read_token(path: Option<&Path>, env: &str) -> anyhow::Result<Option<String>> {
     if let Some(p) = path {
         let t =
             std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?;

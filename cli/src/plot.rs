@@ -311,6 +311,183 @@ pub fn plot_training(path: &Path, points: &[TrainingPoint], title: &str) -> anyh
     Ok(())
 }
 
+/// One line of a [`plot_series`] chart.
+#[derive(Debug, Clone, Default)]
+pub struct Series {
+    /// Legend text.
+    pub name: String,
+    /// The line.
+    pub points: Vec<(f64, f64)>,
+    /// A shaded band around it: `(x, low, high)`.
+    pub band: Vec<(f64, f64, f64)>,
+    /// Draw a marker at every point.
+    pub markers: bool,
+    /// Dashed (for references such as a fixed criterion).
+    pub dashed: bool,
+}
+
+/// A line chart of several series with a legend (colors from one palette, bands shaded in
+/// the line's color). Non-finite points are left out.
+pub fn plot_series(
+    path: &Path,
+    title: &str,
+    x_desc: &str,
+    y_desc: &str,
+    series: &[Series],
+) -> anyhow::Result<()> {
+    register_font();
+    let err = |e: &dyn std::fmt::Display| anyhow::anyhow!("{e}");
+    let finite = |&(x, y): &(f64, f64)| x.is_finite() && y.is_finite();
+    let xs = series
+        .iter()
+        .flat_map(|s| s.points.iter().filter(|p| finite(p)).map(|p| p.0));
+    let ys = series.iter().flat_map(|s| {
+        s.points.iter().filter(|p| finite(p)).map(|p| p.1).chain(
+            s.band
+                .iter()
+                .flat_map(|b| [b.1, b.2])
+                .filter(|v| v.is_finite()),
+        )
+    });
+    let range = |it: &mut dyn Iterator<Item = f64>| {
+        it.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+            (a.min(v), b.max(v))
+        })
+    };
+    let (x0, x1) = range(&mut xs.into_iter());
+    let (y0, y1) = range(&mut ys.into_iter());
+    let (x0, x1) = if x0 < x1 { (x0, x1) } else { (0.0, 1.0) };
+    let pad = ((y1 - y0) * 0.06).max(1e-6);
+    let (y0, y1) = if y0 <= y1 {
+        (y0 - pad, y1 + pad)
+    } else {
+        (0.0, 1.0)
+    };
+    let root = BitMapBackend::new(path, (1200, 700)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 22))
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(80)
+        .build_cartesian_2d(x0..x1, y0..y1)
+        .map_err(|e| err(&e))?;
+    chart
+        .configure_mesh()
+        .x_desc(x_desc)
+        .y_desc(y_desc)
+        .label_style(("sans-serif", 16))
+        .draw()
+        .map_err(|e| err(&e))?;
+    for (k, s) in series.iter().enumerate() {
+        let color = Palette99::pick(k).to_rgba();
+        if !s.band.is_empty() {
+            let upper = s.band.iter().map(|b| (b.0, b.2));
+            let lower = s.band.iter().rev().map(|b| (b.0, b.1));
+            chart
+                .draw_series(std::iter::once(Polygon::new(
+                    upper.chain(lower).collect::<Vec<_>>(),
+                    color.mix(0.18).filled(),
+                )))
+                .map_err(|e| err(&e))?;
+        }
+        let pts: Vec<(f64, f64)> = s.points.iter().copied().filter(|p| finite(p)).collect();
+        let style = color.stroke_width(2);
+        let drawn = if s.dashed {
+            chart
+                .draw_series(DashedLineSeries::new(pts.clone(), 8, 5, style))
+                .map_err(|e| err(&e))?
+        } else {
+            chart
+                .draw_series(LineSeries::new(pts.clone(), style))
+                .map_err(|e| err(&e))?
+        };
+        drawn
+            .label(s.name.clone())
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color.stroke_width(3)));
+        if s.markers {
+            chart
+                .draw_series(pts.iter().map(|&p| Circle::new(p, 3, color.filled())))
+                .map_err(|e| err(&e))?;
+        }
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 15))
+        .draw()
+        .map_err(|e| err(&e))?;
+    root.present().map_err(|e| err(&e))?;
+    Ok(())
+}
+
+/// Observed voltages of one episode under several controllers, one panel each (times in s;
+/// `voltages[k][b]` the voltage of bus `b` at `times[k]`), with the recovery envelope.
+pub fn plot_voltage_panels(
+    path: &Path,
+    title: &str,
+    panels: &[(String, Vec<f64>, Vec<Vec<f64>>)],
+    envelope: Option<&Envelope>,
+) -> anyhow::Result<()> {
+    register_font();
+    let err = |e: &dyn std::fmt::Display| anyhow::anyhow!("{e}");
+    let cols = 2usize.min(panels.len().max(1));
+    let rows = panels.len().div_ceil(cols).max(1);
+    let root =
+        BitMapBackend::new(path, (700 * cols as u32, 420 * rows as u32 + 40)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let root = root
+        .titled(title, ("sans-serif", 24))
+        .map_err(|e| err(&e))?;
+    let areas = root.split_evenly((rows, cols));
+    let t_end = panels
+        .iter()
+        .flat_map(|p| p.1.last().copied())
+        .fold(1.0f64, f64::max);
+    for ((name, times, volts), area) in panels.iter().zip(areas) {
+        let mut chart = ChartBuilder::on(&area)
+            .caption(name, ("sans-serif", 18))
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(50)
+            .build_cartesian_2d(0.0..t_end, 0.0..1.2)
+            .map_err(|e| err(&e))?;
+        chart
+            .configure_mesh()
+            .x_desc("time (s)")
+            .y_desc("voltage (pu)")
+            .label_style(("sans-serif", 13))
+            .draw()
+            .map_err(|e| err(&e))?;
+        let n_bus = volts.first().map_or(0, Vec::len);
+        for b in 0..n_bus {
+            let color = Palette99::pick(b).mix(0.6);
+            let line = times
+                .iter()
+                .zip(volts)
+                .map(|(&t, v)| (t, v[b].clamp(0.0, 1.2)));
+            chart
+                .draw_series(LineSeries::new(line, color.stroke_width(1)))
+                .map_err(|e| err(&e))?;
+        }
+        if let Some(env) = envelope {
+            let mut pts = Vec::new();
+            for (k, &(t0, level)) in env.steps.iter().enumerate() {
+                let t1 = env.steps.get(k + 1).map_or(t_end, |s| s.0);
+                pts.push((t0, level));
+                pts.push((t1.min(t_end), level));
+            }
+            chart
+                .draw_series(DashedLineSeries::new(pts, 8, 5, BLACK.stroke_width(2)))
+                .map_err(|e| err(&e))?;
+        }
+    }
+    root.present().map_err(|e| err(&e))?;
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -380,6 +557,39 @@ not json
         let png = dir.join("training.png");
         plot_training(&png, &points, "ars").unwrap();
         assert!(std::fs::metadata(&png).unwrap().len() > 1000);
+        let series = [
+            Series {
+                name: "a".into(),
+                points: vec![(0.0, 1.0), (1.0, f64::NAN), (2.0, 3.0)],
+                band: vec![(0.0, 0.5, 1.5), (2.0, 2.0, 4.0)],
+                markers: true,
+                dashed: false,
+            },
+            Series {
+                name: "b".into(),
+                points: vec![(0.0, 2.0), (2.0, 2.0)],
+                dashed: true,
+                ..Default::default()
+            },
+        ];
+        let lines = dir.join("lines.png");
+        plot_series(&lines, "t", "x", "y", &series).unwrap();
+        assert!(std::fs::metadata(&lines).unwrap().len() > 1000);
+        let panels = vec![
+            (
+                "one".to_string(),
+                vec![0.0, 1.0],
+                vec![vec![1.0, 0.9], vec![0.5, 0.6]],
+            ),
+            (
+                "two".to_string(),
+                vec![0.0, 1.0],
+                vec![vec![1.0, 0.9], vec![0.95, 0.97]],
+            ),
+        ];
+        let grid = dir.join("grid.png");
+        plot_voltage_panels(&grid, "t", &panels, Some(&Envelope::reference(0.5))).unwrap();
+        assert!(std::fs::metadata(&grid).unwrap().len() > 1000);
         std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -19,6 +19,7 @@ pub(super) struct TrackedBuses {
 
 impl TrackedBuses {
     /// One step of `h` s ending at voltages `v` (`event`: the step began with an event).
+    #[inline]
     pub(super) fn update(&mut self, v: &[C64], filter: &FrequencyFilter) {
         for (k, &i) in self.buses.iter().enumerate() {
             filter.update(v[i], &mut self.phasor[k], &mut self.freq[k]);
@@ -60,6 +61,7 @@ pub(super) struct FrequencyFilter {
 }
 
 impl FrequencyFilter {
+    #[inline]
     pub(super) fn new(base_frequency_hz: f64, h: f64, event: bool) -> Self {
         let omega_s = 2.0 * std::f64::consts::PI * base_frequency_hz;
         FrequencyFilter {

@@ -58,11 +58,13 @@ impl Loads {
 
     /// Whether the network solution needs the right-hand-side iteration (anything whose
     /// current depends on the voltage and is not in the matrix).
+    #[inline]
     pub(super) fn iterates(&self) -> bool {
         !self.shed_buses.is_empty() || !self.rhs_buses.is_empty() || !self.motors.is_empty()
     }
 
     /// The voltage-dependent injections at voltages `v`, slot by slot.
+    #[inline]
     pub(super) fn injections(&self, v: &[C64], out: &mut [C64]) {
         for (k, o) in out.iter_mut().enumerate() {
             *o = self.slot_injection(k, v[self.slot_bus(k)]);
@@ -70,6 +72,7 @@ impl Loads {
     }
 
     /// The injection of slot `k` at its bus voltage `vi`.
+    #[inline]
     pub(super) fn slot_injection(&self, k: usize, vi: C64) -> C64 {
         let (nm, nl) = (self.motors.len(), self.rhs_buses.len());
         let v2 = vi.norm_sqr();
@@ -123,6 +126,7 @@ impl Loads {
 
     /// The motors' frequency estimates and discrete logic after an accepted step of `h` s
     /// (`full`: a whole step, whose lag factors are precomputed) ending at voltages `v`.
+    #[inline]
     pub(super) fn update_motors(
         &mut self,
         v: &[C64],

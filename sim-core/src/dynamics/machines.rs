@@ -49,6 +49,7 @@ pub(super) struct Machines {
 impl Machines {
     /// The sources for states `x`; with `near = Some(x0)`, `x`'s rotor angles are close to
     /// those of `x0`, whose rotations are cached: they are turned (cheaper than `sin_cos`).
+    #[inline]
     pub(super) fn update_sources(&mut self, x: &[f64], near: Option<&[f64]>) {
         match near {
             Some(x0) => {
@@ -67,6 +68,7 @@ impl Machines {
 
     /// The generators' Norton currents of the present sources into `rhs` (zero at machine
     /// buses without a unit in service; other entries untouched).
+    #[inline]
     pub(super) fn norton_currents(&self, rhs: &mut [C64]) {
         for m in &self.units {
             rhs[m.bus] = C64::new(0.0, 0.0);
@@ -99,6 +101,7 @@ impl Machines {
     }
 
     /// Derivatives of all states for `x` with the network voltages `v`.
+    #[inline]
     pub(super) fn derivatives(&self, x: &[f64], v: &[C64], dx: &mut [f64]) {
         for m in &self.units {
             self.machine_derivatives(m, x, v, dx);
@@ -151,6 +154,7 @@ impl Machines {
 
     /// Clamps the limited states of all machines' controls: the constant limits from one
     /// flat list, the others (EXST1's) machine by machine.
+    #[inline]
     pub(super) fn enforce_limits(&self, x: &mut [f64], v: &[C64]) {
         for &(k, lo, hi) in &self.fixed_limits {
             x[k] = x[k].clamp(lo, hi);

@@ -82,6 +82,7 @@ impl NetworkMatrix {
 
     /// `Z_ii`, the driving-point impedance of bus `i` with the present factors (cached until
     /// the next factorization).
+    #[inline]
     fn driving_point(&mut self, i: usize) -> C64 {
         if self.zdiag[i].re.is_nan() {
             self.zcol.iter_mut().for_each(|z| *z = C64::new(0.0, 0.0));
