@@ -8,9 +8,9 @@ use std::time::Instant;
 
 use anyhow::{anyhow, Context};
 use serde::Serialize;
-use sim_core::env::policy::DEFAULT_UVLS_STAGES;
 use sim_core::env::{
-    EnvConfig, EnvInfo, Environment, EpisodeEnd, FidvrEnv, NoControl, Policy, Threshold, Uvls,
+    record_episode, Controller, EnvConfig, EnvInfo, EpisodeEnd, EpisodeError, FidvrEnv, Policy,
+    StepRecord, BASELINES,
 };
 use sim_core::scenario::FaultScenario;
 
@@ -107,7 +107,7 @@ pub(crate) fn load_learned(
     path: &Path,
     info: &EnvInfo,
     scenario: &FaultScenario,
-) -> Result<Box<dyn Policy>, Failure> {
+) -> Result<Box<dyn Policy + Send>, Failure> {
     let tp = read_trained_policy(path, info)?;
     let index = info.action_voltage_index().map_err(|e| anyhow!(e))?;
     let latent = tp
@@ -130,84 +130,6 @@ pub(crate) fn load_learned(
         t_clear: scenario.fault_start_s + scenario.fault_duration_s,
         tp,
     }))
-}
-
-/// The built-in policies.
-pub(crate) const BASELINES: [&str; 4] = ["none", "uvls", "threshold", "mpc"];
-
-/// A controller of an episode: a policy that sees the observation, or the MPC baseline,
-/// which needs the environment itself (its model).
-pub(crate) enum Controller {
-    Policy(Box<dyn Policy>),
-    Mpc(Box<sim_core::env::Mpc>),
-}
-
-impl Controller {
-    /// A built-in controller by name.
-    pub(crate) fn builtin(
-        name: &str,
-        info: &EnvInfo,
-        config: &EnvConfig,
-    ) -> Result<Controller, Failure> {
-        if name == "mpc" {
-            return sim_core::env::Mpc::new(info, config)
-                .map(|m| Controller::Mpc(Box::new(m)))
-                .map_err(|e| Failure::Input(anyhow!(e)));
-        }
-        make_policy(name, info, config).map(Controller::Policy)
-    }
-
-    pub(crate) fn reset(&mut self, scenario: &FaultScenario) {
-        match self {
-            Controller::Policy(p) => p.reset(scenario),
-            Controller::Mpc(m) => m.reset(scenario),
-        }
-    }
-
-    /// The action for the running episode's present state.
-    pub(crate) fn act(
-        &mut self,
-        env: &mut FidvrEnv,
-        obs: &[f64],
-        action: &mut [f64],
-    ) -> Result<(), Failure> {
-        match self {
-            Controller::Policy(p) => {
-                p.act(obs, action);
-                Ok(())
-            }
-            Controller::Mpc(m) => m
-                .act(env, action)
-                .map_err(|e| Failure::Computation(anyhow!("MPC: {e}"))),
-        }
-    }
-
-    /// What the MPC spent (None for a policy).
-    pub(crate) fn mpc_stats(&self) -> Option<sim_core::env::MpcStats> {
-        match self {
-            Controller::Mpc(m) => Some(m.stats()),
-            Controller::Policy(_) => None,
-        }
-    }
-}
-
-pub(crate) fn make_policy(
-    name: &str,
-    info: &EnvInfo,
-    config: &EnvConfig,
-) -> Result<Box<dyn Policy>, Failure> {
-    match name {
-        "none" => Ok(Box::new(NoControl)),
-        "uvls" => Ok(Box::new(
-            Uvls::new(info, &DEFAULT_UVLS_STAGES).map_err(|e| Failure::Input(anyhow!(e)))?,
-        )),
-        "threshold" => Ok(Box::new(
-            Threshold::new(info, config.threshold).map_err(|e| Failure::Input(anyhow!(e)))?,
-        )),
-        _ => Err(Failure::Input(anyhow!(
-            "unknown policy {name:?}; expected none, uvls, threshold, mpc or a policy.json of `fidvr train`"
-        ))),
-    }
 }
 
 /// The config of `--env-config` (built-in name or TOML file) with `--case`/`--dyr` applied:
@@ -279,38 +201,13 @@ struct Summary<'a> {
     mpc: Option<sim_core::env::MpcStats>,
 }
 
+/// Largest change from t = 0 of an observed voltage (pu) and of a machine speed (pu).
 #[derive(Debug, Default, Clone, Serialize)]
 struct Drift {
     max_observed_voltage_change_pu: f64,
     voltage_bus: u32,
     max_speed_change_pu: f64,
     speed_machine: String,
-}
-
-impl Drift {
-    fn observe(
-        &mut self,
-        s: &sim_core::dynamics::Simulator,
-        observed: &[usize],
-        v_start: &[f64],
-        w_start: &[f64],
-    ) {
-        let v = s.voltages();
-        for (&i, &v0) in observed.iter().zip(v_start) {
-            let d = (v[i].norm() - v0).abs();
-            if d > self.max_observed_voltage_change_pu {
-                self.max_observed_voltage_change_pu = d;
-                self.voltage_bus = s.network().buses[i].number;
-            }
-        }
-        for (k, &w0) in w_start.iter().enumerate() {
-            let d = (s.machine_speed_angle(k).0 - w0).abs();
-            if d > self.max_speed_change_pu {
-                self.max_speed_change_pu = d;
-                self.speed_machine = s.machine_names().nth(k).unwrap_or("").to_string();
-            }
-        }
-    }
 }
 
 /// The scenario of `simulate --policy`: a fault scenario id, or with `--no-fault` an
@@ -360,111 +257,50 @@ pub fn run(args: Args) -> Result<(), Failure> {
     }
     let mut env = build_env(&config)?;
     let info = env.info().clone();
-    let mut policy = if BASELINES.contains(&policy_name) {
-        Controller::builtin(policy_name, &info, &config)?
+    let mut controller = if BASELINES.contains(&policy_name) {
+        Controller::baseline(policy_name, &info, &config).map_err(|e| Failure::Input(anyhow!(e)))?
     } else {
         Controller::Policy(load_learned(Path::new(policy_name), &info, &scenario)?)
     };
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
-
-    let started = Instant::now();
-    let mut obs = env
-        .reset(&scenario)
-        .map_err(|e| Failure::Input(anyhow!(e)))?;
-    policy.reset(&scenario);
-    if args.no_fault {
-        // An equilibrium check wants the whole run, not the reference's early stop.
-        env.set_full_length(true);
-    }
-    let net = env.simulator().network().clone();
-    let n = net.n_buses();
-    let n_m = env.simulator().n_machines();
-    let mut times = vec![env.simulator().time()];
-    let mut vm: Vec<f32> = env
-        .simulator()
-        .voltages()
-        .iter()
-        .map(|v| v.norm() as f32)
-        .collect();
-    let mut machines = Vec::new();
-    let record_machines = |s: &sim_core::dynamics::Simulator, out: &mut Vec<f64>| {
-        for k in 0..s.n_machines() {
-            let (w, d) = s.machine_speed_angle(k);
-            out.push(w);
-            out.push(d.to_degrees());
-        }
-    };
-    record_machines(env.simulator(), &mut machines);
-    let mut min_v = (f64::INFINITY, 0usize, 0.0);
-    // Drift from t = 0: largest change of an observed voltage and of a machine speed.
-    let observed_index: Vec<usize> = info
-        .observed_buses
-        .iter()
-        .filter_map(|b| net.bus_index(*b))
-        .collect();
-    let v_start: Vec<f64> = observed_index
-        .iter()
-        .map(|&i| env.simulator().voltages()[i].norm())
-        .collect();
-    let w_start: Vec<f64> = (0..n_m)
-        .map(|k| env.simulator().machine_speed_angle(k).0)
-        .collect();
-    let mut drift = Drift::default();
-    let mut actions_rows: Vec<(f64, Vec<f64>)> = Vec::new();
-    let mut reward_rows: Vec<(f64, f64)> = Vec::new();
-    let mut action = vec![1.0; info.action_size];
+    // An equilibrium check wants the whole run, not the reference's early stop.
+    env.set_full_length(args.no_fault);
     let bar = indicatif::ProgressBar::new(info.steps_per_episode as u64);
     bar.set_style(
         indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} control steps, {msg}")
             .map_err(|e| anyhow!(e))?,
     );
-    let t_clear = scenario.fault_start_s + scenario.fault_duration_s;
-    let mut judge = sim_core::env::EpisodeJudge::new(&info, &scenario);
-    let last = loop {
-        let t0 = env.simulator().time();
-        policy.act(&mut env, &obs, &mut action)?;
-        let st = env.step_observed(&action, |s| {
-            let t = s.time();
-            times.push(t);
-            for (i, v) in s.voltages().iter().enumerate() {
-                let m = v.norm();
-                vm.push(m as f32);
-                if m < min_v.0 && s.network().is_energized(i) {
-                    min_v = (m, i, t);
-                }
-            }
-            record_machines(s, &mut machines);
-            drift.observe(s, &observed_index, &v_start, &w_start);
-        });
-        judge.push(&st);
-        actions_rows.push((t0, st.info.shed_mw.clone()));
-        reward_rows.push((st.info.time_s, st.reward));
+    let started = Instant::now();
+    let (outcome, record) = record_episode(&mut env, &mut controller, &scenario, |st| {
         bar.inc(1);
         bar.set_message(format!("t = {:.1} s", st.info.time_s));
-        obs = st.obs.clone();
-        if st.done {
-            break st;
-        }
-    };
+    })
+    .map_err(|e| match e {
+        EpisodeError::Env(e) => Failure::Input(anyhow!(e)),
+        e => Failure::Computation(anyhow!(e)),
+    })?;
     let wall = started.elapsed().as_secs_f64();
     bar.finish_and_clear();
     let sim = env.simulator();
+    let net = sim.network();
     let stats = sim.stats();
-    write_voltages(&args.out.join("voltages.csv"), &net, &times, &vm)?;
-    write_machines(&args.out.join("machines.csv"), sim, &times, &machines)?;
-    write_actions(&args.out.join("actions.csv"), &info, &actions_rows)?;
-    write_rewards(&args.out.join("reward.csv"), &reward_rows)?;
+    let rec = &record.trajectory;
+    write_voltages(&args.out.join("voltages.csv"), net, rec)?;
+    write_machines(&args.out.join("machines.csv"), sim, rec)?;
+    write_actions(&args.out.join("actions.csv"), &info, &record.steps)?;
+    write_rewards(&args.out.join("reward.csv"), &record.steps)?;
     let observed: Vec<usize> = info
         .observed_buses
         .iter()
         .filter_map(|b| net.bus_index(*b))
         .collect();
+    let t_clear = scenario.fault_start_s + scenario.fault_duration_s;
     plot_voltages(
         &args.out.join("voltages.png"),
-        &times,
-        &vm,
-        n,
+        rec.times(),
+        rec.voltages(),
+        net.n_buses(),
         &observed,
         Some(&Envelope::from_reward(t_clear, &info.reward)),
         &format!(
@@ -473,8 +309,21 @@ pub fn run(args: Args) -> Result<(), Failure> {
         ),
     )
     .context("cannot draw voltages.png")?;
-    let outcome = judge.finish();
+    let (dv, dv_bus) = rec.largest_voltage_change(&observed).unwrap_or_default();
+    let (dw, dw_machine) = rec.largest_speed_change().unwrap_or_default();
+    let drift = Drift {
+        max_observed_voltage_change_pu: dv,
+        voltage_bus: net.buses.get(dv_bus).map_or(0, |b| b.number),
+        max_speed_change_pu: dw,
+        speed_machine: sim
+            .machine_names()
+            .nth(dw_machine)
+            .unwrap_or("")
+            .to_string(),
+    };
+    let lowest = rec.lowest_voltage();
     let (total, shed) = (outcome.reward, outcome.shed_mw);
+    let final_time_s = record.steps.last().map_or(0.0, |s| s.end_s);
     let summary = Summary {
         config: &config,
         policy: policy_name,
@@ -483,10 +332,10 @@ pub fn run(args: Args) -> Result<(), Failure> {
         control_steps: outcome.steps,
         end: outcome.end,
         failed: outcome.failed,
-        diverged: last.info.diverged.is_some(),
-        divergence: last.info.diverged.clone(),
+        diverged: outcome.diverged.is_some(),
+        divergence: outcome.diverged.clone(),
         shed_mw: shed,
-        final_time_s: last.info.time_s,
+        final_time_s,
         wall_time_s: wall,
         steps: stats.steps,
         newton_iterations: 0,
@@ -495,26 +344,29 @@ pub fn run(args: Args) -> Result<(), Failure> {
         stats,
         min_observed_voltage_late_pu: outcome.min_voltage_sustained_pu,
         failed_sustained: outcome.failed_sustained,
-        min_voltage_pu: min_v.0,
-        min_voltage_bus: net.buses.get(min_v.1).map_or(0, |b| b.number),
-        min_voltage_time_s: min_v.2,
-        n_buses: n,
+        min_voltage_pu: lowest.pu,
+        min_voltage_bus: net.buses.get(lowest.bus_idx).map_or(0, |b| b.number),
+        min_voltage_time_s: lowest.time_s,
+        n_buses: net.n_buses(),
         n_motors: sim.n_motors(),
         drift: drift.clone(),
-        mpc: policy.mpc_stats(),
+        mpc: controller.mpc_stats(),
     };
     let f = std::fs::File::create(args.out.join("summary.json"))
         .context("cannot write summary.json")?;
     serde_json::to_writer_pretty(f, &summary).context("cannot write summary.json")?;
     if args.no_fault {
+        let first = &rec.voltages()[..rec.n_buses()];
         println!(
-            "no fault: largest change from t = 0 over {:.1} s: observed voltage {:.2e} pu (bus {}), machine speed {:.2e} pu ({}); lowest observed voltage {:.4} pu",
-            last.info.time_s,
+            "no fault: largest change from t = 0 over {final_time_s:.1} s: observed voltage {:.2e} pu (bus {}), machine speed {:.2e} pu ({}); lowest observed voltage {:.4} pu",
             drift.max_observed_voltage_change_pu,
             drift.voltage_bus,
             drift.max_speed_change_pu,
             drift.speed_machine,
-            v_start.iter().copied().fold(f64::INFINITY, f64::min)
+            observed
+                .iter()
+                .map(|&i| f64::from(first[i]))
+                .fold(f64::INFINITY, f64::min)
         );
     }
     println!(
@@ -528,13 +380,14 @@ pub fn run(args: Args) -> Result<(), Failure> {
             Some(EpisodeEnd::Diverged) => "diverged",
             Some(EpisodeEnd::TimeUp) | None => "ran to the end",
         },
-        reward_rows
+        record
+            .steps
             .get(outcome.steps.saturating_sub(1))
-            .map_or(0.0, |r| r.0),
+            .map_or(0.0, |s| s.end_s),
         wall * 1e3,
         args.out.display()
     );
-    if let Some(d) = &last.info.diverged {
+    if let Some(d) = &outcome.diverged {
         return Err(Failure::Computation(anyhow!(
             "the simulation diverged: {d} (outputs up to then are in {})",
             args.out.display()
@@ -543,7 +396,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
     Ok(())
 }
 
-fn write_actions(path: &Path, info: &EnvInfo, rows: &[(f64, Vec<f64>)]) -> anyhow::Result<()> {
+fn write_actions(path: &Path, info: &EnvInfo, steps: &[StepRecord]) -> anyhow::Result<()> {
     let mut f = std::io::BufWriter::new(
         std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?,
     );
@@ -552,10 +405,10 @@ fn write_actions(path: &Path, info: &EnvInfo, rows: &[(f64, Vec<f64>)]) -> anyho
         write!(f, ",shed_mw_{b}")?;
     }
     writeln!(f)?;
-    for (t, shed) in rows {
-        write!(f, "{t:.6}")?;
-        for s in shed {
-            write!(f, ",{s:.6}")?;
+    for s in steps {
+        write!(f, "{:.6}", s.start_s)?;
+        for mw in &s.shed_mw {
+            write!(f, ",{mw:.6}")?;
         }
         writeln!(f)?;
     }
@@ -563,15 +416,15 @@ fn write_actions(path: &Path, info: &EnvInfo, rows: &[(f64, Vec<f64>)]) -> anyho
     Ok(())
 }
 
-fn write_rewards(path: &Path, rows: &[(f64, f64)]) -> anyhow::Result<()> {
+fn write_rewards(path: &Path, steps: &[StepRecord]) -> anyhow::Result<()> {
     let mut f = std::io::BufWriter::new(
         std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?,
     );
     writeln!(f, "time,reward,cumulative")?;
     let mut c = 0.0;
-    for (t, r) in rows {
-        c += r;
-        writeln!(f, "{t:.6},{r:.6},{c:.6}")?;
+    for s in steps {
+        c += s.reward;
+        writeln!(f, "{:.6},{:.6},{c:.6}", s.end_s, s.reward)?;
     }
     f.flush()?;
     Ok(())

@@ -5,10 +5,13 @@ use std::time::Instant;
 
 use anyhow::anyhow;
 use serde::Serialize;
-use sim_core::env::{EnvConfig, EnvInfo, Environment, EpisodeJudge, EpisodeOutcome, FidvrEnv};
+use sim_core::env::{
+    run_episode, Controller, EnvConfig, EnvInfo, EpisodeError, EpisodeJudge, EpisodeOutcome,
+    FidvrEnv, BASELINES,
+};
 use sim_core::scenario::{FaultScenario, ScenarioSet};
 
-use crate::episode::{build_env, config_for, Controller as Baseline, BASELINES};
+use crate::episode::{build_env, config_for};
 use crate::Failure;
 
 /// Arguments of `fidvr evaluate`.
@@ -77,43 +80,32 @@ struct Report<'a> {
     outcomes: &'a [Outcome],
 }
 
-/// Runs one episode of `scenario` under a built-in policy, to the end of the run (the
+/// Runs one episode of `scenario` under a built-in controller, to the end of the run (the
 /// reference outcome is its prefix).
 ///
 /// # Errors
 /// A scenario the environment cannot run.
-pub(crate) fn episode(
+fn baseline_episode(
     env: &mut FidvrEnv,
-    info: &EnvInfo,
-    policy: &mut Baseline,
+    controller: &mut Controller,
     scenario: &FaultScenario,
 ) -> Result<Outcome, Failure> {
     env.set_full_length(true);
-    let mut obs = env
-        .reset(scenario)
-        .map_err(|e| Failure::Input(anyhow!(e)))?;
-    policy.reset(scenario);
-    let mut judge = EpisodeJudge::new(info, scenario);
-    let mut action = vec![1.0; info.action_size];
-    loop {
-        policy.act(env, &obs, &mut action)?;
-        let st = env.step(&action);
-        judge.push(&st);
-        if st.done {
-            return Ok(Outcome {
-                id: scenario.id.clone(),
-                outcome: judge.finish(),
-                adaptation_rollouts: 0,
-                mpc: policy.mpc_stats(),
-            });
-        }
-        obs = st.obs;
-    }
+    let outcome = run_episode(env, controller, scenario).map_err(|e| match e {
+        EpisodeError::Env(e) => Failure::Input(anyhow!(e)),
+        e => Failure::Computation(anyhow!(e)),
+    })?;
+    Ok(Outcome {
+        id: scenario.id.clone(),
+        outcome,
+        adaptation_rollouts: 0,
+        mpc: controller.mpc_stats(),
+    })
 }
 
-/// Which controller an evaluation runs.
+/// Which policy an evaluation runs.
 #[derive(Debug, Clone)]
-enum Controller {
+enum Evaluated {
     Baseline(String),
     Learned(std::sync::Arc<es_core::train::TrainedPolicy>),
 }
@@ -243,12 +235,13 @@ pub fn run(args: Args) -> Result<(), Failure> {
     let probe = build_env(&config)?;
     let info = probe.info().clone();
     check_fault_buses(&probe, &scenarios, &config)?;
-    let controller = if baseline {
-        Baseline::builtin(&args.policy, &info, &config)?;
-        Controller::Baseline(args.policy.clone())
+    let evaluated = if baseline {
+        Controller::baseline(&args.policy, &info, &config)
+            .map_err(|e| Failure::Input(anyhow!(e)))?;
+        Evaluated::Baseline(args.policy.clone())
     } else {
         let tp = crate::episode::read_trained_policy(path, &info)?;
-        Controller::Learned(std::sync::Arc::new(tp))
+        Evaluated::Learned(std::sync::Arc::new(tp))
     };
     let threads = args
         .threads
@@ -274,12 +267,12 @@ pub fn run(args: Args) -> Result<(), Failure> {
                 Some(e) => e,
                 None => FidvrEnv::new(&config).map_err(|e| Failure::Input(anyhow!(e)))?,
             };
-            let (next, slots, scenarios, info, controller, budget, config, bar) = (
+            let (next, slots, scenarios, info, evaluated, budget, config, bar) = (
                 &next,
                 &slots,
                 &scenarios,
                 &info,
-                &controller,
+                &evaluated,
                 args.adapt_budget,
                 &config,
                 &bar,
@@ -289,10 +282,11 @@ pub fn run(args: Args) -> Result<(), Failure> {
                 loop {
                     let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                     let Some(sc) = scenarios.get(k) else { break };
-                    let r = match controller {
-                        Controller::Baseline(name) => Baseline::builtin(name, info, config)
-                            .and_then(|mut p| episode(&mut env, info, &mut p, sc)),
-                        Controller::Learned(tp) => learned_episode(&mut env, info, tp, sc, budget),
+                    let r = match evaluated {
+                        Evaluated::Baseline(name) => Controller::baseline(name, info, config)
+                            .map_err(|e| Failure::Input(anyhow!(e)))
+                            .and_then(|mut c| baseline_episode(&mut env, &mut c, sc)),
+                        Evaluated::Learned(tp) => learned_episode(&mut env, info, tp, sc, budget),
                     }
                     .map_err(|e| match e {
                         Failure::Input(e) | Failure::Computation(e) => format!("{e:#}"),

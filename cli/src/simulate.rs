@@ -5,11 +5,11 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{anyhow, bail, Context};
+use anyhow::{anyhow, Context};
 use serde::Serialize;
 use sim_core::case::dyr::{read_dyr_file, DyrOptions};
 use sim_core::case::raw::read_raw_file;
-use sim_core::dynamics::{DynamicOptions, Event, InitWarning, RunStats, Simulator};
+use sim_core::dynamics::{DynamicOptions, Event, InitWarning, Recorder, RunStats, Simulator};
 use sim_core::models::genrou::GenrouForm;
 use sim_core::network::{Network, NetworkOptions};
 use sim_core::powerflow::{PowerFlow, PowerFlowOptions};
@@ -276,46 +276,30 @@ pub fn run(mut args: Args) -> Result<(), Failure> {
         .map_err(|e| anyhow!(e))?,
     );
     let n = net.n_buses();
-    let mut times = Vec::with_capacity(n_steps as usize + 1);
-    let mut vm: Vec<f32> = Vec::with_capacity((n_steps as usize + 1) * n);
-    let mut machines: Vec<f64> = Vec::new();
     let n_m = sim.n_machines();
-    let mut min_v = (f64::INFINITY, 0usize, 0.0);
+    let mut rec = Recorder::new(&sim, n_steps as usize + 1);
     let started = Instant::now();
     let result = sim.run(args.t_end, |s| {
-        let t = s.time();
-        times.push(t);
-        for (i, v) in s.voltages().iter().enumerate() {
-            let m = v.norm();
-            vm.push(m as f32);
-            if m < min_v.0 && s.network().is_energized(i) {
-                min_v = (m, i, t);
-            }
-        }
-        for k in 0..n_m {
-            let (w, d) = s.machine_speed_angle(k);
-            machines.push(w);
-            machines.push(d.to_degrees());
-        }
-        if times.len() % 24 == 0 {
-            bar.set_position(times.len() as u64 - 1);
-            bar.set_message(format!("{t:.2}"));
+        rec.record(s);
+        if rec.times().len().is_multiple_of(24) {
+            bar.set_position(rec.times().len() as u64 - 1);
+            bar.set_message(format!("{:.2}", s.time()));
         }
     });
     let wall = started.elapsed().as_secs_f64();
     bar.finish_and_clear();
     let stats = sim.stats();
 
-    write_voltages(&args.out.join("voltages.csv"), &net, &times, &vm)?;
-    write_machines(&args.out.join("machines.csv"), &sim, &times, &machines)?;
+    write_voltages(&args.out.join("voltages.csv"), &net, &rec)?;
+    write_machines(&args.out.join("machines.csv"), &sim, &rec)?;
     let envelope = args
         .fault_bus
         .map(|_| Envelope::reference(args.fault_start + args.fault_duration));
     let observed: Vec<usize> = (0..n).filter(|&i| net.is_energized(i)).collect();
     plot_voltages(
         &args.out.join("voltages.png"),
-        &times,
-        &vm,
+        rec.times(),
+        rec.voltages(),
         n,
         &observed,
         envelope.as_ref(),
@@ -339,6 +323,7 @@ pub fn run(mut args: Args) -> Result<(), Failure> {
         ),
     )
     .context("cannot draw voltages.png")?;
+    let lowest = rec.lowest_voltage();
     let summary = Summary {
         case: case_path.display().to_string(),
         dyr: dyr_path.display().to_string(),
@@ -354,9 +339,9 @@ pub fn run(mut args: Args) -> Result<(), Failure> {
         stats,
         init_mismatch_pu: sim.init_mismatch(),
         init_warnings: sim.warnings(),
-        min_voltage_pu: min_v.0,
-        min_voltage_bus: net.buses.get(min_v.1).map_or(0, |b| b.number),
-        min_voltage_time_s: min_v.2,
+        min_voltage_pu: lowest.pu,
+        min_voltage_bus: net.buses.get(lowest.bus_idx).map_or(0, |b| b.number),
+        min_voltage_time_s: lowest.time_s,
         n_buses: n,
         n_machines: n_m,
         n_motors: sim.n_motors(),
@@ -383,13 +368,9 @@ pub fn run(mut args: Args) -> Result<(), Failure> {
     Ok(())
 }
 
-pub(crate) fn write_voltages(
-    path: &Path,
-    net: &Network,
-    times: &[f64],
-    vm: &[f32],
-) -> anyhow::Result<()> {
-    let n = net.n_buses();
+/// Writes `voltages.csv`: time, then one column per bus (by number).
+pub(crate) fn write_voltages(path: &Path, net: &Network, rec: &Recorder) -> anyhow::Result<()> {
+    let n = rec.n_buses();
     let mut f = std::io::BufWriter::new(
         std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?,
     );
@@ -398,9 +379,9 @@ pub(crate) fn write_voltages(
         write!(f, ",{}", b.number)?;
     }
     writeln!(f)?;
-    for (k, t) in times.iter().enumerate() {
+    for (row, t) in rec.voltages().chunks(n.max(1)).zip(rec.times()) {
         write!(f, "{t:.6}")?;
-        for v in &vm[k * n..(k + 1) * n] {
+        for v in row {
             write!(f, ",{v:.6}")?;
         }
         writeln!(f)?;
@@ -409,20 +390,9 @@ pub(crate) fn write_voltages(
     Ok(())
 }
 
-pub(crate) fn write_machines(
-    path: &Path,
-    sim: &Simulator,
-    times: &[f64],
-    data: &[f64],
-) -> anyhow::Result<()> {
-    let n_m = sim.n_machines();
-    if data.len() != times.len() * 2 * n_m {
-        bail!(
-            "internal: machine trace has {} values for {} samples",
-            data.len(),
-            times.len()
-        );
-    }
+/// Writes `machines.csv`: time, then speed and angle per machine (by name).
+pub(crate) fn write_machines(path: &Path, sim: &Simulator, rec: &Recorder) -> anyhow::Result<()> {
+    let width = 2 * rec.n_machines();
     let mut f = std::io::BufWriter::new(
         std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?,
     );
@@ -431,9 +401,9 @@ pub(crate) fn write_machines(
         write!(f, ",{name}_speed,{name}_angle_deg")?;
     }
     writeln!(f)?;
-    for (k, t) in times.iter().enumerate() {
+    for (k, t) in rec.times().iter().enumerate() {
         write!(f, "{t:.6}")?;
-        for v in &data[k * 2 * n_m..(k + 1) * 2 * n_m] {
+        for v in &rec.machines()[k * width..(k + 1) * width] {
             write!(f, ",{v:.8}")?;
         }
         writeln!(f)?;

@@ -56,6 +56,9 @@ impl Environment for Toy {
             },
         }
     }
+    fn set_full_length(&mut self, _on: bool) {
+        // The toy has no early end: every episode is full length.
+    }
 }
 
 impl Toy {

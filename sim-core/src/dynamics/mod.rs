@@ -31,11 +31,13 @@ mod frequency;
 mod loads;
 mod machines;
 mod network;
+mod recorder;
 mod setup;
 mod snapshot;
 mod units;
 
 pub use frequency::BUS_FREQUENCY_FILTER_S;
+pub use recorder::{LowestVoltage, Recorder};
 pub use setup::{acmtblu1_motors, MotorSpec};
 pub use snapshot::SimSnapshot;
 

@@ -11,6 +11,7 @@
 //! factorization), so a reset only restores states and refactors numerically.
 
 pub mod config;
+pub mod episode;
 pub mod mpc;
 pub mod outcome;
 pub mod policy;
@@ -20,6 +21,9 @@ use serde::Serialize;
 pub use config::{
     ActionScope, ConfigError, EnvConfig, InitialLimits, MpcConfig, ObservationScope, RewardConfig,
     ThresholdConfig,
+};
+pub use episode::{
+    record_episode, run_episode, Controller, EpisodeError, EpisodeRecord, StepRecord, BASELINES,
 };
 pub use mpc::{Mpc, MpcStats};
 pub use outcome::{EpisodeJudge, EpisodeOutcome};
@@ -53,6 +57,11 @@ pub trait Environment {
     fn reset(&mut self, scenario: &FaultScenario) -> Result<Vec<f64>, EnvError>;
     /// Applies an action for one control step. After `done`, call `reset` again.
     fn step(&mut self, action: &[f64]) -> Step;
+    /// Full-length mode from the next step on: every episode runs its whole time even after
+    /// the failure or stop rule fired (reported in [`StepInfo::end`]), so that
+    /// [`EpisodeJudge`] reads the reference episode (the prefix up to that step) and the checks
+    /// over the whole run from one run. Off (the reference semantics) is what training uses.
+    fn set_full_length(&mut self, on: bool);
 }
 
 /// The result of one control step.
@@ -808,6 +817,11 @@ impl Environment for FidvrEnv {
 
     fn step(&mut self, action: &[f64]) -> Step {
         self.step_observed(action, |_| {})
+    }
+
+    fn set_full_length(&mut self, on: bool) {
+        // The inherent method of the same name.
+        FidvrEnv::set_full_length(self, on);
     }
 }
 

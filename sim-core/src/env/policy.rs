@@ -9,13 +9,23 @@ use crate::scenario::FaultScenario;
 
 /// A controller acting once per control step on the environment's observation. The episode
 /// starts at t = 0 and `act` is called at the start of every control step, so a policy that
-/// needs the time counts its calls.
+/// needs the time can count its calls; episode loops call [`Policy::act_at`], which also
+/// tells it the environment's own clock.
 pub trait Policy {
     /// Forgets everything of the previous episode and learns the scenario's fault times
     /// (what a protection scheme would be told by the fault's detection).
     fn reset(&mut self, scenario: &FaultScenario);
     /// Writes the action (one value in `[-1, 1]` per action bus) for this observation.
     fn act(&mut self, obs: &[f64], action: &mut [f64]);
+    /// As [`Policy::act`], told the simulated time at the start of the control step (the
+    /// previous step's [`super::StepInfo::time_s`], 0 after a reset). The default ignores it
+    /// (the baselines count their calls). A learned policy overrides it: its mask was trained
+    /// on the environment's clock, and `k` control steps of 0.1 s differ from the
+    /// simulator's `24 k` steps of 1/240 s in the last bits, which decides a mask's boundary.
+    fn act_at(&mut self, time_s: f64, obs: &[f64], action: &mut [f64]) {
+        let _ = time_s;
+        self.act(obs, action);
+    }
 }
 
 /// The action that sheds `fraction` of a bus's initial load in one step, given the shed
