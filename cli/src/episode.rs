@@ -4,9 +4,12 @@
 
 use std::io::Write;
 use std::path::Path;
+use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{anyhow, Context};
+use es_core::evaluation::{check_fits, LearnedPolicy};
+use es_core::train::TrainedPolicy;
 use serde::Serialize;
 use sim_core::env::{
     record_episode, Controller, EnvConfig, EnvInfo, EpisodeEnd, EpisodeError, FidvrEnv, Policy,
@@ -35,101 +38,29 @@ pub(crate) fn load_config(name: Option<&str>) -> Result<EnvConfig, Failure> {
     EnvConfig::from_toml(&text, &path.display().to_string()).map_err(|e| Failure::Input(anyhow!(e)))
 }
 
-/// A trained policy (`policy.json` of `fidvr train`) behind the baseline interface: it counts
-/// control steps to know the time after clearing for its mask, and uses the scenario's
-/// training latent (or the mean training latent on an unseen scenario; `fidvr evaluate`
-/// searches one instead).
-struct Learned {
-    tp: es_core::train::TrainedPolicy,
-    policy: es_core::LstmPolicy,
-    state: es_core::PolicyState,
-    latent: Vec<f64>,
-    index: Vec<usize>,
-    normalized: Vec<f64>,
-    criteria: Vec<f64>,
-    voltages: Vec<f64>,
-    steps: usize,
-    control_step_s: f64,
-    t_clear: f64,
-}
-
-impl Policy for Learned {
-    fn reset(&mut self, _scenario: &FaultScenario) {
-        self.state.reset();
-        self.steps = 0;
-    }
-
-    fn act(&mut self, obs: &[f64], action: &mut [f64]) {
-        self.tp.normalizer.apply(obs, &mut self.normalized);
-        self.policy.step(
-            &self.tp.params,
-            &self.normalized,
-            &self.latent,
-            &mut self.state,
-            action,
-            &mut self.criteria,
-        );
-        for (v, &i) in self.voltages.iter_mut().zip(&self.index) {
-            *v = obs[i];
-        }
-        let dt = self.steps as f64 * self.control_step_s - self.t_clear;
-        es_core::mask::apply(self.tp.mask, &self.criteria, &self.voltages, dt, action);
-        self.steps += 1;
-    }
-}
-
-/// Reads a trained policy and checks that it fits the environment.
-pub(crate) fn read_trained_policy(
-    path: &Path,
-    info: &EnvInfo,
-) -> Result<es_core::train::TrainedPolicy, Failure> {
+/// Reads a trained policy (`policy.json` of `fidvr train`) and checks that it fits the
+/// environment.
+pub(crate) fn read_trained_policy(path: &Path, info: &EnvInfo) -> Result<TrainedPolicy, Failure> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| anyhow!("cannot read {}: {e}", path.display()))?;
-    let tp: es_core::train::TrainedPolicy = serde_json::from_str(&text)
+    let tp: TrainedPolicy = serde_json::from_str(&text)
         .map_err(|e| anyhow!("{} is not a trained policy: {e}", path.display()))?;
-    tp.check()
+    check_fits(&tp, info)
         .map_err(|e| anyhow!("{} is not a usable trained policy: {e}", path.display()))?;
-    if tp.shape.observation != info.observation_size || tp.shape.actions != info.action_size {
-        return Err(Failure::Input(anyhow!(
-            "{} was trained for {} observations and {} actions; this environment has {} and {}",
-            path.display(),
-            tp.shape.observation,
-            tp.shape.actions,
-            info.observation_size,
-            info.action_size
-        )));
-    }
     Ok(tp)
 }
 
-/// Loads a trained policy for `scenario`.
-pub(crate) fn load_learned(
+/// A trained policy for an episode of `scenario`: its training latent, or the mean training
+/// latent on an unseen scenario (`fidvr evaluate` may search one instead).
+fn load_learned(
     path: &Path,
     info: &EnvInfo,
     scenario: &FaultScenario,
 ) -> Result<Box<dyn Policy + Send>, Failure> {
     let tp = read_trained_policy(path, info)?;
-    let index = info.action_voltage_index().map_err(|e| anyhow!(e))?;
-    let latent = tp
-        .latents
-        .latents
-        .get(&scenario.id)
-        .cloned()
-        .unwrap_or_else(|| tp.latents.mean());
-    let policy = es_core::LstmPolicy::new(tp.shape);
-    Ok(Box::new(Learned {
-        state: es_core::PolicyState::new(&tp.shape),
-        normalized: vec![0.0; tp.shape.observation],
-        criteria: vec![0.0; tp.shape.criteria],
-        voltages: vec![0.0; tp.shape.actions],
-        policy,
-        latent,
-        index,
-        steps: 0,
-        control_step_s: info.control_step_s,
-        t_clear: scenario.fault_start_s + scenario.fault_duration_s,
-        tp,
-    }))
+    let policy = LearnedPolicy::for_scenario(Arc::new(tp), info, scenario)
+        .map_err(|e| Failure::Input(anyhow!(e)))?;
+    Ok(Box::new(policy))
 }
 
 /// The config of `--env-config` (built-in name or TOML file) with `--case`/`--dyr` applied:

@@ -4,10 +4,10 @@
 use std::time::Instant;
 
 use anyhow::anyhow;
+use es_core::evaluation::{evaluate_scenario, ScenarioEvaluation, MAX_ADAPTATION_BUDGET};
 use serde::Serialize;
 use sim_core::env::{
-    run_episode, Controller, EnvConfig, EnvInfo, EpisodeError, EpisodeJudge, EpisodeOutcome,
-    FidvrEnv, BASELINES,
+    run_episode, Controller, EnvConfig, EpisodeError, EpisodeOutcome, FidvrEnv, BASELINES,
 };
 use sim_core::scenario::{FaultScenario, ScenarioSet};
 
@@ -22,9 +22,10 @@ pub struct Args {
     #[arg(long, value_name = "POLICY", default_value = "none")]
     policy: String,
     /// For a trained policy with latents: rollouts spent searching the latent of a scenario it
-    /// was not trained on (weights frozen; 0: use the mean training latent).
-    #[arg(long, value_name = "N", default_value_t = 24)]
-    adapt_budget: usize,
+    /// was not trained on, weights frozen (0: use the mean training latent; at most 1000).
+    #[arg(long, visible_alias = "adapt-budget", value_name = "N", default_value_t = 24,
+          value_parser = parse_adaptation_budget)]
+    adaptation_budget: usize,
     /// Scenario set: train or test; or one scenario id.
     #[arg(long, value_name = "SET|ID", default_value = "train")]
     set: String,
@@ -49,16 +50,25 @@ pub struct Args {
     csv: Option<std::path::PathBuf>,
 }
 
+/// An adaptation budget: 0 to [`MAX_ADAPTATION_BUDGET`] rollouts.
+pub(crate) fn parse_adaptation_budget(s: &str) -> Result<usize, String> {
+    match s.trim().parse::<usize>() {
+        Ok(n) if n <= MAX_ADAPTATION_BUDGET => Ok(n),
+        _ => Err(format!(
+            "expected 0 to {MAX_ADAPTATION_BUDGET} rollouts, got {s:?}"
+        )),
+    }
+}
+
 /// One scenario's outcome.
 #[derive(Debug, Clone, Serialize)]
 pub struct Outcome {
     /// Scenario id.
     pub id: String,
-    /// What the episode came to (the reference outcome and the checks over the whole run).
+    /// What the episode came to (the reference outcome and the checks over the whole run) and
+    /// the rollouts spent adapting the latent (trained policies on unseen scenarios).
     #[serde(flatten)]
-    pub outcome: EpisodeOutcome,
-    /// Rollouts spent adapting the latent (trained policies on unseen scenarios).
-    pub adaptation_rollouts: usize,
+    pub evaluation: ScenarioEvaluation,
     /// What the MPC baseline spent deciding (`--policy mpc` only).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub mpc: Option<sim_core::env::MpcStats>,
@@ -75,6 +85,11 @@ struct Report<'a> {
     failed_paper_rule: usize,
     mean_reward: f64,
     mean_shed_mw: f64,
+    /// Trained policies: the adaptation budget per unseen scenario and the rollouts spent in
+    /// all (the judged runs not counted).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    adaptation_budget: Option<usize>,
+    adaptation_rollouts: usize,
     wall_time_s: f64,
     by_operating_point: Vec<OperatingPointSummary>,
     outcomes: &'a [Outcome],
@@ -97,8 +112,10 @@ fn baseline_episode(
     })?;
     Ok(Outcome {
         id: scenario.id.clone(),
-        outcome,
-        adaptation_rollouts: 0,
+        evaluation: ScenarioEvaluation {
+            outcome,
+            adaptation_rollouts: 0,
+        },
         mpc: controller.mpc_stats(),
     })
 }
@@ -108,104 +125,6 @@ fn baseline_episode(
 enum Evaluated {
     Baseline(String),
     Learned(std::sync::Arc<es_core::train::TrainedPolicy>),
-}
-
-/// One episode of a trained policy: the scenario's training latent, or one searched within
-/// `budget` rollouts (weights frozen), or the mean training latent.
-fn learned_episode(
-    env: &mut FidvrEnv,
-    info: &EnvInfo,
-    tp: &es_core::train::TrainedPolicy,
-    scenario: &FaultScenario,
-    budget: usize,
-) -> Result<Outcome, Failure> {
-    use es_core::rollout::{rollout, RolloutBuffers, RolloutSpec};
-    let policy = es_core::LstmPolicy::new(tp.shape);
-    let index = info.action_voltage_index().map_err(|e| anyhow!(e))?;
-    let dim = tp.latents.dim;
-    let mean_latent = tp.latents.mean();
-    let mut buffers = RolloutBuffers::new(&policy);
-    fn spec<'a>(
-        policy: &'a es_core::LstmPolicy,
-        tp: &'a es_core::train::TrainedPolicy,
-        index: &'a [usize],
-        latent: &'a [f64],
-    ) -> RolloutSpec<'a> {
-        RolloutSpec {
-            policy,
-            params: &tp.params,
-            normalizer: &tp.normalizer,
-            latent,
-            mask: tp.mask,
-            action_voltage_index: index,
-            max_steps: 0,
-        }
-    }
-    let mut adaptation = 0;
-    // The latent search scores rollouts by the reference reward; the final run goes on to the
-    // end for the checks over the whole run.
-    env.set_full_length(false);
-    let latent = if let Some(l) = tp.latents.latents.get(&scenario.id) {
-        l.clone()
-    } else if dim > 0 && budget > 0 {
-        let cfg = es_core::mso::MsoConfig {
-            latent_dim: dim,
-            evaluations: budget,
-            ..Default::default()
-        };
-        let mut err = None;
-        let (best, _) = es_core::mso::search_latent(
-            |cands| {
-                cands
-                    .iter()
-                    .map(|c| {
-                        adaptation += 1;
-                        match rollout(
-                            env,
-                            scenario,
-                            &spec(&policy, tp, &index, c),
-                            &mut buffers,
-                            None,
-                            |_| {},
-                        ) {
-                            Ok(r) => r.reward,
-                            Err(e) => {
-                                err = Some(e);
-                                f64::NEG_INFINITY
-                            }
-                        }
-                    })
-                    .collect()
-            },
-            mean_latent,
-            &cfg,
-            0,
-            0,
-        );
-        if let Some(e) = err {
-            return Err(Failure::Input(anyhow!(e)));
-        }
-        best
-    } else {
-        mean_latent
-    };
-    env.set_full_length(true);
-    let mut judge = EpisodeJudge::new(info, scenario);
-    rollout(
-        env,
-        scenario,
-        &spec(&policy, tp, &index, &latent),
-        &mut buffers,
-        None,
-        |v| judge.push_parts(v.reward, v.info, v.observation),
-    )
-    .map_err(|e| Failure::Input(anyhow!(e)))?;
-    Ok(Outcome {
-        id: scenario.id.clone(),
-        outcome: judge.finish(),
-        adaptation_rollouts: adaptation,
-        mpc: None,
-    })
 }
 
 /// Runs `fidvr evaluate`.
@@ -273,7 +192,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
                 &scenarios,
                 &info,
                 &evaluated,
-                args.adapt_budget,
+                args.adaptation_budget,
                 &config,
                 &bar,
             );
@@ -286,7 +205,13 @@ pub fn run(args: Args) -> Result<(), Failure> {
                         Evaluated::Baseline(name) => Controller::baseline(name, info, config)
                             .map_err(|e| Failure::Input(anyhow!(e)))
                             .and_then(|mut c| baseline_episode(&mut env, &mut c, sc)),
-                        Evaluated::Learned(tp) => learned_episode(&mut env, info, tp, sc, budget),
+                        Evaluated::Learned(tp) => evaluate_scenario(&mut env, info, tp, sc, budget)
+                            .map(|evaluation| Outcome {
+                                id: sc.id.clone(),
+                                evaluation,
+                                mpc: None,
+                            })
+                            .map_err(|e| Failure::Input(anyhow!(e))),
                     }
                     .map_err(|e| match e {
                         Failure::Input(e) | Failure::Computation(e) => format!("{e:#}"),
@@ -315,13 +240,27 @@ pub fn run(args: Args) -> Result<(), Failure> {
     if let Some(path) = &args.csv {
         write_csv(path, &scenarios, &outcomes)?;
     }
-    let count = |f: fn(&EpisodeOutcome) -> bool| outcomes.iter().filter(|o| f(&o.outcome)).count();
+    let count = |f: fn(&EpisodeOutcome) -> bool| {
+        outcomes.iter().filter(|o| f(&o.evaluation.outcome)).count()
+    };
     let failed = count(|o| o.failed);
     let failed_sustained = count(|o| o.failed_sustained == Some(true));
     let failed_paper = count(|o| o.failed_paper_rule);
     let n = outcomes.len().max(1) as f64;
-    let mean = outcomes.iter().map(|o| o.outcome.reward).sum::<f64>() / n;
-    let mean_shed = outcomes.iter().map(|o| o.outcome.shed_mw).sum::<f64>() / n;
+    let mean = outcomes
+        .iter()
+        .map(|o| o.evaluation.outcome.reward)
+        .sum::<f64>()
+        / n;
+    let mean_shed = outcomes
+        .iter()
+        .map(|o| o.evaluation.outcome.shed_mw)
+        .sum::<f64>()
+        / n;
+    let adaptation_rollouts: usize = outcomes
+        .iter()
+        .map(|o| o.evaluation.adaptation_rollouts)
+        .sum();
     if args.json {
         let report = Report {
             config: &config.name,
@@ -333,6 +272,8 @@ pub fn run(args: Args) -> Result<(), Failure> {
             failed_paper_rule: failed_paper,
             mean_reward: mean,
             mean_shed_mw: mean_shed,
+            adaptation_budget: (!baseline).then_some(args.adaptation_budget),
+            adaptation_rollouts,
             wall_time_s: wall,
             by_operating_point: by_operating_point(&scenarios, &outcomes),
             outcomes: &outcomes,
@@ -355,7 +296,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
             "shed MW"
         );
         for o in &outcomes {
-            let e = &o.outcome;
+            let e = &o.evaluation.outcome;
             println!(
                 "{:<20} {:>10.1} {:>5} {:>9} {:>7} {:>9} {:>7} {:>9} {:>8.1}",
                 o.id,
@@ -382,6 +323,12 @@ pub fn run(args: Args) -> Result<(), Failure> {
             info.reward.failure_level_pu,
             info.reward.failure_delay_s,
         );
+        if !baseline {
+            println!(
+                "test-time adaptation: {adaptation_rollouts} rollouts in all (budget {} per scenario without a training latent, if the policy reads a latent)",
+                args.adaptation_budget
+            );
+        }
         let mpc: Vec<sim_core::env::MpcStats> = outcomes.iter().filter_map(|o| o.mpc).collect();
         if !mpc.is_empty() {
             let decisions: usize = mpc.iter().map(|m| m.decisions).sum();
@@ -462,7 +409,7 @@ fn by_operating_point(
             }
         };
         let g = &mut groups[k];
-        let e = &o.outcome;
+        let e = &o.evaluation.outcome;
         g.scenarios += 1;
         g.failed += usize::from(e.failed);
         g.failed_sustained += usize::from(e.failed_sustained == Some(true));
@@ -520,7 +467,7 @@ fn write_csv(
             "id,operating_point,fault_bus,reward,steps,end,failed,failed_sustained,failed_paper_rule,min_voltage_sustained_pu,shed_mw,shed_full_mw,adaptation_rollouts,mpc_decisions,mpc_rollouts,mpc_solve_s,mpc_max_decision_s"
         )?;
         for (s, o) in scenarios.iter().zip(outcomes) {
-            let e = &o.outcome;
+            let e = &o.evaluation.outcome;
             let opt = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x}"));
             let m = o.mpc;
             writeln!(
@@ -539,7 +486,7 @@ fn write_csv(
                 opt(e.min_voltage_sustained_pu),
                 e.shed_mw,
                 e.shed_full_mw,
-                o.adaptation_rollouts,
+                o.evaluation.adaptation_rollouts,
                 m.map_or(String::new(), |m| m.decisions.to_string()),
                 m.map_or(String::new(), |m| m.rollouts.to_string()),
                 opt(m.map(|m| m.solve_s)),

@@ -82,10 +82,14 @@ impl LatentTable {
 }
 
 /// Searches the latent that maximizes `evaluate` (a batch of latents in, their rewards out),
-/// starting from `start`, within `config.evaluations` rollouts. Returns the best latent and
-/// its reward. `stream` separates the searches of different scenarios and rounds.
+/// starting from `start`, with exactly `config.evaluations` calls' worth of candidates (at
+/// least one): whole CMA-ES generations, then, when the budget is not a multiple of the
+/// population, the first candidates of one more generation, evaluated but not told (a
+/// generation cannot be told in part). Returns the best latent and its reward (`start` and
+/// minus infinity when no reward was finite). `stream` separates the searches of different
+/// scenarios and rounds.
 pub fn search_latent(
-    evaluate: impl FnMut(&[Vec<f64>]) -> Vec<f64>,
+    mut evaluate: impl FnMut(&[Vec<f64>]) -> Vec<f64>,
     start: Vec<f64>,
     config: &MsoConfig,
     seed: u64,
@@ -95,15 +99,33 @@ pub fn search_latent(
         .iter()
         .map(|x| x.clamp(config.bounds.0, config.bounds.1))
         .collect();
-    cmaes::maximize(
-        evaluate,
-        start,
-        config.sigma,
-        config.bounds,
-        config.evaluations,
-        seed,
-        stream,
-    )
+    let mut es = cmaes::Cmaes::new(start.clone(), config.sigma, config.bounds, seed, stream);
+    let mut left = config.evaluations.max(1);
+    let mut partial: Option<(Vec<f64>, f64)> = None;
+    while left > 0 {
+        let candidates = es.ask();
+        let clipped: Vec<Vec<f64>> = candidates.iter().map(|c| es.clip(c)).collect();
+        if left >= es.population() {
+            let values = evaluate(&clipped);
+            es.tell(&candidates, &values);
+            left -= es.population();
+        } else {
+            let values = evaluate(&clipped[..left]);
+            for (x, &v) in clipped.iter().zip(&values) {
+                if v.is_finite() && partial.as_ref().is_none_or(|b| v > b.1) {
+                    partial = Some((x.clone(), v));
+                }
+            }
+            left = 0;
+        }
+    }
+    let told = es.best().map(|(x, v)| (x.to_vec(), v));
+    match (told, partial) {
+        (Some(t), Some(p)) if p.1 > t.1 => p,
+        (Some(t), _) => t,
+        (None, Some(p)) => p,
+        (None, None) => (start, f64::NEG_INFINITY),
+    }
 }
 
 #[cfg(test)]
@@ -146,5 +168,33 @@ mod tests {
             assert!(reward(t, &[0.0; 4]) < -0.2);
         }
         assert!(reward(&targets[0], &table.get("b")) < -0.2);
+    }
+
+    #[test]
+    fn a_search_spends_exactly_its_budget_and_keeps_the_best_of_a_partial_generation() {
+        // Four dimensions: a population of 8.
+        let f = |c: &[f64]| -c.iter().map(|x| (x - 0.3).powi(2)).sum::<f64>();
+        for budget in [1, 5, 8, 13, 24] {
+            let mut seen = Vec::new();
+            let config = MsoConfig {
+                latent_dim: 4,
+                evaluations: budget,
+                ..Default::default()
+            };
+            let (best, value) = search_latent(
+                |cands| {
+                    seen.extend(cands.iter().map(|c| f(c)));
+                    cands.iter().map(|c| f(c)).collect()
+                },
+                vec![0.0; 4],
+                &config,
+                5,
+                1,
+            );
+            assert_eq!(seen.len(), budget);
+            let top = seen.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            assert_eq!(value, top, "budget {budget}");
+            assert_eq!(f(&best), value);
+        }
     }
 }

@@ -51,6 +51,42 @@ impl RolloutBuffers {
             voltages: vec![0.0; s.actions],
         }
     }
+
+    /// One control step of `spec`'s policy on observation `obs`, `dt_after_clearing` seconds
+    /// after clearing (negative before): normalize, append the latent, step the LSTM, mask.
+    /// The actions are left in `self.actions`. Rollouts and the learned-policy adapter
+    /// ([`crate::evaluation::LearnedPolicy`]) both act through this.
+    pub(crate) fn act(&mut self, spec: &RolloutSpec<'_>, obs: &[f64], dt_after_clearing: f64) {
+        spec.normalizer.apply(obs, &mut self.normalized);
+        spec.policy.step(
+            spec.params,
+            &self.normalized,
+            spec.latent,
+            &mut self.state,
+            &mut self.actions,
+            &mut self.criteria,
+        );
+        for (v, &i) in self.voltages.iter_mut().zip(spec.action_voltage_index) {
+            *v = obs[i];
+        }
+        mask::apply(
+            spec.mask,
+            &self.criteria,
+            &self.voltages,
+            dt_after_clearing,
+            &mut self.actions,
+        );
+    }
+
+    /// Forgets the recurrent state (a new episode).
+    pub(crate) fn reset(&mut self) {
+        self.state.reset();
+    }
+
+    /// The actions of the last [`RolloutBuffers::act`].
+    pub(crate) fn actions(&self) -> &[f64] {
+        &self.actions
+    }
 }
 
 /// What one control step looked like (for tests and traces).
@@ -99,7 +135,7 @@ pub fn rollout<E: Environment>(
     mut view: impl FnMut(&StepView<'_>),
 ) -> Result<RolloutResult, EnvError> {
     let mut obs = env.reset(scenario)?;
-    buffers.state.reset();
+    buffers.reset();
     let t_clear = scenario.fault_start_s + scenario.fault_duration_s;
     let mut t = 0.0;
     let mut result = RolloutResult {
@@ -112,26 +148,8 @@ pub fn rollout<E: Environment>(
         if let Some(s) = stats.as_deref_mut() {
             s.push(&obs);
         }
-        spec.normalizer.apply(&obs, &mut buffers.normalized);
-        spec.policy.step(
-            spec.params,
-            &buffers.normalized,
-            spec.latent,
-            &mut buffers.state,
-            &mut buffers.actions,
-            &mut buffers.criteria,
-        );
-        for (v, &i) in buffers.voltages.iter_mut().zip(spec.action_voltage_index) {
-            *v = obs[i];
-        }
         let dt = t - t_clear;
-        mask::apply(
-            spec.mask,
-            &buffers.criteria,
-            &buffers.voltages,
-            dt,
-            &mut buffers.actions,
-        );
+        buffers.act(spec, &obs, dt);
         let st = env.step(&buffers.actions);
         result.reward += st.reward;
         result.steps += 1;

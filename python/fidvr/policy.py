@@ -81,9 +81,9 @@ class Policy:
     mean training latent on a scenario it was not trained on (``fidvr evaluate
     --adapt-budget 0``); ``act(obs, time)`` gives the action. Pass ``time`` = the simulated
     time at the start of the step (``info["time"]`` of the previous step, 0 after a reset)
-    to match ``fidvr evaluate`` bit for bit; without it the policy counts control steps, as
-    ``fidvr simulate --policy FILE`` does (the two can differ in the last bits of the time,
-    which only matters for a mask boundary hit exactly)."""
+    to match ``fidvr evaluate`` and ``fidvr simulate --policy FILE`` bit for bit; without it
+    the policy counts control steps (which can differ from the simulated time in the last
+    bits, and that only matters for a mask boundary hit exactly)."""
 
     def __init__(self, core: Any) -> None:
         self._core = core

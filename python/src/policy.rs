@@ -314,8 +314,8 @@ impl LearnedCore {
 
     /// The action for this observation. `time` is the simulated time at the start of the
     /// control step (`info["time"]` of the previous step, 0 after a reset): what `fidvr
-    /// evaluate` uses for the mask. Without it the policy counts its steps (control steps x
-    /// 0.1 s), as `fidvr simulate --policy FILE` does.
+    /// evaluate` and `fidvr simulate --policy FILE` use for the mask. Without it the policy
+    /// counts its steps (control steps x 0.1 s).
     #[pyo3(signature = (obs, time = None))]
     fn act<'py>(
         &mut self,

@@ -10,7 +10,7 @@
 //! same either way up to the reference's end (it only sees the past), so the prefix of the
 //! full run is exactly the reference episode.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::{EnvInfo, EpisodeEnd, Step, StepInfo};
 use crate::scenario::FaultScenario;
@@ -21,7 +21,7 @@ pub const PAPER_LEVEL_PU: f64 = 0.95;
 pub const PAPER_DELAY_S: f64 = 4.0;
 
 /// What one episode came to.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeOutcome {
     /// Total reward under the reference semantics (up to the step where its rules end the
     /// episode).
