@@ -13,6 +13,9 @@ use proto::v1::jobs_client::JobsClient;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint};
 
+use sim_core::scenario::FaultScenario;
+
+use crate::evaluate::{write_csv, Outcome};
 use crate::Failure;
 
 fn read_file(path: &Path) -> anyhow::Result<Vec<u8>> {
@@ -602,6 +605,34 @@ pub struct EvaluateJobArgs {
     /// Scenario set (train, test) or one scenario id.
     #[arg(long, default_value = "test")]
     set: String,
+    /// For a policy with latents: rollouts spent searching the latent of a scenario it was
+    /// not trained on (0: the mean training latent; the coordinator accepts at most 1000).
+    /// The same budget gives the same results as `fidvr evaluate`.
+    #[arg(long, value_name = "N", default_value_t = 24)]
+    adaptation_budget: u32,
+    /// Print the per-scenario results as JSON (`outcomes` as in `fidvr evaluate --json`).
+    #[arg(long)]
+    json: bool,
+    /// Also write the per-scenario results to this CSV file (the columns of `fidvr evaluate
+    /// --csv`).
+    #[arg(long, value_name = "FILE")]
+    csv: Option<PathBuf>,
+}
+
+/// What `fidvr evaluate-job --json` prints.
+#[derive(serde::Serialize)]
+struct JobEvaluation<'a> {
+    job: &'a str,
+    iteration: u64,
+    set: &'a str,
+    adaptation_budget: u32,
+    scenarios: usize,
+    failed: u32,
+    failed_sustained: u32,
+    failed_paper_rule: u32,
+    mean_reward: f64,
+    adaptation_rollouts: u64,
+    outcomes: &'a [Outcome],
 }
 
 /// Runs `fidvr evaluate-job`: the job's policy on a scenario set, on the workers.
@@ -612,27 +643,76 @@ pub fn evaluate_job(args: EvaluateJobArgs) -> Result<(), Failure> {
             .evaluate(v1::EvaluateRequest {
                 job_id: args.job.clone(),
                 scenarios: args.set.clone(),
+                adaptation_budget: args.adaptation_budget,
             })
             .await
             .map_err(status_error)?
             .into_inner();
+        let mut outcomes = Vec::with_capacity(r.results.len());
+        let mut scenarios = Vec::with_capacity(r.results.len());
         for s in &r.results {
+            let e = s.evaluation.clone().ok_or_else(|| {
+                Failure::Computation(anyhow!(
+                    "the coordinator sent no evaluation for {} (is it older than this client?)",
+                    s.scenario_id
+                ))
+            })?;
+            outcomes.push(Outcome {
+                id: s.scenario_id.clone(),
+                evaluation: proto::convert::evaluation_from_wire(e)
+                    .map_err(|e| Failure::Computation(anyhow!(e)))?,
+                mpc: None,
+            });
+            scenarios.push(FaultScenario::by_id(&s.scenario_id).ok_or_else(|| {
+                Failure::Computation(anyhow!("unknown scenario {:?} in the reply", s.scenario_id))
+            })?);
+        }
+        if let Some(path) = &args.csv {
+            write_csv(path, &scenarios, &outcomes)?;
+        }
+        if args.json {
+            let report = JobEvaluation {
+                job: &args.job,
+                iteration: r.iteration,
+                set: &args.set,
+                adaptation_budget: args.adaptation_budget,
+                scenarios: outcomes.len(),
+                failed: r.failed,
+                failed_sustained: r.failed_sustained,
+                failed_paper_rule: r.failed_paper_rule,
+                mean_reward: r.mean_reward,
+                adaptation_rollouts: r.adaptation_rollouts,
+                outcomes: &outcomes,
+            };
             println!(
-                "{:<24} reward {:>10.1}  shed {:>7.1} MW  {}",
-                s.scenario_id,
-                s.reward,
-                s.shed_mw,
-                if s.failed { "FAILED" } else { "recovered" }
+                "{}",
+                serde_json::to_string_pretty(&report).map_err(anyhow::Error::from)?
+            );
+            return Ok(());
+        }
+        for o in &outcomes {
+            let e = &o.evaluation.outcome;
+            println!(
+                "{:<24} reward {:>10.1}  shed {:>7.1} MW  {}{}{}",
+                o.id,
+                e.reward,
+                e.shed_mw,
+                if e.failed { "FAILED" } else { "recovered" },
+                if e.failed_sustained == Some(true) { ", fails the sustained check" } else { "" },
+                if e.failed_paper_rule { ", fails the paper's rule" } else { "" },
             );
         }
         println!(
-            "job {} at iteration {} on {}: mean reward {:.1}, {} of {} failed",
+            "job {} at iteration {} on {}: mean reward {:.1}, {} of {} failed ({} the sustained check, {} the paper's rule); {} adaptation rollouts",
             args.job,
             r.iteration,
             args.set,
             r.mean_reward,
             r.failed,
-            r.results.len()
+            r.results.len(),
+            r.failed_sustained,
+            r.failed_paper_rule,
+            r.adaptation_rollouts
         );
         Ok(())
     })

@@ -62,7 +62,7 @@ pub(crate) fn parse_adaptation_budget(s: &str) -> Result<usize, String> {
 
 /// One scenario's outcome.
 #[derive(Debug, Clone, Serialize)]
-pub struct Outcome {
+pub(crate) struct Outcome {
     /// Scenario id.
     pub id: String,
     /// What the episode came to (the reference outcome and the checks over the whole run) and
@@ -454,7 +454,7 @@ fn check_fault_buses(
 }
 
 /// Writes one row per scenario.
-fn write_csv(
+pub(crate) fn write_csv(
     path: &std::path::Path,
     scenarios: &[FaultScenario],
     outcomes: &[Outcome],

@@ -64,6 +64,7 @@ fn fake(stats: bool, reward: f64) -> es_core::work::TaskOutcome {
             mean: vec![1.0; OBSERVATION],
             m2: vec![0.5; OBSERVATION],
         }),
+        evaluation: None,
     }
 }
 

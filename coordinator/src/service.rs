@@ -3,11 +3,13 @@
 use std::pin::Pin;
 use std::sync::Arc;
 
+use es_core::evaluation::{latent_plan, MAX_ADAPTATION_BUDGET};
 use es_core::train::{Checkpoint, TrainedPolicy};
 use proto::job::JobSpec;
 use proto::v1;
 use proto::v1::jobs_server::Jobs;
 use proto::v1::workers_server::Workers;
+use sim_core::env::EpisodeOutcome;
 use sim_core::scenario::{FaultScenario, ScenarioSet};
 use tokio_stream::Stream;
 use tonic::{Request, Response, Status};
@@ -219,6 +221,12 @@ impl Jobs for JobsService {
         request: Request<v1::EvaluateRequest>,
     ) -> Result<Response<v1::EvaluateReply>, Status> {
         let req = request.into_inner();
+        let budget = req.adaptation_budget as usize;
+        if budget > MAX_ADAPTATION_BUDGET {
+            return Err(Status::invalid_argument(format!(
+                "adaptation_budget: at most {MAX_ADAPTATION_BUDGET} rollouts per scenario, got {budget}"
+            )));
+        }
         let j = job(&self.0, &req.job_id)?;
         let scenarios: Vec<FaultScenario> = match ScenarioSet::from_name(&req.scenarios) {
             Some(set) => set.scenarios(),
@@ -245,13 +253,19 @@ impl Jobs for JobsService {
             normalizer: policy.normalizer.clone(),
         };
         j.publish(proto::convert::version_to_wire(&req.job_id, &ctx));
+        // Each scenario's latent by `fidvr evaluate`'s rule; the workers search where it says.
         let tasks: Vec<v1::Task> = scenarios
             .iter()
-            .map(|s| v1::Task {
-                version,
-                scenario_id: s.id.clone(),
-                latent: policy.latents.get(&s.id),
-                ..Default::default()
+            .map(|s| {
+                let plan = latent_plan(&policy, &s.id, budget);
+                v1::Task {
+                    version,
+                    scenario_id: s.id.clone(),
+                    latent: plan.latent,
+                    evaluation: true,
+                    adaptation_budget: plan.search_budget as u32,
+                    ..Default::default()
+                }
             })
             .collect();
         let (_, rx) = self
@@ -265,24 +279,41 @@ impl Jobs for JobsService {
             }
             Ok(Err(e)) => return Err(Status::internal(e.to_string())),
         };
-        let results: Vec<v1::ScenarioResult> = scenarios
-            .iter()
-            .zip(&outcomes)
-            .map(|(s, o)| v1::ScenarioResult {
-                scenario_id: s.id.clone(),
-                reward: o.reward,
-                failed: o.failed,
-                shed_mw: o.shed_mw,
-            })
-            .collect();
-        let mean_reward =
-            outcomes.iter().map(|o| o.reward).sum::<f64>() / outcomes.len().max(1) as f64;
-        Ok(Response::new(v1::EvaluateReply {
+        let mut evaluations = Vec::with_capacity(outcomes.len());
+        for o in outcomes {
+            evaluations.push(o.evaluation.ok_or_else(|| {
+                Status::internal(
+                    "a worker answered an evaluation task with a plain rollout (is it older than the coordinator?)",
+                )
+            })?);
+        }
+        let count = |f: fn(&EpisodeOutcome) -> bool| {
+            evaluations.iter().filter(|e| f(&e.outcome)).count() as u32
+        };
+        let reply = v1::EvaluateReply {
             iteration,
-            failed: outcomes.iter().filter(|o| o.failed).count() as u32,
-            mean_reward,
-            results,
-        }))
+            failed: count(|o| o.failed),
+            failed_sustained: count(|o| o.failed_sustained == Some(true)),
+            failed_paper_rule: count(|o| o.failed_paper_rule),
+            mean_reward: evaluations.iter().map(|e| e.outcome.reward).sum::<f64>()
+                / evaluations.len().max(1) as f64,
+            adaptation_rollouts: evaluations
+                .iter()
+                .map(|e| e.adaptation_rollouts as u64)
+                .sum(),
+            results: scenarios
+                .iter()
+                .zip(&evaluations)
+                .map(|(s, e)| v1::ScenarioResult {
+                    scenario_id: s.id.clone(),
+                    reward: e.outcome.reward,
+                    failed: e.outcome.failed,
+                    shed_mw: e.outcome.shed_mw,
+                    evaluation: Some(proto::convert::evaluation_to_wire(e)),
+                })
+                .collect(),
+        };
+        Ok(Response::new(reply))
     }
 }
 

@@ -241,7 +241,8 @@ pub struct ScenarioEvaluation {
 }
 
 /// Evaluates `tp` on `scenario` with `budget` adaptation rollouts: the latent rule, then the
-/// judged full-length run (see the module documentation). Leaves `env` in full-length mode.
+/// judged full-length run (see the module documentation). Leaves `env` in reference mode
+/// (full length off, what training rollouts expect).
 ///
 /// # Errors
 /// The policy does not fit, or the environment cannot run the scenario.
@@ -271,7 +272,9 @@ pub fn evaluate_planned<E: Environment + ?Sized>(
     let (latent, adaptation_rollouts) = adapt(env, info, &mut learned, scenario, plan)?;
     learned.set_latent(latent)?;
     env.set_full_length(true);
-    let outcome = judged_episode(env, info, &mut learned, scenario)?;
+    let outcome = judged_episode(env, info, &mut learned, scenario);
+    env.set_full_length(false);
+    let outcome = outcome?;
     Ok(ScenarioEvaluation {
         outcome,
         adaptation_rollouts,

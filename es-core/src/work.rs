@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 use sim_core::env::{EnvError, Environment};
 use sim_core::scenario::FaultScenario;
 
+use crate::evaluation::ScenarioEvaluation;
 use crate::mask::MaskKind;
 use crate::noise::perturbation_in_basis;
 use crate::normalizer::{Normalizer, RunningStat};
@@ -44,6 +45,10 @@ pub struct TaskOutcome {
     pub shed_mw: f64,
     /// Observation statistics, when the task asked for them.
     pub stats: Option<RunningStat>,
+    /// The whole evaluation, for an evaluation task (`reward`, `failed`, `steps` and
+    /// `shed_mw` are then its reference episode's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub evaluation: Option<ScenarioEvaluation>,
 }
 
 /// Everything a rollout of one parameter version needs; the coordinator publishes it once per
@@ -158,7 +163,8 @@ impl TaskRunner {
         self.policy.shape
     }
 
-    /// Runs `task` on `scenario` with the parameters of `context`.
+    /// Runs `task` on `scenario` with the parameters of `context`, in reference mode (the
+    /// episode ends where the reference's rules end it).
     ///
     /// # Errors
     /// A scenario the environment cannot run.
@@ -170,6 +176,8 @@ impl TaskRunner {
         scenario: &FaultScenario,
         task: &RolloutTask,
     ) -> Result<TaskOutcome, EnvError> {
+        // Rollout tasks run under the reference semantics, whatever ran on `env` before.
+        env.set_full_length(false);
         let params: &[f64] = match task.perturbation {
             None => &context.params,
             Some((d, sign)) => {
@@ -207,6 +215,7 @@ impl TaskRunner {
             steps: r.steps as u32,
             shed_mw: r.shed_mw,
             stats,
+            evaluation: None,
         })
     }
 }

@@ -19,8 +19,11 @@ use std::collections::{HashMap, HashSet, VecDeque};
 use std::sync::{mpsc, Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use es_core::evaluation::{evaluate_planned, LatentPlan, MAX_ADAPTATION_BUDGET};
+use es_core::mso::LatentTable;
 use es_core::policy::PolicyShape;
-use es_core::work::{RolloutSettings, RolloutTask, TaskRunner, VersionContext};
+use es_core::train::TrainedPolicy;
+use es_core::work::{RolloutSettings, RolloutTask, TaskOutcome, TaskRunner, VersionContext};
 use proto::auth::BearerToken;
 use proto::job::JobSpec;
 use proto::v1;
@@ -102,6 +105,8 @@ struct JobData {
     shape: PolicyShape,
     settings: RolloutSettings,
     env: sim_core::env::EnvConfig,
+    /// The environment's description (what evaluation tasks judge episodes by).
+    info: sim_core::env::EnvInfo,
     scenarios: HashMap<String, FaultScenario>,
 }
 
@@ -125,6 +130,7 @@ impl JobData {
             shape,
             settings: spec.train.rollout_settings(index),
             env: spec.env,
+            info: info.clone(),
             scenarios,
         })
     }
@@ -190,6 +196,9 @@ fn run_one(
             work.job.shape.latent
         ));
     }
+    if t.evaluation {
+        return evaluate(env, work, scenario).map(|o| proto::convert::outcome_to_wire(t, &o));
+    }
     let task = RolloutTask {
         perturbation: t.perturbation.as_ref().map(|p| (p.direction, p.sign)),
         scenario: 0,
@@ -200,6 +209,45 @@ fn run_one(
         .run(env, &work.version, &work.job.settings, scenario, &task)
         .map_err(|e| e.to_string())?;
     Ok(proto::convert::outcome_to_wire(t, &outcome))
+}
+
+/// An evaluation task: the version's parameters with the job's mask, the coordinator's plan
+/// for the latent, and `es_core::evaluation`, as `fidvr evaluate` runs it.
+fn evaluate(
+    env: &mut FidvrEnv,
+    work: &Work,
+    scenario: &FaultScenario,
+) -> Result<TaskOutcome, String> {
+    let t = &work.task;
+    let budget = t.adaptation_budget as usize;
+    if budget > MAX_ADAPTATION_BUDGET {
+        return Err(format!(
+            "adaptation budget {budget}: at most {MAX_ADAPTATION_BUDGET}"
+        ));
+    }
+    let shape = work.job.shape;
+    let policy = Arc::new(TrainedPolicy {
+        shape,
+        params: work.version.params.clone(),
+        normalizer: work.version.normalizer.clone(),
+        mask: work.job.settings.mask,
+        latents: LatentTable::new(shape.latent, []),
+    });
+    let plan = LatentPlan {
+        latent: t.latent.clone(),
+        search_budget: budget,
+    };
+    let e = evaluate_planned(env, &work.job.info, policy, scenario, &plan)
+        .map_err(|e| e.to_string())?;
+    let o = &e.outcome;
+    Ok(TaskOutcome {
+        reward: o.reward,
+        failed: o.failed,
+        steps: o.steps as u32,
+        shed_mw: o.shed_mw,
+        stats: None,
+        evaluation: Some(e),
+    })
 }
 
 async fn connect(
