@@ -7,6 +7,7 @@
 mod cluster;
 mod episode;
 mod evaluate;
+mod experiment;
 mod plot;
 mod powerflow;
 mod scenarios;
@@ -58,6 +59,10 @@ enum Command {
     EvaluateJob(cluster::EvaluateJobArgs),
     /// Run a policy over the paper's training or test scenarios and count the failures.
     Evaluate(evaluate::Args),
+    /// Reproduce the paper's comparison: train every method with several seeds, evaluate them
+    /// and the baselines on the test scenarios, write report.md with Tables II and III and the
+    /// figures.
+    Experiment(experiment::Args),
     /// Describe the FIDVR environment: observation and action names, sizes, reward.
     EnvInfo(episode::InfoArgs),
 }
@@ -102,6 +107,7 @@ fn main() -> ExitCode {
         Command::Scenarios(args) => scenarios::run(args),
         Command::EnvInfo(args) => episode::info(args),
         Command::Evaluate(args) => evaluate::run(args),
+        Command::Experiment(args) => experiment::run(args),
         Command::Train(args) => train::run(args),
         Command::Coordinator(args) => cluster::coordinator(args),
         Command::Worker(args) => cluster::worker(args),

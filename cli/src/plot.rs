@@ -423,12 +423,23 @@ pub fn plot_series(
     Ok(())
 }
 
-/// Observed voltages of one episode under several controllers, one panel each (times in s;
-/// `voltages[k][b]` the voltage of bus `b` at `times[k]`), with the recovery envelope.
+/// One panel of [`plot_voltage_panels`].
+#[derive(Debug, Clone)]
+pub struct VoltagePanel {
+    /// Its caption.
+    pub title: String,
+    /// Times, s.
+    pub times: Vec<f64>,
+    /// `voltages[k][b]`: the voltage of bus `b` at `times[k]`, pu.
+    pub voltages: Vec<Vec<f64>>,
+}
+
+/// Observed voltages of one episode under several controllers, one panel each, with the
+/// recovery envelope.
 pub fn plot_voltage_panels(
     path: &Path,
     title: &str,
-    panels: &[(String, Vec<f64>, Vec<Vec<f64>>)],
+    panels: &[VoltagePanel],
     envelope: Option<&Envelope>,
 ) -> anyhow::Result<()> {
     register_font();
@@ -444,9 +455,17 @@ pub fn plot_voltage_panels(
     let areas = root.split_evenly((rows, cols));
     let t_end = panels
         .iter()
-        .flat_map(|p| p.1.last().copied())
+        .flat_map(|p| p.times.last().copied())
         .fold(1.0f64, f64::max);
-    for ((name, times, volts), area) in panels.iter().zip(areas) {
+    for (
+        VoltagePanel {
+            title: name,
+            times,
+            voltages: volts,
+        },
+        area,
+    ) in panels.iter().zip(areas)
+    {
         let mut chart = ChartBuilder::on(&area)
             .caption(name, ("sans-serif", 18))
             .margin(10)
@@ -575,17 +594,14 @@ not json
         let lines = dir.join("lines.png");
         plot_series(&lines, "t", "x", "y", &series).unwrap();
         assert!(std::fs::metadata(&lines).unwrap().len() > 1000);
+        let panel = |title: &str, v: Vec<Vec<f64>>| VoltagePanel {
+            title: title.into(),
+            times: vec![0.0, 1.0],
+            voltages: v,
+        };
         let panels = vec![
-            (
-                "one".to_string(),
-                vec![0.0, 1.0],
-                vec![vec![1.0, 0.9], vec![0.5, 0.6]],
-            ),
-            (
-                "two".to_string(),
-                vec![0.0, 1.0],
-                vec![vec![1.0, 0.9], vec![0.95, 0.97]],
-            ),
+            panel("one", vec![vec![1.0, 0.9], vec![0.5, 0.6]]),
+            panel("two", vec![vec![1.0, 0.9], vec![0.95, 0.97]]),
         ];
         let grid = dir.join("grid.png");
         plot_voltage_panels(&grid, "t", &panels, Some(&Envelope::reference(0.5))).unwrap();

@@ -27,6 +27,7 @@ use serde::{Deserialize, Serialize};
 use sim_core::env::{EnvError, EnvInfo, Environment, EpisodeJudge, EpisodeOutcome, Policy};
 use sim_core::scenario::FaultScenario;
 
+use crate::mask::MaskKind;
 use crate::mso::{search_latent, MsoConfig};
 use crate::policy::LstmPolicy;
 use crate::rollout::{RolloutBuffers, RolloutSpec};
@@ -60,6 +61,8 @@ pub fn check_fits(tp: &TrainedPolicy, info: &EnvInfo) -> Result<(), EvaluationEr
         )));
     }
     info.action_voltage_index()
+        .map_err(EvaluationError::Mismatch)?;
+    tp.check_environment(&info.config, &info.case_digest)
         .map_err(EvaluationError::Mismatch)?;
     Ok(())
 }
@@ -121,6 +124,17 @@ impl LearnedPolicy {
     /// The latent it reads.
     pub fn latent(&self) -> &[f64] {
         &self.latent
+    }
+
+    /// The mask it acts under.
+    pub fn mask(&self) -> MaskKind {
+        self.tp.mask
+    }
+
+    /// The trainable mask's criterion `[Vth1, Vth2, Vth3, t1, t2]` of the last decision (the
+    /// policy's own outputs; empty for a policy without one).
+    pub fn criteria(&self) -> &[f64] {
+        self.buffers.criteria()
     }
 
     /// Reads `latent` from the next episode on.
@@ -437,6 +451,7 @@ mod tests {
             normalizer,
             mask: MaskKind::Trainable,
             latents,
+            provenance: None,
         })
     }
 

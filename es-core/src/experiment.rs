@@ -371,9 +371,18 @@ step_size = 0.02
     #[test]
     fn the_shipped_presets_parse_and_give_every_method_the_same_budget() {
         for (name, text) in [
-            ("smoke", include_str!("../../configs/experiments/smoke.toml")),
-            ("two-core", include_str!("../../configs/experiments/two-core.toml")),
-            ("paper", include_str!("../../configs/experiments/paper.toml")),
+            (
+                "smoke",
+                include_str!("../../configs/experiments/smoke.toml"),
+            ),
+            (
+                "two-core",
+                include_str!("../../configs/experiments/two-core.toml"),
+            ),
+            (
+                "paper",
+                include_str!("../../configs/experiments/paper.toml"),
+            ),
         ] {
             let c = ExperimentConfig::from_toml(text, name).unwrap();
             assert_eq!(c.methods.len(), 5, "{name}");
@@ -391,7 +400,10 @@ step_size = 0.02
                     )
                 })
                 .collect();
-            assert!(budgets.windows(2).all(|w| w[0] == w[1]), "{name}: {budgets:?}");
+            assert!(
+                budgets.windows(2).all(|w| w[0] == w[1]),
+                "{name}: {budgets:?}"
+            );
         }
     }
 

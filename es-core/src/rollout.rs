@@ -87,6 +87,11 @@ impl RolloutBuffers {
     pub(crate) fn actions(&self) -> &[f64] {
         &self.actions
     }
+
+    /// The policy's criteria of the last [`RolloutBuffers::act`] (the trainable mask's).
+    pub(crate) fn criteria(&self) -> &[f64] {
+        &self.criteria
+    }
 }
 
 /// What one control step looked like (for tests and traces).

@@ -232,6 +232,7 @@ fn evaluate(
         normalizer: work.version.normalizer.clone(),
         mask: work.job.settings.mask,
         latents: LatentTable::new(shape.latent, []),
+        provenance: None,
     });
     let plan = LatentPlan {
         latent: t.latent.clone(),

@@ -117,6 +117,8 @@ pub struct StepRecord {
     pub reward: f64,
     /// Load shed per action bus, MW.
     pub shed_mw: Vec<f64>,
+    /// Wall time the controller took to decide the step's action, s.
+    pub decision_s: f64,
 }
 
 /// A recorded episode: the trajectory at every integration step from the reset on, and every
@@ -186,7 +188,9 @@ fn episode(
     }
     loop {
         let start_s = env.simulator().time();
+        let decided = record.is_some().then(std::time::Instant::now);
         controller.act(env, &obs, &mut action)?;
+        let decision_s = decided.map_or(0.0, |t| t.elapsed().as_secs_f64());
         let st = match record.as_deref_mut().and_then(Option::as_mut) {
             Some(r) => {
                 let st = env.step_observed(&action, |s| r.trajectory.record(s));
@@ -195,6 +199,7 @@ fn episode(
                     end_s: st.info.time_s,
                     reward: st.reward,
                     shed_mw: st.info.shed_mw.clone(),
+                    decision_s,
                 });
                 st
             }
