@@ -124,6 +124,12 @@ pub struct TrainConfig {
     /// Control steps per rollout (the reference: 90; 0: to the end).
     #[serde(default)]
     pub rollout_length: usize,
+    /// Replace each perturbation rollout's reward by its centered rank among the rollouts of
+    /// the same scenario in the iteration (in `[-0.5, 0.5]`) before the per-direction means:
+    /// the -10000 failure penalty then counts as one rank, not as most of the variance, and
+    /// scenarios of different difficulty weigh alike (see results/learning-diagnosis).
+    #[serde(default)]
+    pub scenario_ranks: bool,
     /// Evaluate the current policy on every training scenario every this many iterations.
     #[serde(default = "default_every")]
     pub eval_every: u64,
@@ -863,15 +869,16 @@ impl Trainer {
             Phase::Directions { chosen, latents } => {
                 let m = chosen.len();
                 let directions = self.checkpoint.optimizer.ask().directions as usize;
+                let rewards: Vec<f64> = if self.checkpoint.config.scenario_ranks {
+                    scenario_ranks(outcomes, m)
+                } else {
+                    outcomes.iter().map(|o| o.reward).collect()
+                };
                 let pairs: Vec<(f64, f64)> = (0..directions)
                     .map(|d| {
                         let mean = |sign: usize| {
                             let base = (2 * d + sign) * m;
-                            outcomes[base..base + m]
-                                .iter()
-                                .map(|o| o.reward)
-                                .sum::<f64>()
-                                / m as f64
+                            rewards[base..base + m].iter().sum::<f64>() / m as f64
                         };
                         (mean(0), mean(1))
                     })
@@ -987,6 +994,24 @@ impl Trainer {
         let mean = out.iter().map(|r| r.reward).sum::<f64>() / out.len().max(1) as f64;
         Ok((mean, out.iter().filter(|r| r.failed).count()))
     }
+}
+
+/// The rewards of a directions batch (rollout `(2 d + sign) m + j` ran scenario `j` of the
+/// iteration) as centered ranks among the rollouts of the same scenario: rank / (count - 1)
+/// - 0.5, ties broken by task order, so the same outcomes give the same bits.
+pub fn scenario_ranks(outcomes: &[TaskOutcome], m: usize) -> Vec<f64> {
+    let mut ranked = vec![0.0; outcomes.len()];
+    let mut order: Vec<usize> = Vec::with_capacity(outcomes.len() / m.max(1));
+    for j in 0..m {
+        order.clear();
+        order.extend((j..outcomes.len()).step_by(m));
+        order.sort_by(|&a, &b| outcomes[a].reward.total_cmp(&outcomes[b].reward).then(a.cmp(&b)));
+        let den = (order.len().max(2) - 1) as f64;
+        for (rank, &i) in order.iter().enumerate() {
+            ranked[i] = rank as f64 / den - 0.5;
+        }
+    }
+    ranked
 }
 
 /// Runs `tasks` on up to `threads` of `envs` (one thread per environment), outcomes in task

@@ -192,3 +192,44 @@ fn a_trained_policy_says_what_it_is_and_refuses_another_environment() {
         serde_json::from_str(&serde_json::to_string(&tp).unwrap()).unwrap();
     assert_eq!(back, tp);
 }
+
+#[test]
+fn scenario_ranks_are_centered_ranks_within_each_scenario() {
+    use es_core::work::TaskOutcome;
+    let o = |reward: f64| TaskOutcome {
+        reward,
+        failed: false,
+        steps: 1,
+        shed_mw: 0.0,
+        stats: None,
+        evaluation: None,
+    };
+    // Two directions, two signs, m = 2 scenarios: rollout (2d + sign) * 2 + j ran scenario j.
+    // Scenario 0 gets -10000 (a failure), -5, -7, -6; scenario 1 ties at 3, 3 and has 1, 2.
+    let outcomes = [
+        o(-10000.0),
+        o(3.0),
+        o(-5.0),
+        o(3.0),
+        o(-7.0),
+        o(1.0),
+        o(-6.0),
+        o(2.0),
+    ];
+    let r = es_core::train::scenario_ranks(&outcomes, 2);
+    // Ranks 0..3 over 3 gaps, minus 0.5: the failure is simply the lowest rank.
+    let third = 1.0 / 3.0;
+    let want = [
+        -0.5,
+        third - 0.5 + third, // the first of the tied 3s ranks 2 (task order breaks the tie)
+        0.5,
+        0.5,
+        third - 0.5,
+        -0.5,
+        2.0 * third - 0.5,
+        third - 0.5,
+    ];
+    for (k, (a, b)) in r.iter().zip(want).enumerate() {
+        assert!((a - b).abs() < 1e-15, "rollout {k}: {a} vs {b}");
+    }
+}
