@@ -1,5 +1,5 @@
 //! `fidvr simulate --policy ...`: one FIDVR episode (composite loads, load shedding, reward)
-//! under a baseline policy, with the dynamics outputs plus actions and rewards; and
+//! under a baseline or a trained policy, with the dynamics outputs plus actions and rewards; and
 //! `fidvr env-info`.
 
 use std::io::Write;

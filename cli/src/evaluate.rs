@@ -51,7 +51,7 @@ pub struct Args {
 }
 
 /// An adaptation budget: 0 to [`MAX_ADAPTATION_BUDGET`] rollouts.
-pub(crate) fn parse_adaptation_budget(s: &str) -> Result<usize, String> {
+fn parse_adaptation_budget(s: &str) -> Result<usize, String> {
     match s.trim().parse::<usize>() {
         Ok(n) if n <= MAX_ADAPTATION_BUDGET => Ok(n),
         _ => Err(format!(

@@ -40,7 +40,7 @@ pub const MAX_ADAPTATION_BUDGET: usize = 1000;
 #[non_exhaustive]
 pub enum EvaluationError {
     /// The policy does not fit the environment (or itself).
-    #[error("the policy does not fit this environment: {0}")]
+    #[error("the policy does not fit: {0}")]
     Mismatch(String),
     /// The environment refused the scenario.
     #[error(transparent)]
