@@ -528,6 +528,19 @@ mod tests {
     }
 
     #[test]
+    fn a_policy_that_does_not_fit_is_refused_not_run() {
+        let (_, info) = environment();
+        let good = policy(&info, 2);
+        let mut tp = (*good).clone();
+        tp.shape.criteria = 0;
+        tp.params.truncate(tp.shape.n_params());
+        let e = LearnedPolicy::new(Arc::new(tp), &info, vec![0.0; 2]).unwrap_err();
+        assert!(e.to_string().contains("trainable mask"), "{e}");
+        let e = LearnedPolicy::new(Arc::clone(&good), &info, vec![0.0; 3]).unwrap_err();
+        assert!(e.to_string().contains("latent of 3 values"), "{e}");
+    }
+
+    #[test]
     fn the_search_seed_depends_on_the_scenario_id_only() {
         assert_eq!(adaptation_seed(""), 0xcbf2_9ce4_8422_2325);
         assert_eq!(adaptation_seed("a"), 0xaf63_dc4c_8601_ec8c);

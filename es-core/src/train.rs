@@ -357,6 +357,13 @@ impl TrainedPolicy {
                 s.latent
             ));
         }
+        let needed = crate::mask::FIXED_CRITERION.len();
+        if self.mask == MaskKind::Trainable && s.criteria < needed {
+            return Err(format!(
+                "a trainable mask reads {needed} criterion outputs, the shape has {}",
+                s.criteria
+            ));
+        }
         Ok(())
     }
 }
