@@ -41,7 +41,7 @@ pub const MAX_ADAPTATION_BUDGET: usize = 1000;
 #[non_exhaustive]
 pub enum EvaluationError {
     /// The policy does not fit the environment (or itself).
-    #[error("the policy does not fit this environment: {0}")]
+    #[error("the policy does not fit: {0}")]
     Mismatch(String),
     /// The environment refused the scenario.
     #[error(transparent)]
@@ -540,6 +540,19 @@ mod tests {
         assert!(shed > 0.0, "the test policy should shed");
         assert_eq!(e.outcome.reward.to_bits(), r.reward.to_bits());
         assert_eq!((e.outcome.steps, e.outcome.failed), (r.steps, r.failed));
+    }
+
+    #[test]
+    fn a_policy_that_does_not_fit_is_refused_not_run() {
+        let (_, info) = environment();
+        let good = policy(&info, 2);
+        let mut tp = (*good).clone();
+        tp.shape.criteria = 0;
+        tp.params.truncate(tp.shape.n_params());
+        let e = LearnedPolicy::new(Arc::new(tp), &info, vec![0.0; 2]).unwrap_err();
+        assert!(e.to_string().contains("trainable mask"), "{e}");
+        let e = LearnedPolicy::new(Arc::clone(&good), &info, vec![0.0; 3]).unwrap_err();
+        assert!(e.to_string().contains("latent of 3 values"), "{e}");
     }
 
     #[test]
