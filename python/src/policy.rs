@@ -4,9 +4,10 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
+use es_core::evaluation::LearnedPolicy;
 use es_core::mask::{self, MaskKind};
 use es_core::train::TrainedPolicy;
-use es_core::{LstmPolicy, PolicyShape, PolicyState};
+use es_core::PolicyShape;
 use numpy::PyArray1;
 use pyo3::exceptions::{PyRuntimeError, PyTypeError};
 use pyo3::prelude::*;
@@ -119,22 +120,16 @@ impl BaselineCore {
     }
 }
 
-/// A trained policy with its recurrent state, mask and latent.
+/// A trained policy with its recurrent state, mask and latent: `es_core`'s learned-policy
+/// adapter (the one `fidvr evaluate` and the workers act through) behind Python.
 #[pyclass(module = "fidvr._native")]
 #[derive(Debug, Clone)]
 pub struct LearnedCore {
-    tp: TrainedPolicy,
-    policy: LstmPolicy,
-    state: PolicyState,
-    latent: Vec<f64>,
+    tp: Arc<TrainedPolicy>,
+    learned: LearnedPolicy,
     mean_latent: Vec<f64>,
-    index: Vec<usize>,
     obs: Vec<f64>,
-    normalized: Vec<f64>,
-    criteria: Vec<f64>,
-    voltages: Vec<f64>,
     steps: usize,
-    control_step_s: f64,
     t_clear: Option<f64>,
     scenario: Option<String>,
     path: String,
@@ -260,28 +255,21 @@ impl LearnedCore {
             Some(e) => shared_of(Some(e))?,
             None => py.detach(default_shared)?,
         };
-        let tp = read_trained_policy(&path, &shared)?;
-        let index = shared.info.action_voltage_index().map_err(value_error)?;
-        // As `fidvr evaluate --adapt-budget 0`: the mean of the training latents (zeros
+        let tp = Arc::new(read_trained_policy(&path, &shared)?);
+        // As `fidvr evaluate --adaptation-budget 0`: the mean of the training latents (zeros
         // without any).
         let mean_latent = tp.latents.mean();
-        let policy = LstmPolicy::new(tp.shape);
+        let learned = LearnedPolicy::new(Arc::clone(&tp), &shared.info, mean_latent.clone())
+            .map_err(|e| value_error(format!("{}: {e}", path.display())))?;
         Ok(LearnedCore {
-            state: PolicyState::new(&tp.shape),
-            latent: mean_latent.clone(),
+            learned,
             mean_latent,
-            index,
             obs: vec![0.0; tp.shape.observation],
-            normalized: vec![0.0; tp.shape.observation],
-            criteria: vec![0.0; tp.shape.criteria],
-            voltages: vec![0.0; tp.shape.actions],
             steps: 0,
-            control_step_s: shared.info.control_step_s,
             t_clear: None,
             scenario: None,
             path: path.display().to_string(),
             hint: obs_hint(&shared),
-            policy,
             tp,
         })
     }
@@ -304,8 +292,8 @@ impl LearnedCore {
                 .cloned()
                 .unwrap_or_else(|| self.mean_latent.clone()),
         };
-        self.latent = latent;
-        self.state.reset();
+        self.learned.set_latent(latent).map_err(|e| value_error(e.to_string()))?;
+        Policy::reset(&mut self.learned, &s);
         self.steps = 0;
         self.t_clear = Some(s.fault_start_s + s.fault_duration_s);
         self.scenario = Some(s.id);
@@ -323,34 +311,18 @@ impl LearnedCore {
         obs: &Bound<'py, PyAny>,
         time: Option<f64>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let Some(t_clear) = self.t_clear else {
+        if self.t_clear.is_none() {
             return Err(PyRuntimeError::new_err(
                 "call reset(scenario) before act(): the policy needs the scenario's latent and clearing time",
             ));
-        };
+        }
         read_vector(obs, &mut self.obs, "observation", &self.hint)?;
         let mut action = vec![0.0; self.tp.shape.actions];
-        self.tp.normalizer.apply(&self.obs, &mut self.normalized);
-        self.policy.step(
-            &self.tp.params,
-            &self.normalized,
-            &self.latent,
-            &mut self.state,
-            &mut action,
-            &mut self.criteria,
-        );
-        for (v, &i) in self.voltages.iter_mut().zip(&self.index) {
-            *v = self.obs[i];
+        match time {
+            Some(t) => self.learned.act_at(t, &self.obs, &mut action),
+            // The adapter counts its control steps.
+            None => Policy::act(&mut self.learned, &self.obs, &mut action),
         }
-        let t = time.unwrap_or(self.steps as f64 * self.control_step_s);
-        let dt = t - t_clear;
-        mask::apply(
-            self.tp.mask,
-            &self.criteria,
-            &self.voltages,
-            dt,
-            &mut action,
-        );
         self.steps += 1;
         Ok(PyArray1::from_vec(py, action))
     }
@@ -358,14 +330,15 @@ impl LearnedCore {
     /// The latent the policy reads in this episode.
     #[getter]
     fn latent<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        PyArray1::from_slice(py, &self.latent)
+        PyArray1::from_slice(py, self.learned.latent())
     }
 
     #[setter]
     fn set_latent(&mut self, latent: Vec<f64>) -> PyResult<()> {
         self.check_latent(&latent)?;
-        self.latent = latent;
-        Ok(())
+        self.learned
+            .set_latent(latent)
+            .map_err(|e| value_error(e.to_string()))
     }
 
     /// The mean of the training latents (what an unseen scenario gets).
@@ -393,7 +366,7 @@ impl LearnedCore {
     /// The criteria of the last step (`[Vth1, Vth2, Vth3, t1, t2]` for the trainable mask).
     #[getter]
     fn criteria<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        PyArray1::from_slice(py, &self.criteria)
+        PyArray1::from_slice(py, self.learned.criteria())
     }
 
     /// Sizes: observation, latent, lstm, fc, actions, criteria.
