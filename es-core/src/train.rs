@@ -1012,7 +1012,12 @@ pub fn scenario_ranks(outcomes: &[TaskOutcome], m: usize) -> Vec<f64> {
     for j in 0..m {
         order.clear();
         order.extend((j..outcomes.len()).step_by(m));
-        order.sort_by(|&a, &b| outcomes[a].reward.total_cmp(&outcomes[b].reward).then(a.cmp(&b)));
+        order.sort_by(|&a, &b| {
+            outcomes[a]
+                .reward
+                .total_cmp(&outcomes[b].reward)
+                .then(a.cmp(&b))
+        });
         let den = (order.len().max(2) - 1) as f64;
         for (rank, &i) in order.iter().enumerate() {
             ranked[i] = rank as f64 / den - 0.5;

@@ -292,7 +292,9 @@ impl LearnedCore {
                 .cloned()
                 .unwrap_or_else(|| self.mean_latent.clone()),
         };
-        self.learned.set_latent(latent).map_err(|e| value_error(e.to_string()))?;
+        self.learned
+            .set_latent(latent)
+            .map_err(|e| value_error(e.to_string()))?;
         Policy::reset(&mut self.learned, &s);
         self.steps = 0;
         self.t_clear = Some(s.fault_start_s + s.fault_duration_s);
