@@ -241,18 +241,9 @@ pub fn latent_for<E: Environment + ?Sized>(
     adapt(env, info, &mut learned, scenario, &plan)
 }
 
-/// What an evaluation of one scenario came to.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ScenarioEvaluation {
-    /// The judged full-length run: `reward`, `steps`, `end`, `failed` (reference rule) and
-    /// `shed_mw` of the reference episode; `failed_sustained`, `failed_paper_rule` and
-    /// `diverged` over the whole run.
-    #[serde(flatten)]
-    pub outcome: EpisodeOutcome,
-    /// Rollouts the latent search spent on this scenario (0 without one); the judged run is
-    /// not counted.
-    pub adaptation_rollouts: usize,
-}
+// What an evaluation of one scenario came to: defined with the work a worker returns (an
+// evaluation task carries it back), so that `work` does not depend on this module.
+pub use crate::work::ScenarioEvaluation;
 
 /// Evaluates `tp` on `scenario` with `budget` adaptation rollouts: the latent rule, then the
 /// judged full-length run (see the module documentation). Leaves `env` in reference mode

@@ -7,10 +7,9 @@
 //! [`TaskRunner::run`], so a laptop and a cluster compute the same bits.
 
 use serde::{Deserialize, Serialize};
-use sim_core::env::{EnvError, Environment};
+use sim_core::env::{EnvError, Environment, EpisodeOutcome};
 use sim_core::scenario::FaultScenario;
 
-use crate::evaluation::ScenarioEvaluation;
 use crate::mask::MaskKind;
 use crate::noise::perturbation_in_basis;
 use crate::normalizer::{Normalizer, RunningStat};
@@ -49,6 +48,19 @@ pub struct TaskOutcome {
     /// `shed_mw` are then its reference episode's).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub evaluation: Option<ScenarioEvaluation>,
+}
+
+/// What an evaluation of one scenario came to (see `crate::evaluation`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScenarioEvaluation {
+    /// The judged full-length run: `reward`, `steps`, `end`, `failed` (reference rule) and
+    /// `shed_mw` of the reference episode; `failed_sustained`, `failed_paper_rule` and
+    /// `diverged` over the whole run.
+    #[serde(flatten)]
+    pub outcome: EpisodeOutcome,
+    /// Rollouts the latent search spent on this scenario (0 without one); the judged run is
+    /// not counted.
+    pub adaptation_rollouts: usize,
 }
 
 /// Everything a rollout of one parameter version needs; the coordinator publishes it once per
