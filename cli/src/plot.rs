@@ -30,6 +30,18 @@ impl Envelope {
 }
 
 impl Envelope {
+    /// The envelope as a step line up to `t_end`: each level from its start to the next
+    /// level's (or `t_end`).
+    fn points(&self, t_end: f64) -> Vec<(f64, f64)> {
+        let mut pts = Vec::with_capacity(2 * self.steps.len());
+        for (k, &(t0, level)) in self.steps.iter().enumerate() {
+            let t1 = self.steps.get(k + 1).map_or(t_end, |s| s.0);
+            pts.push((t0, level));
+            pts.push((t1.min(t_end), level));
+        }
+        pts
+    }
+
     /// The envelope of an environment's reward: its levels from clearing on, then the final
     /// level.
     pub fn from_reward(t_clear: f64, r: &sim_core::env::RewardConfig) -> Envelope {
@@ -42,6 +54,25 @@ impl Envelope {
         steps.push((from, r.final_level_pu));
         Envelope { steps }
     }
+}
+
+/// A chart of this module: time or iteration against a value, on a PNG.
+type Chart<'a, 'b> = ChartContext<
+    'a,
+    BitMapBackend<'b>,
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+>;
+
+/// The legend box every chart here has: lower right, on a light background.
+fn draw_legend<'a, 'b: 'a>(chart: &mut Chart<'a, 'b>, font_size: u32) -> anyhow::Result<()> {
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", font_size))
+        .draw()
+        .map_err(|e| anyhow::anyhow!("{e}"))
 }
 
 fn register_font() {
@@ -134,12 +165,7 @@ pub fn plot_voltages(
         }
     }
     if let Some(env) = envelope {
-        let mut pts = Vec::new();
-        for (k, &(t0, level)) in env.steps.iter().enumerate() {
-            let t1 = env.steps.get(k + 1).map_or(t_end, |s| s.0);
-            pts.push((t0, level));
-            pts.push((t1.min(t_end), level));
-        }
+        let pts = env.points(t_end);
         let dashed = pts
             .windows(2)
             .enumerate()
@@ -161,14 +187,7 @@ pub fn plot_voltages(
             .draw_series(LineSeries::new(pts, BLACK.mix(0.5).stroke_width(1)))
             .map_err(|e| anyhow::anyhow!("{e}"))?;
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::LowerRight)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 16))
-        .draw()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    draw_legend(&mut chart, 16)?;
     root.present().map_err(|e| anyhow::anyhow!("{e}"))?;
     Ok(PlotReport {
         y_max,
@@ -276,14 +295,7 @@ pub fn plot_training(path: &Path, points: &[TrainingPoint], title: &str) -> anyh
     chart
         .draw_series(evals.iter().map(|&p| Circle::new(p, 3, RED.filled())))
         .map_err(|e| err(&e))?;
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::LowerRight)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 16))
-        .draw()
-        .map_err(|e| err(&e))?;
+    draw_legend(&mut chart, 16)?;
     let mut lower = ChartBuilder::on(&bottom)
         .margin(15)
         .x_label_area_size(45)
@@ -411,14 +423,7 @@ pub fn plot_series(
                 .map_err(|e| err(&e))?;
         }
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::LowerRight)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 15))
-        .draw()
-        .map_err(|e| err(&e))?;
+    draw_legend(&mut chart, 15)?;
     root.present().map_err(|e| err(&e))?;
     Ok(())
 }
@@ -492,14 +497,13 @@ pub fn plot_voltage_panels(
                 .map_err(|e| err(&e))?;
         }
         if let Some(env) = envelope {
-            let mut pts = Vec::new();
-            for (k, &(t0, level)) in env.steps.iter().enumerate() {
-                let t1 = env.steps.get(k + 1).map_or(t_end, |s| s.0);
-                pts.push((t0, level));
-                pts.push((t1.min(t_end), level));
-            }
             chart
-                .draw_series(DashedLineSeries::new(pts, 8, 5, BLACK.stroke_width(2)))
+                .draw_series(DashedLineSeries::new(
+                    env.points(t_end),
+                    8,
+                    5,
+                    BLACK.stroke_width(2),
+                ))
                 .map_err(|e| err(&e))?;
         }
     }
