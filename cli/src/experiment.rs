@@ -29,7 +29,7 @@ use crate::episode::load_config;
 use crate::plot::{
     plot_series, plot_voltage_panels, Envelope, Series, TrainingPoint, VoltagePanel,
 };
-use crate::train::{train_into, Place, Remote};
+use crate::train::{train_into, LocalWorkers, Place, Remote};
 use crate::Failure;
 
 /// Arguments of `fidvr experiment`.
@@ -38,7 +38,7 @@ pub struct Args {
     /// Experiment config (TOML): `configs/experiments/<preset>.toml`.
     #[arg(long, value_name = "FILE")]
     config: PathBuf,
-    /// Output directory (see the layout in `fidvr experiment --help`'s module docs).
+    /// Output directory: runs/, eval/, trajectories/, figures/, report.md and the table CSVs.
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
     /// Continue an experiment in DIR: finished runs and evaluations are kept.
@@ -47,12 +47,8 @@ pub struct Args {
     /// Replace the experiment in DIR.
     #[arg(long)]
     force: bool,
-    /// Simulation threads in all (default: all cores). Results do not depend on it.
-    #[arg(long, value_name = "N", value_parser = crate::simulate::parse_count)]
-    threads: Option<usize>,
-    /// In-process workers for training (default 1). Results do not depend on it.
-    #[arg(long, value_name = "N", default_value_t = 1)]
-    workers: usize,
+    #[command(flatten)]
+    local: LocalWorkers,
     /// Train on this coordinator (its workers) instead of an in-process one.
     #[arg(long, value_name = "URL")]
     coordinator: Option<String>,
@@ -163,10 +159,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
         ))
     })?;
     claim(&args.out, &text, args.resume, args.force)?;
-    let threads = args
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-        .max(1);
+    let threads = args.local.threads();
     let remote = match &args.coordinator {
         None => None,
         Some(url) => Some(Remote {
@@ -182,7 +175,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
     };
     let place = Place {
         threads,
-        workers: args.workers,
+        workers: args.local.workers(),
         remote,
     };
 

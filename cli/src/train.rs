@@ -38,15 +38,36 @@ pub struct Args {
     /// Replace the run already in DIR.
     #[arg(long)]
     force: bool,
+    #[command(flatten)]
+    local: LocalWorkers,
+    /// Override the config's iteration count.
+    #[arg(long, value_name = "N")]
+    iterations: Option<u64>,
+}
+
+/// The in-process workers of a local training run.
+#[derive(Debug, Clone, clap::Args)]
+pub(crate) struct LocalWorkers {
     /// Simulation threads in all (default: all cores). Results do not depend on it.
     #[arg(long, value_name = "N", value_parser = crate::simulate::parse_count)]
     threads: Option<usize>,
     /// In-process workers the threads are split over (default 1). Results do not depend on it.
     #[arg(long, value_name = "N", default_value_t = 1)]
     workers: usize,
-    /// Override the config's iteration count.
-    #[arg(long, value_name = "N")]
-    iterations: Option<u64>,
+}
+
+impl LocalWorkers {
+    /// The threads in all (default: every core).
+    pub(crate) fn threads(&self) -> usize {
+        self.threads
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+            .max(1)
+    }
+
+    /// The in-process workers.
+    pub(crate) fn workers(&self) -> usize {
+        self.workers
+    }
 }
 
 /// The `--quick` preset applied to a config: a small policy (LSTM 8, FC 8) that starts from
@@ -134,10 +155,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
     }
     spec.validate()
         .map_err(|e| Failure::Input(anyhow!("{}: {e}", args.config.display())))?;
-    let threads = args
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-        .max(1);
+    let threads = args.local.threads();
     claim_output(&args.out, args.resume, args.force)?;
     let name = args
         .config
@@ -146,7 +164,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
         .unwrap_or_default();
     let place = Place {
         threads,
-        workers: args.workers,
+        workers: args.local.workers(),
         remote: None,
     };
     let method = spec.train.method;
