@@ -60,8 +60,16 @@ pub struct Args {
     ca: Option<PathBuf>,
 }
 
-/// What an experiment writes into its output directory (removed by `--force`).
-const OUTPUTS: [&str; 4] = ["runs", "eval", "trajectories", "figures"];
+/// What an experiment writes into its output directory (removed by `--force`; nothing else
+/// there is touched).
+const OUTPUT_DIRS: [&str; 4] = ["runs", "eval", "trajectories", "figures"];
+const OUTPUT_FILES: [&str; 5] = [
+    "report.md",
+    "table2.csv",
+    "table3.csv",
+    "training-curves.csv",
+    "test-rewards.csv",
+];
 
 /// A controller of the comparison: a trained run or a baseline.
 #[derive(Debug, Clone)]
@@ -104,17 +112,16 @@ fn claim(out: &Path, text: &str, resume: bool, force: bool) -> Result<(), Failur
     let stored = out.join("experiment.toml");
     if stored.exists() {
         if force {
-            for d in OUTPUTS {
+            for d in OUTPUT_DIRS {
                 let p = out.join(d);
                 if p.exists() {
                     std::fs::remove_dir_all(&p)
                         .with_context(|| format!("cannot remove {}", p.display()))?;
                 }
             }
-            for entry in std::fs::read_dir(out).context("cannot list the output directory")? {
-                let p = entry.context("cannot list the output directory")?.path();
-                let ext = p.extension().and_then(|e| e.to_str());
-                if matches!(ext, Some("md" | "csv" | "png")) {
+            for f in OUTPUT_FILES {
+                let p = out.join(f);
+                if p.exists() {
                     std::fs::remove_file(&p)
                         .with_context(|| format!("cannot remove {}", p.display()))?;
                 }
@@ -588,12 +595,12 @@ fn record(
     };
     env.set_full_length(true);
     let mut t = Trajectory::default();
-    let mut first_obs = Vec::new();
+    let mut step_obs = Vec::new();
     let (outcome, rec) = record_episode(&mut env, &mut controller, scenario, |st| {
         t.times.push(st.info.time_s);
         t.voltages.push(st.obs[..n_v].to_vec());
         t.remaining_mw.push(st.info.remaining_load_mw);
-        first_obs.push(st.obs.clone());
+        step_obs.push(st.obs.clone());
     })
     .map_err(|e| Failure::Computation(anyhow!("{}: {e}", scenario.id)))?;
     t.decision_s = rec.steps.iter().map(|s| s.decision_s).collect();
@@ -609,7 +616,7 @@ fn record(
         l.reset(scenario);
         let mut action = vec![0.0; info.action_size];
         for (k, step) in rec.steps.iter().enumerate() {
-            let obs = if k == 0 { &obs0 } else { &first_obs[k - 1] };
+            let obs = if k == 0 { &obs0 } else { &step_obs[k - 1] };
             l.act_at(step.start_s, obs, &mut action);
             t.tam_threshold[k] =
                 es_core::mask::threshold(l.criteria(), step.start_s - t_clear).unwrap_or(f64::NAN);

@@ -125,5 +125,14 @@ fn the_smoke_experiment_writes_the_report_and_resumes() {
         "{}",
         stderr(&changed)
     );
+    // --force starts afresh, removing only what the experiment wrote.
+    std::fs::write(dir.join("notes.md"), "a user's own file").unwrap();
+    let mut force = args.to_vec();
+    force.push("--force");
+    let forced = fidvr(&force);
+    assert!(forced.status.success(), "{}", stderr(&forced));
+    assert!(!stderr(&forced).contains("trained already"));
+    assert!(dir.join("notes.md").is_file(), "--force keeps other files");
+    assert!(dir.join("report.md").is_file());
     std::fs::remove_dir_all(&dir).ok();
 }
