@@ -186,11 +186,12 @@ impl ExperimentConfig {
         Ok(config)
     }
 
-    /// Every run, in report order: (method, seed).
+    /// Every run, in the order they are trained: (method, seed).
     pub fn runs(&self) -> Vec<(TrainMethod, u64)> {
-        self.methods
+        // Seed-major: an interrupted experiment has every method at its first seeds.
+        self.seeds
             .iter()
-            .flat_map(|&m| self.seeds.iter().map(move |&s| (m, s)))
+            .flat_map(|&s| self.methods.iter().map(move |&m| (m, s)))
             .collect()
     }
 }

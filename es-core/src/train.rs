@@ -262,7 +262,9 @@ impl TrainConfig {
 pub struct IterationMetrics {
     /// Iteration (1-based: iterations completed).
     pub iteration: u64,
-    /// Mean, max and min of the `2N` direction rewards (each a mean over its scenarios).
+    /// Mean, max and min of the `2N` direction rewards (each a mean over its scenarios), as
+    /// the environment scored them: before any shaping (`scenario_ranks`, normalization),
+    /// which `update` reports.
     pub mean_reward: f64,
     /// Max.
     pub max_reward: f64,
@@ -895,6 +897,8 @@ impl Trainer {
                         self.checkpoint.stats.merge(s);
                     }
                 }
+                // The metrics report the environment's rewards, not the ranks the update uses.
+                let raw = raw_direction_rewards(outcomes, m);
                 let it = self.iteration();
                 let update = self.checkpoint.optimizer.tell(&pairs);
                 self.checkpoint.latents = latents;
@@ -905,9 +909,9 @@ impl Trainer {
                 let cfg = &self.checkpoint.config;
                 let metrics = IterationMetrics {
                     iteration: it + 1,
-                    mean_reward: update.mean_reward,
-                    max_reward: update.max_reward,
-                    min_reward: update.min_reward,
+                    mean_reward: raw.0,
+                    max_reward: raw.1,
+                    min_reward: raw.2,
                     eval_reward: None,
                     eval_failed: None,
                     episodes: self.checkpoint.episodes,
@@ -1001,6 +1005,20 @@ impl Trainer {
         let mean = out.iter().map(|r| r.reward).sum::<f64>() / out.len().max(1) as f64;
         Ok((mean, out.iter().filter(|r| r.failed).count()))
     }
+}
+
+/// Mean, max and min over the direction rewards (each direction and sign: the mean reward over
+/// its `m` scenarios), as the environment scored them.
+fn raw_direction_rewards(outcomes: &[TaskOutcome], m: usize) -> (f64, f64, f64) {
+    let means: Vec<f64> = outcomes
+        .chunks(m.max(1))
+        .map(|c| c.iter().map(|o| o.reward).sum::<f64>() / c.len() as f64)
+        .collect();
+    let n = means.len().max(1) as f64;
+    let mean = means.iter().sum::<f64>() / n;
+    let max = means.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let min = means.iter().copied().fold(f64::INFINITY, f64::min);
+    (mean, max, min)
 }
 
 /// The rewards of a directions batch (rollout `(2 d + sign) m + j` ran scenario `j` of the

@@ -233,3 +233,18 @@ fn scenario_ranks_are_centered_ranks_within_each_scenario() {
         assert!((a - b).abs() < 1e-15, "rollout {k}: {a} vs {b}");
     }
 }
+
+#[test]
+fn metrics_report_the_environments_rewards_not_the_ranks_the_update_uses() {
+    let mut c = config("ars");
+    c.scenario_ranks = true;
+    let mut envs = vec![Toy::new()];
+    let mut t = Trainer::new(c, 4, 3, vec![0, 1, 2], scenarios(), 1).unwrap();
+    let m = t.step(&mut envs).unwrap();
+    // The toy's rewards are minus a squared error summed over 10 steps: negative, far from
+    // the centered ranks in [-0.5, 0.5] (mean exactly 0 up to rounding) the update reports.
+    assert!(m.mean_reward < -0.5, "{m:?}");
+    assert!(m.min_reward <= m.mean_reward && m.mean_reward <= m.max_reward);
+    assert!(m.update.mean_reward.abs() < 1e-12, "{:?}", m.update);
+    assert!(m.update.max_reward <= 0.5 && m.update.min_reward >= -0.5);
+}
