@@ -178,6 +178,11 @@ pub struct CoordinatorArgs {
     /// HTTP address of /metrics, /healthz and /readyz.
     #[arg(long, value_name = "ADDR:PORT")]
     http_listen: Option<SocketAddr>,
+    /// A directory whose case files jobs may name by relative path (`fidvr submit
+    /// --data-dir-files`); read-only, regular files of at most 2 MiB. Without it the
+    /// coordinator opens no file a job names: clients send case texts inline.
+    #[arg(long, value_name = "DIR")]
+    data_dir: Option<PathBuf>,
     /// Server certificate (PEM): TLS on both services.
     #[arg(long, value_name = "FILE", requires = "tls_key")]
     tls_cert: Option<PathBuf>,
@@ -196,15 +201,22 @@ pub struct CoordinatorArgs {
     /// File with the worker API's bearer token (default: $FIDVR_WORKER_TOKEN).
     #[arg(long, value_name = "FILE")]
     worker_token_file: Option<PathBuf>,
-    /// Serve beyond loopback without TLS or a job token.
+    /// Serve beyond loopback without TLS, a job token or a worker credential (each missing one
+    /// is refused otherwise): only on a network where cleartext tokens and open APIs are
+    /// acceptable.
     #[arg(long)]
     allow_insecure: bool,
-    /// A lease is re-issued after this many seconds (heartbeats extend it).
+    /// A leased task is re-issued after this many seconds, whatever the worker's heartbeats
+    /// (they keep it registered, not its leases).
     #[arg(long, value_name = "S", default_value_t = 600.0)]
     lease_timeout_s: f64,
     /// A worker silent for this many seconds is lost and its leases re-issued.
     #[arg(long, value_name = "S", default_value_t = 10.0)]
     worker_timeout_s: f64,
+    /// Most coordinator memory one job may need (estimated from its policy size, directions,
+    /// scenarios and subspace before it is accepted), MiB.
+    #[arg(long, value_name = "MIB", default_value_t = coordinator::DEFAULT_MAX_JOB_MEMORY_MIB)]
+    max_job_memory_mib: u64,
 }
 
 /// Runs `fidvr coordinator` until SIGTERM or Ctrl-C.
@@ -226,6 +238,7 @@ pub fn coordinator(args: CoordinatorArgs) -> Result<(), Failure> {
         listen: args.listen,
         http_listen: args.http_listen,
         state_dir: args.state_dir.clone(),
+        data_dir: args.data_dir.clone(),
         tls,
         client_ca: args.client_ca.as_deref().map(read_file).transpose()?,
         require_worker_cert: args.require_worker_cert,
@@ -234,6 +247,7 @@ pub fn coordinator(args: CoordinatorArgs) -> Result<(), Failure> {
         allow_insecure: args.allow_insecure,
         lease_timeout: positive(args.lease_timeout_s, "lease-timeout-s")?,
         worker_timeout: positive(args.worker_timeout_s, "worker-timeout-s")?,
+        max_job_memory_bytes: args.max_job_memory_mib.saturating_mul(1 << 20),
     };
     let rt = runtime()?;
     rt.block_on(async {
@@ -341,6 +355,36 @@ pub struct SubmitArgs {
     /// A name shown by `fidvr jobs` (default: the file's name).
     #[arg(long)]
     name: Option<String>,
+    /// The case files the environment names are on the coordinator, under its --data-dir:
+    /// send their paths (relative to it) instead of reading them here and sending their texts.
+    #[arg(long)]
+    data_dir_files: bool,
+}
+
+/// Carries the text of every case file the spec's environment names inline (read here, from
+/// this process's working directory): a coordinator opens no file a client names.
+pub(crate) fn inline_case_files(spec: &mut proto::job::JobSpec) -> Result<(), Failure> {
+    spec.inline_case_files(|_, path| read_case_file(path))
+        .map_err(|e| Failure::Input(anyhow!(e)))
+}
+
+/// A case file's text, refused beyond the size a spec may carry (before reading it all).
+fn read_case_file(path: &Path) -> Result<String, String> {
+    use std::io::Read;
+    let limit = sim_core::env::MAX_CASE_TEXT_BYTES;
+    let file =
+        std::fs::File::open(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    let mut text = String::new();
+    file.take(limit as u64 + 1)
+        .read_to_string(&mut text)
+        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    if text.len() > limit {
+        return Err(format!(
+            "{}: larger than {limit} bytes, the most a job spec carries",
+            path.display()
+        ));
+    }
+    Ok(text)
 }
 
 /// Reads a job file; an `environment` that names a file is read relative to the working
@@ -358,7 +402,10 @@ pub(crate) fn read_spec(path: &Path) -> Result<proto::job::JobSpec, Failure> {
 
 /// Runs `fidvr submit`: prints the job id alone on its last line.
 pub fn submit(args: SubmitArgs) -> Result<(), Failure> {
-    let spec = read_spec(&args.spec)?;
+    let mut spec = read_spec(&args.spec)?;
+    if !args.data_dir_files {
+        inline_case_files(&mut spec)?;
+    }
     let name = args.name.clone().unwrap_or_else(|| {
         args.spec
             .file_stem()
@@ -504,33 +551,68 @@ pub struct JobsArgs {
     client: ClientArgs,
 }
 
-/// Runs `fidvr jobs`: one line per job.
+/// Runs `fidvr jobs`: one line per job, every page of the coordinator's listing in turn.
+///
+/// Writes through a locked stdout and stops quietly when the reader goes away
+/// (`fidvr jobs | head`): a closed pipe is the reader's choice, not an error.
 pub fn jobs(args: JobsArgs) -> Result<(), Failure> {
+    use std::io::Write;
     runtime()?.block_on(async {
         let mut c = args.client.connect().await?;
-        let list = c
-            .list(v1::ListRequest {})
-            .await
-            .map_err(status_error)?
-            .into_inner();
-        println!(
+        let stdout = std::io::stdout();
+        let mut out = stdout.lock();
+        let mut emit = |line: String| -> Result<bool, Failure> {
+            match writeln!(out, "{line}") {
+                Ok(()) => Ok(true),
+                Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(false),
+                Err(e) => Err(Failure::Computation(anyhow!(
+                    "cannot write the listing: {e}"
+                ))),
+            }
+        };
+        if !emit(format!(
             "{:<10} {:<10} {:<20} {:>11} {:>10} {:>12} {:>7}  name",
             "job", "state", "method", "iteration", "episodes", "eval reward", "failed"
-        );
-        for j in list.jobs {
-            println!(
-                "{:<10} {:<10} {:<20} {:>11} {:>10} {:>12} {:>7}  {}",
-                j.job_id,
-                state_name(j.state),
-                j.method,
-                format!("{}/{}", j.iteration, j.iterations),
-                j.episodes,
-                j.eval_reward.map(|r| format!("{r:.1}")).unwrap_or_default(),
-                j.eval_failed.map(|f| f.to_string()).unwrap_or_default(),
-                j.name
-            );
+        ))? {
+            return Ok(());
         }
-        Ok(())
+        let mut page_token = String::new();
+        loop {
+            let list = c
+                .list(v1::ListRequest {
+                    page_size: 0,
+                    page_token: page_token.clone(),
+                })
+                .await
+                .map_err(status_error)?
+                .into_inner();
+            for j in list.jobs {
+                let line = format!(
+                    "{:<10} {:<10} {:<20} {:>11} {:>10} {:>12} {:>7}  {}",
+                    j.job_id,
+                    state_name(j.state),
+                    j.method,
+                    format!("{}/{}", j.iteration, j.iterations),
+                    j.episodes,
+                    j.eval_reward.map(|r| format!("{r:.1}")).unwrap_or_default(),
+                    j.eval_failed.map(|f| f.to_string()).unwrap_or_default(),
+                    j.name
+                );
+                if !emit(line)? {
+                    return Ok(());
+                }
+            }
+            if list.next_page_token.is_empty() {
+                break;
+            }
+            page_token = list.next_page_token;
+        }
+        match out.flush() {
+            Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(Failure::Computation(
+                anyhow!("cannot write the listing: {e}"),
+            )),
+            _ => Ok(()),
+        }
     })
 }
 

@@ -76,11 +76,14 @@ pub(crate) fn config_for(
             return Err(Failure::Input(anyhow!("no such file: {}", p.display())));
         }
     }
+    // A file given here replaces whatever case the config carried, text included.
     if let Some(c) = case {
         config.raw = Some(c.to_path_buf());
+        config.raw_text = None;
     }
     if let Some(d) = dyr {
         config.dyr = Some(d.to_path_buf());
+        config.dyr_text = None;
     }
     Ok(config)
 }

@@ -231,6 +231,8 @@ pub(crate) fn train_into(
     resume: bool,
     place: &Place,
 ) -> Result<Option<Trained>, Failure> {
+    // The coordinator, in-process or remote, reads no case file for the job: it gets the texts.
+    crate::cluster::inline_case_files(&mut spec)?;
     let threads = place.threads.max(1);
     let n_workers = place.workers.clamp(1, threads);
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
@@ -238,8 +240,9 @@ pub(crate) fn train_into(
     let resume_bytes = if resume {
         let bytes = std::fs::read(&checkpoint_path)
             .with_context(|| format!("cannot read {}", checkpoint_path.display()))?;
-        let cp: es_core::train::Checkpoint = serde_json::from_slice(&bytes)
-            .with_context(|| format!("{} is not a checkpoint", checkpoint_path.display()))?;
+        let cp = coordinator::store::open_checkpoint(&bytes).map_err(|e| {
+            anyhow::anyhow!("{} is not a checkpoint: {e}", checkpoint_path.display())
+        })?;
         if cp.optimizer.iteration() >= spec.train.iterations {
             println!(
                 "nothing to do: the checkpoint already has {} iterations",

@@ -9,6 +9,7 @@
 //! Architecture invariant: the coordinator never simulates; everything it knows of a worker
 //! comes through `proto`.
 
+pub mod data;
 pub mod http;
 pub mod metrics;
 pub mod pool;
@@ -37,6 +38,9 @@ pub struct CoordinatorConfig {
     pub http_listen: Option<SocketAddr>,
     /// State directory (jobs, checkpoints).
     pub state_dir: PathBuf,
+    /// Directory whose case files a job may name by relative path (none: a job carries its
+    /// case texts inline, and the coordinator opens no file a client names).
+    pub data_dir: Option<PathBuf>,
     /// Server certificate and key (PEM): TLS on both services.
     pub tls: Option<(Vec<u8>, Vec<u8>)>,
     /// CA (PEM) that client certificates must chain to; clients may then present one.
@@ -47,12 +51,17 @@ pub struct CoordinatorConfig {
     pub job_token: Option<String>,
     /// Bearer token of the worker API.
     pub worker_token: Option<String>,
-    /// Serve beyond loopback without TLS or tokens.
+    /// Serve beyond loopback without TLS, a job token or a worker credential (each missing one
+    /// is warned about).
     pub allow_insecure: bool,
-    /// Lease deadline (extended by heartbeats).
+    /// Lease deadline: a leased task is re-issued this long after it was handed out
+    /// (heartbeats keep a worker registered, not its leases).
     pub lease_timeout: Duration,
     /// A worker silent this long is lost.
     pub worker_timeout: Duration,
+    /// Most coordinator memory one job may need (its estimate, see
+    /// `TrainConfig::memory_estimate`), bytes.
+    pub max_job_memory_bytes: u64,
 }
 
 impl CoordinatorConfig {
@@ -62,6 +71,7 @@ impl CoordinatorConfig {
             listen: SocketAddr::from(([127, 0, 0, 1], 0)),
             http_listen: None,
             state_dir,
+            data_dir: None,
             tls: None,
             client_ca: None,
             require_worker_cert: false,
@@ -70,9 +80,13 @@ impl CoordinatorConfig {
             allow_insecure: false,
             lease_timeout: Duration::from_secs(600),
             worker_timeout: Duration::from_secs(10),
+            max_job_memory_bytes: DEFAULT_MAX_JOB_MEMORY_MIB << 20,
         }
     }
 }
+
+/// Default of `--max-job-memory-mib`.
+pub const DEFAULT_MAX_JOB_MEMORY_MIB: u64 = 4096;
 
 /// What the services share.
 #[derive(Debug)]
@@ -89,6 +103,10 @@ pub struct Shared {
     pub new_job: Notify,
     /// State loaded and serving.
     pub ready: AtomicBool,
+    /// Slots of the evaluations that may run at once.
+    pub evaluations: tokio::sync::Semaphore,
+    /// The data directory, canonical.
+    pub data_dir: Option<data::DataDir>,
     eval_versions: AtomicU64,
 }
 
@@ -162,6 +180,78 @@ fn bearer(token: Option<String>) -> impl tonic::service::Interceptor + Clone {
     }
 }
 
+/// What an address beyond loopback needs: TLS (the bearer tokens and job specs would travel in
+/// cleartext otherwise), a job token (anyone who reaches it could submit jobs), and a worker
+/// credential, a token of its own or a required client certificate (anyone could register as
+/// a worker, read every job's spec and forge results). Missing ones are refused, or, with
+/// `allow_insecure`, each warned about. On loopback only local users reach it.
+fn check_security(config: &CoordinatorConfig) -> Result<(), StartError> {
+    if config.job_token.is_some() && config.job_token == config.worker_token {
+        return Err(StartError::Config(
+            "the job token and the worker token must differ (a worker must not submit jobs)".into(),
+        ));
+    }
+    if config.client_ca.is_some() && config.tls.is_none() {
+        return Err(StartError::Config(
+            "a client CA needs TLS (--tls-cert/--tls-key)".into(),
+        ));
+    }
+    if config.require_worker_cert && config.client_ca.is_none() {
+        return Err(StartError::Config(
+            "requiring worker certificates needs a client CA".into(),
+        ));
+    }
+    // (what, why it matters)
+    let mut missing: Vec<(&str, &str)> = Vec::new();
+    if config.tls.is_none() {
+        missing.push((
+            "TLS (--tls-cert/--tls-key)",
+            "bearer tokens and job specs travel in cleartext",
+        ));
+    }
+    if config.job_token.is_none() {
+        missing.push((
+            "a job token (--job-token-file)",
+            "anyone who reaches it can submit jobs",
+        ));
+    }
+    if config.worker_token.is_none() && !config.require_worker_cert {
+        missing.push((
+            "a worker credential (--worker-token-file, or --require-worker-cert with --client-ca)",
+            "anyone who reaches it can register as a worker, read job specs and report results",
+        ));
+    }
+    if missing.is_empty() {
+        return Ok(());
+    }
+    let what = missing.iter().map(|m| m.0).collect::<Vec<_>>().join(", ");
+    if config.listen.ip().is_loopback() {
+        tracing::info!(
+            "serving on loopback without {what} (beyond loopback the coordinator needs them)"
+        );
+        return Ok(());
+    }
+    if !config.allow_insecure {
+        let why = missing
+            .iter()
+            .map(|(w, y)| format!("without {w} {y}"))
+            .collect::<Vec<_>>()
+            .join("; ");
+        return Err(StartError::Config(format!(
+            "refusing to serve {} beyond loopback: {why}. Give them, or --allow-insecure on a \
+             network where that is acceptable",
+            config.listen
+        )));
+    }
+    for (w, y) in missing {
+        tracing::warn!(
+            "serving {} without {w} (--allow-insecure): {y}",
+            config.listen
+        );
+    }
+    Ok(())
+}
+
 fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
     a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
 }
@@ -171,35 +261,19 @@ fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
 /// # Errors
 /// Unsafe settings, an unreadable state directory, an address in use, bad TLS material.
 pub async fn start(config: CoordinatorConfig) -> Result<Running, StartError> {
-    let secured = config.tls.is_some() || config.job_token.is_some();
-    if !config.listen.ip().is_loopback() && !secured && !config.allow_insecure {
-        return Err(StartError::Config(format!(
-            "refusing to serve {} beyond loopback without TLS or a job token; give \
-             --tls-cert/--tls-key and --job-token-file, or --allow-insecure",
-            config.listen
-        )));
-    }
-    if config.job_token.is_some() && config.job_token == config.worker_token {
-        return Err(StartError::Config(
-            "the job token and the worker token must differ (a worker must not submit jobs)".into(),
-        ));
-    }
-    if config.require_worker_cert && config.client_ca.is_none() {
-        return Err(StartError::Config(
-            "requiring worker certificates needs a client CA".into(),
-        ));
-    }
-    if !secured {
-        if config.listen.ip().is_loopback() {
-            tracing::info!(
-                "serving on loopback without TLS or a job token (give --tls-cert/--tls-key and --job-token-file to serve beyond it)"
-            );
-        } else {
-            tracing::warn!(
-                "serving {} without TLS or a job token (--allow-insecure): anyone who reaches it can submit jobs",
-                config.listen
-            );
-        }
+    check_security(&config)?;
+    let data_dir = config
+        .data_dir
+        .as_deref()
+        .map(data::DataDir::open)
+        .transpose()
+        .map_err(StartError::Config)?;
+    if let Some(d) = &data_dir {
+        tracing::info!(
+            "jobs may name case files under {} (read-only, at most {} bytes each)",
+            d.root().display(),
+            data::MAX_DATA_FILE_BYTES
+        );
     }
     std::fs::create_dir_all(&config.state_dir)
         .map_err(|e| StartError::State(format!("{}: {e}", config.state_dir.display())))?;
@@ -219,6 +293,8 @@ pub async fn start(config: CoordinatorConfig) -> Result<Running, StartError> {
         metrics: metrics::Metrics::new(),
         new_job: Notify::new(),
         ready: AtomicBool::new(false),
+        evaluations: tokio::sync::Semaphore::new(service::MAX_EVALUATIONS),
+        data_dir,
         eval_versions: AtomicU64::new(0),
         config: config.clone(),
     });
@@ -251,7 +327,8 @@ pub async fn start(config: CoordinatorConfig) -> Result<Running, StartError> {
             message: format!("TLS: {e}"),
         })?;
     }
-    // Requests are small (a spec is at most 1 MiB); replies carry parameter versions.
+    // Requests are a spec (at most MAX_SPEC_BYTES) and perhaps a checkpoint to resume;
+    // replies carry parameter versions.
     let jobs = InterceptedService::new(
         JobsServer::new(service::JobsService(shared.clone()))
             .max_decoding_message_size(2 * proto::MAX_SPEC_BYTES)

@@ -21,6 +21,8 @@ pub struct Metrics {
     iteration_seconds: Histogram,
     iterations: Counter,
     results_ignored: Gauge,
+    results_rejected: Gauge,
+    workers_dropped: Gauge,
     leases_reissued: Gauge,
 }
 
@@ -45,6 +47,8 @@ impl Metrics {
             ]),
             iterations: Counter::default(),
             results_ignored: Gauge::default(),
+            results_rejected: Gauge::default(),
+            workers_dropped: Gauge::default(),
             leases_reissued: Gauge::default(),
             registry: Registry::default(),
         };
@@ -73,8 +77,18 @@ impl Metrics {
         registry.register("iterations", "Iterations closed", m.iterations.clone());
         registry.register(
             "results_ignored",
-            "Late or duplicate task results ignored",
+            "Late or duplicate task results, or results from a worker without the lease, ignored",
             m.results_ignored.clone(),
+        );
+        registry.register(
+            "results_rejected",
+            "Task results rejected as invalid (their tasks re-leased)",
+            m.results_rejected.clone(),
+        );
+        registry.register(
+            "workers_dropped",
+            "Workers dropped after repeated invalid results",
+            m.workers_dropped.clone(),
         );
         registry.register(
             "leases_reissued",
@@ -107,6 +121,8 @@ impl Metrics {
         self.tasks_in_flight.set(leased as i64);
         self.tasks_waiting.set(waiting as i64);
         self.results_ignored.set(c.ignored as i64);
+        self.results_rejected.set(c.rejected as i64);
+        self.workers_dropped.set(c.dropped_workers as i64);
         self.leases_reissued.set(c.reissued as i64);
         let mut out = String::new();
         prometheus_client::encoding::text::encode(&mut out, &self.registry)

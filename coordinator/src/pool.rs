@@ -2,11 +2,19 @@
 //! results.
 //!
 //! A job runner opens a batch and awaits it; workers lease its tasks and report outcomes. A
-//! lease that outlives its deadline, or whose worker stops sending heartbeats, goes back to the
-//! front of its batch's queue and is leased again. The first valid result for a task fills its
-//! slot; later ones (a re-issued lease finishing twice, a worker from before a restart) are
-//! counted and ignored. Outcomes are handed to the runner in task order, so the reduction does
-//! not depend on which worker ran what or when.
+//! lease that outlives its deadline (a hard one: heartbeats keep a worker registered but do
+//! not extend its leases), or whose worker stops sending heartbeats, goes back to the front of
+//! its batch's queue and is leased again. The first valid result for a task from a worker that
+//! held its lease fills its slot; later ones (a re-issued lease finishing twice, a worker from
+//! before a restart) are counted and ignored. Outcomes are handed to the runner in task order,
+//! so the reduction does not depend on which worker ran what or when.
+//!
+//! Workers are not trusted: a result from a worker that never held the task's lease is
+//! ignored; one that does not fit its task (non-finite rewards, statistics of the wrong size
+//! or count, `m2 < 0`, a missing evaluation) is rejected, its task re-leased, and a worker
+//! with [`MAX_STRIKES`] rejected results is dropped. A worker reporting that it cannot run a
+//! task fails the batch only when [`TASK_ERROR_WORKERS`] different workers (or every worker
+//! there is) say so; until then the task goes to another worker.
 //!
 //! Batch ids carry the coordinator's incarnation in their high bits, so a result from before a
 //! restart can never fill a slot of a new batch.
@@ -16,6 +24,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use es_core::work::TaskOutcome;
+use proto::convert::ResultError;
 use proto::v1;
 use tokio::sync::oneshot;
 
@@ -39,6 +48,12 @@ pub enum BatchFailure {
 
 type Completion = oneshot::Sender<Result<Vec<TaskOutcome>, BatchFailure>>;
 
+/// Rejected results after which a worker is dropped (it must register again).
+pub const MAX_STRIKES: u32 = 3;
+
+/// Distinct workers that must report a task as impossible before its batch fails.
+pub const TASK_ERROR_WORKERS: usize = 2;
+
 struct OpenBatch {
     job_id: String,
     tasks: Vec<v1::Task>,
@@ -46,6 +61,11 @@ struct OpenBatch {
     pending: VecDeque<u32>,
     /// Leased indices: worker and deadline.
     leased: HashMap<u32, (String, Instant)>,
+    /// Every worker a task was leased to (a re-issued lease's earlier holders may still
+    /// answer first).
+    holders: HashMap<u32, Vec<String>>,
+    /// Workers that reported a task as impossible, with their message.
+    task_errors: HashMap<u32, Vec<(String, String)>>,
     results: Vec<Option<TaskOutcome>>,
     remaining: usize,
     observation: usize,
@@ -63,6 +83,8 @@ pub struct WorkerState {
     pub last_seen: Instant,
     /// Case digests it declared, by job.
     pub digests: HashMap<String, String>,
+    /// Results of its that were rejected.
+    pub strikes: u32,
 }
 
 /// Counters for `/metrics`.
@@ -70,8 +92,12 @@ pub struct WorkerState {
 pub struct PoolCounters {
     /// Results accepted.
     pub accepted: u64,
-    /// Results ignored (late or duplicate).
+    /// Results ignored (late, duplicate, or from a worker that did not hold the lease).
     pub ignored: u64,
+    /// Results rejected as invalid (their tasks re-leased).
+    pub rejected: u64,
+    /// Workers dropped for repeated invalid results.
+    pub dropped_workers: u64,
     /// Leases re-issued after a deadline or a lost worker.
     pub reissued: u64,
 }
@@ -83,6 +109,19 @@ struct Inner {
     batches: BTreeMap<u64, OpenBatch>,
     workers: HashMap<String, WorkerState>,
     counters: PoolCounters,
+}
+
+/// What a report did with its results.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Reported {
+    /// Results taken (a task error counts: it was heard).
+    pub accepted: u32,
+    /// Late, duplicate, or from a worker that did not hold the lease.
+    pub ignored: u32,
+    /// Invalid: the task goes to another worker.
+    pub rejected: u32,
+    /// The worker was dropped for repeated invalid results.
+    pub dropped: bool,
 }
 
 /// What a lease request gets.
@@ -102,7 +141,7 @@ pub enum LeaseOutcome {
 #[derive(Clone)]
 pub struct Pool {
     inner: Arc<Mutex<Inner>>,
-    /// A lease is re-issued this long after it was handed out.
+    /// A lease is re-issued this long after it was handed out, whatever the heartbeats.
     pub lease_timeout: Duration,
     /// A worker silent this long is lost and its leases re-issued.
     pub worker_timeout: Duration,
@@ -148,29 +187,21 @@ impl Pool {
                 hostname,
                 last_seen: Instant::now(),
                 digests: HashMap::new(),
+                strikes: 0,
             },
         );
         id
     }
 
-    /// Notes a sign of life; `false` when the worker is unknown.
+    /// Notes a sign of life; `false` when the worker is unknown. It keeps the worker
+    /// registered, not its leases: a worker that heartbeats but never reports loses its tasks
+    /// at their deadline.
     pub fn heartbeat(&self, worker: &str) -> bool {
         let mut g = self.lock();
-        let now = Instant::now();
-        let lease_timeout = self.lease_timeout;
         let Some(w) = g.workers.get_mut(worker) else {
             return false;
         };
-        w.last_seen = now;
-        // Heartbeats extend the worker's leases: a long episode on a live worker is not
-        // re-issued.
-        for b in g.batches.values_mut() {
-            for (owner, deadline) in b.leased.values_mut() {
-                if owner == worker {
-                    *deadline = now + lease_timeout;
-                }
-            }
-        }
+        w.last_seen = Instant::now();
         true
     }
 
@@ -219,8 +250,19 @@ impl Pool {
                 let Some(i) = b.pending.pop_front() else {
                     break;
                 };
+                if b.results[i as usize].is_some() {
+                    // A re-issued copy whose earlier holder answered meanwhile.
+                    continue;
+                }
                 b.leased.insert(i, (worker.to_string(), deadline));
+                let holders = b.holders.entry(i).or_default();
+                if !holders.iter().any(|h| h == worker) {
+                    holders.push(worker.to_string());
+                }
                 out.push(b.tasks[i as usize].clone());
+            }
+            if out.is_empty() {
+                continue;
             }
             return LeaseOutcome::Tasks(out);
         }
@@ -230,57 +272,102 @@ impl Pool {
         }
     }
 
-    /// Takes results; returns `(accepted, ignored)`. A task error fails its batch.
-    pub fn report(&self, worker: &str, results: Vec<v1::TaskResult>) -> (u32, u32) {
+    /// Takes results; see the module doc for what is ignored and rejected.
+    pub fn report(&self, worker: &str, results: Vec<v1::TaskResult>) -> Reported {
         let mut g = self.lock();
         if let Some(w) = g.workers.get_mut(worker) {
             w.last_seen = Instant::now();
         }
-        let (mut accepted, mut ignored) = (0u32, 0u32);
+        let registered = g.workers.len();
+        let mut out = Reported::default();
         for r in results {
             let Some(b) = g.batches.get_mut(&r.batch) else {
-                ignored += 1;
+                out.ignored += 1;
                 continue;
             };
-            let i = r.index as usize;
-            if b.job_id != r.job_id || i >= b.results.len() || b.results[i].is_some() {
-                ignored += 1;
+            let index = r.index;
+            let i = index as usize;
+            let held = b
+                .holders
+                .get(&index)
+                .is_some_and(|h| h.iter().any(|x| x == worker));
+            if b.job_id != r.job_id || i >= b.results.len() || b.results[i].is_some() || !held {
+                out.ignored += 1;
                 continue;
             }
-            let (batch, index) = (r.batch, r.index);
-            match proto::convert::outcome_from_wire(r, b.observation) {
+            let batch = r.batch;
+            match proto::convert::outcome_from_wire(r, &b.tasks[i], b.observation) {
                 Ok(o) => {
                     // A copy re-queued after a lost lease stays in `pending`; leasing skips
                     // filled slots.
                     b.results[i] = Some(o);
                     b.leased.remove(&index);
                     b.remaining -= 1;
-                    accepted += 1;
+                    out.accepted += 1;
                     if b.remaining == 0 {
                         let b = g.batches.remove(&batch).expect("present");
-                        let out = b.results.into_iter().map(|o| o.expect("filled")).collect();
-                        if let Some(done) = b.done {
+                        let done: Vec<TaskOutcome> =
+                            b.results.into_iter().map(|o| o.expect("filled")).collect();
+                        if let Some(tx) = b.done {
                             // The runner may have gone (job cancelled): nothing to do then.
-                            let _ = done.send(Ok(out));
+                            let _ = tx.send(Ok(done));
                         }
                     }
                 }
-                Err(message) => {
-                    let b = g.batches.remove(&batch).expect("present");
-                    if let Some(done) = b.done {
-                        let _ = done.send(Err(BatchFailure::Task {
+                Err(ResultError::Task(message)) => {
+                    out.accepted += 1;
+                    let errors = b.task_errors.entry(index).or_default();
+                    if !errors.iter().any(|(w, _)| w == worker) {
+                        errors.push((worker.to_string(), message.clone()));
+                    }
+                    let heard = errors.len();
+                    if heard >= TASK_ERROR_WORKERS.min(registered.max(1)) {
+                        let b = g.batches.remove(&batch).expect("present");
+                        if let Some(tx) = b.done {
+                            let _ = tx.send(Err(BatchFailure::Task {
+                                batch,
+                                index,
+                                message,
+                            }));
+                        }
+                    } else {
+                        tracing::warn!(
+                            worker,
                             batch,
                             index,
-                            message,
-                        }));
+                            "a worker cannot run a task ({message}); it goes to another worker"
+                        );
+                        requeue_one(b, index);
                     }
-                    accepted += 1;
+                }
+                Err(ResultError::Invalid(message)) => {
+                    out.rejected += 1;
+                    tracing::warn!(worker, batch, index, "result rejected: {message}");
+                    requeue_one(b, index);
+                    // (Once dropped, a worker's remaining results strike nothing.)
+                    if let Some(w) = g.workers.get_mut(worker) {
+                        w.strikes += 1;
+                        if w.strikes >= MAX_STRIKES {
+                            tracing::warn!(worker, "dropped after {MAX_STRIKES} rejected results; its leases are re-issued");
+                            g.workers.remove(worker);
+                            requeue(&mut g, |owner, _| owner == worker);
+                            // Nor does it fill any slot it held: its later results are ignored.
+                            for b in g.batches.values_mut() {
+                                for h in b.holders.values_mut() {
+                                    h.retain(|x| x != worker);
+                                }
+                            }
+                            g.counters.dropped_workers += 1;
+                            out.dropped = true;
+                        }
+                    }
                 }
             }
         }
-        g.counters.accepted += u64::from(accepted);
-        g.counters.ignored += u64::from(ignored);
-        (accepted, ignored)
+        g.counters.accepted += u64::from(out.accepted);
+        g.counters.ignored += u64::from(out.ignored);
+        g.counters.rejected += u64::from(out.rejected);
+        out
     }
 
     /// A worker leaves: its leases go back to the front of their queues. Returns how many.
@@ -345,6 +432,8 @@ impl Pool {
                 job_id: job_id.to_string(),
                 pending: (0..n as u32).collect(),
                 leased: HashMap::new(),
+                holders: HashMap::new(),
+                task_errors: HashMap::new(),
                 results: (0..n).map(|_| None).collect(),
                 remaining: n,
                 observation,
@@ -355,13 +444,25 @@ impl Pool {
         (id, rx)
     }
 
-    /// Withdraws every open batch of `job_id` (its runners see [`BatchFailure::Withdrawn`]).
+    /// Withdraws one batch, if it is still open (its runner sees [`BatchFailure::Withdrawn`]).
+    pub fn close(&self, batch: u64) {
+        let mut g = self.lock();
+        if let Some(b) = g.batches.remove(&batch) {
+            if let Some(done) = b.done {
+                let _ = done.send(Err(BatchFailure::Withdrawn));
+            }
+        }
+    }
+
+    /// Withdraws every open training batch of `job_id` (its runner sees
+    /// [`BatchFailure::Withdrawn`]). Evaluations of the job go on: each has its own pinned
+    /// version, and its caller waits for it (its `Evaluate` call closes it when it ends).
     pub fn withdraw(&self, job_id: &str) {
         let mut g = self.lock();
         let ids: Vec<u64> = g
             .batches
             .iter()
-            .filter(|(_, b)| b.job_id == job_id)
+            .filter(|(_, b)| b.job_id == job_id && !b.tasks.first().is_some_and(|t| t.evaluation))
             .map(|(id, _)| *id)
             .collect();
         for id in ids {
@@ -396,6 +497,14 @@ impl Pool {
             .collect();
         v.sort_by(|a, b| a.0.cmp(&b.0));
         v
+    }
+}
+
+/// Puts task `index` of `b` back at the front of its queue (unless it is already waiting).
+fn requeue_one(b: &mut OpenBatch, index: u32) {
+    b.leased.remove(&index);
+    if !b.pending.contains(&index) {
+        b.pending.push_front(index);
     }
 }
 
@@ -441,6 +550,14 @@ mod tests {
         }
     }
 
+    fn rep(accepted: u32, ignored: u32) -> Reported {
+        Reported {
+            accepted,
+            ignored,
+            ..Default::default()
+        }
+    }
+
     fn digest(_: &str) -> Option<String> {
         Some("d".into())
     }
@@ -465,18 +582,18 @@ mod tests {
         // b finishes first, and reports one result twice.
         assert_eq!(
             pool.report(&b, vec![result(&tb[1], 3.0), result(&tb[0], 2.0)]),
-            (2, 0)
+            rep(2, 0)
         );
-        assert_eq!(pool.report(&b, vec![result(&tb[1], 3.0)]), (0, 1));
+        assert_eq!(pool.report(&b, vec![result(&tb[1], 3.0)]), rep(0, 1));
         assert_eq!(
             pool.report(&a, vec![result(&ta[0], 0.0), result(&ta[1], 1.0)]),
-            (2, 0)
+            rep(2, 0)
         );
         let out = rx.await.unwrap().unwrap();
         let rewards: Vec<f64> = out.iter().map(|o| o.reward).collect();
         assert_eq!(rewards, [0.0, 1.0, 2.0, 3.0]);
         // Late results of a closed batch are ignored.
-        assert_eq!(pool.report(&a, vec![result(&ta[0], 9.0)]), (0, 1));
+        assert_eq!(pool.report(&a, vec![result(&ta[0], 9.0)]), rep(0, 1));
     }
 
     #[tokio::test]
@@ -510,10 +627,10 @@ mod tests {
             "re-issued in index order"
         );
         // The lost worker's late result still counts once; the re-issued copy is then ignored.
-        assert_eq!(pool.report(&a, vec![result(&ta[0], 5.0)]), (1, 0));
+        assert_eq!(pool.report(&a, vec![result(&ta[0], 5.0)]), rep(1, 0));
         assert_eq!(
             pool.report(&c, vec![result(&tc[0], 5.0), result(&tc[1], 6.0)]),
-            (1, 1)
+            rep(1, 1)
         );
         assert_eq!(rx.await.unwrap().unwrap().len(), 2);
     }
@@ -534,5 +651,120 @@ mod tests {
         let (_, rx) = pool.open("j", vec![task(); 2], 0);
         pool.withdraw("j");
         assert_eq!(rx.await.unwrap(), Err(BatchFailure::Withdrawn));
+    }
+
+    fn ready(pool: &Pool, name: &str) -> String {
+        let w = pool.register(1, name.into());
+        pool.declare(&w, &[("j".into(), "d".into())]);
+        w
+    }
+
+    fn leased(pool: &Pool, w: &str, n: usize) -> Vec<v1::Task> {
+        match pool.lease(w, n, digest) {
+            LeaseOutcome::Tasks(t) => t,
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[tokio::test]
+    async fn only_a_holder_of_the_lease_fills_a_slot() {
+        let pool = Pool::new(1, Duration::from_secs(60), Duration::from_secs(60));
+        let a = ready(&pool, "a");
+        let b = ready(&pool, "b");
+        let (_, rx) = pool.open("j", vec![task(); 2], 0);
+        let ta = leased(&pool, &a, 1);
+        // b holds task 1, not task 0; an unregistered id holds nothing.
+        let tb = leased(&pool, &b, 1);
+        assert_eq!(pool.report(&b, vec![result(&ta[0], 7.0)]), rep(0, 1));
+        assert_eq!(pool.report("w9-99", vec![result(&ta[0], 7.0)]), rep(0, 1));
+        assert_eq!(pool.report(&a, vec![result(&ta[0], 1.0)]), rep(1, 0));
+        assert_eq!(pool.report(&b, vec![result(&tb[0], 2.0)]), rep(1, 0));
+        let out = rx.await.unwrap().unwrap();
+        assert_eq!(out.iter().map(|o| o.reward).collect::<Vec<_>>(), [1.0, 2.0]);
+        assert_eq!(pool.counters().ignored, 2);
+    }
+
+    #[tokio::test]
+    async fn invalid_results_are_rejected_re_leased_and_a_repeat_offender_dropped() {
+        let pool = Pool::new(1, Duration::from_secs(60), Duration::from_secs(60));
+        let bad = ready(&pool, "bad");
+        let mut stats_task = task();
+        stats_task.record_stats = true;
+        let (_, rx) = pool.open("j", vec![task(), stats_task], 2);
+        let t = leased(&pool, &bad, 2);
+        let stat = |n: u64, m2: f64| v1::RunningStat {
+            n,
+            mean: vec![0.0; 2],
+            m2: vec![m2; 2],
+        };
+        let with_stats = |n: u64, m2: f64| {
+            let mut r = result(&t[1], 0.0);
+            r.steps = 3;
+            r.stats = Some(stat(n, m2));
+            r
+        };
+        let negative_m2 = with_stats(3, -1.0);
+        let wrong_count = with_stats(5, 1.0);
+        let r = pool.report(&bad, vec![result(&t[0], f64::INFINITY), negative_m2]);
+        assert_eq!((r.accepted, r.rejected, r.dropped), (0, 2, false));
+        // Both went back to the queue; a third bad result drops the worker.
+        let again = leased(&pool, &bad, 1);
+        let mut nan = result(&again[0], 0.0);
+        nan.reward = f64::NAN;
+        let r = pool.report(&bad, vec![nan, wrong_count]);
+        assert!(r.dropped && r.rejected >= 1, "{r:?}");
+        assert_eq!(pool.lease(&bad, 1, digest), LeaseOutcome::UnknownWorker);
+        assert_eq!(pool.counters().dropped_workers, 1);
+        // What it still holds counts for nothing now.
+        assert_eq!(pool.report(&bad, vec![result(&t[0], -1.0)]), rep(0, 1));
+        // A good worker finishes the batch with valid results.
+        let good = ready(&pool, "good");
+        let t = leased(&pool, &good, 2);
+        assert_eq!(t.len(), 2);
+        let (plain, stats) = if t[0].record_stats {
+            (&t[1], &t[0])
+        } else {
+            (&t[0], &t[1])
+        };
+        let mut ok = result(stats, -2.0);
+        ok.steps = 3;
+        ok.stats = Some(stat(3, 0.5));
+        assert_eq!(pool.report(&good, vec![result(plain, -1.0), ok]), rep(2, 0));
+        let out = rx.await.unwrap().unwrap();
+        assert_eq!(out[0].reward, -1.0);
+        assert_eq!(out[1].stats.as_ref().unwrap().n, 3);
+    }
+
+    #[tokio::test]
+    async fn a_task_error_goes_to_another_worker_before_it_fails_the_batch() {
+        let pool = Pool::new(1, Duration::from_secs(60), Duration::from_secs(60));
+        let a = ready(&pool, "a");
+        let b = ready(&pool, "b");
+        let (_, rx) = pool.open("j", vec![task()], 0);
+        let ta = leased(&pool, &a, 1);
+        let mut r = result(&ta[0], 0.0);
+        r.error = "cannot build the scenario".into();
+        assert_eq!(pool.report(&a, vec![r.clone()]), rep(1, 0));
+        // a's word alone does not fail the job: b gets the task.
+        let tb = leased(&pool, &b, 1);
+        assert_eq!(tb[0].index, 0);
+        r.batch = tb[0].batch;
+        assert_eq!(pool.report(&b, vec![r]), rep(1, 0));
+        assert!(matches!(rx.await.unwrap(), Err(BatchFailure::Task { .. })));
+    }
+
+    #[tokio::test]
+    async fn heartbeats_do_not_extend_a_lease_past_its_deadline() {
+        let pool = Pool::new(1, Duration::from_millis(60), Duration::from_secs(60));
+        let a = ready(&pool, "a");
+        let (_, _rx) = pool.open("j", vec![task()], 0);
+        leased(&pool, &a, 1);
+        for _ in 0..4 {
+            std::thread::sleep(Duration::from_millis(25));
+            assert!(pool.heartbeat(&a));
+        }
+        assert_eq!(pool.reap(), 1, "the lease ended at its deadline");
+        let b = ready(&pool, "b");
+        assert_eq!(leased(&pool, &b, 1)[0].index, 0);
     }
 }

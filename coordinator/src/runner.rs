@@ -18,15 +18,18 @@ use sim_core::env::{EnvInfo, FidvrEnv};
 use tokio::sync::watch;
 
 use crate::pool::BatchFailure;
-use crate::store::{lock, write_atomic, Job, State};
+use crate::store::{
+    lock, open_checkpoint, seal_checkpoint, write_atomic, Job, State, CHECKPOINT_POLICY,
+};
 use crate::Shared;
 
-/// Builds the job's environment once, for its sizes, action map and case digest.
+/// Builds the job's environment once, for its sizes, action map and case digest, from the
+/// case texts the spec carries (never a file it names).
 ///
 /// # Errors
 /// The environment cannot be built, or an action bus is not observed.
 pub fn environment_info(spec: &JobSpec) -> Result<(EnvInfo, Vec<usize>), String> {
-    let env = FidvrEnv::new(&spec.env).map_err(|e| e.to_string())?;
+    let env = FidvrEnv::from_inline(&spec.env).map_err(|e| e.to_string())?;
     let info = env.info().clone();
     let index = info.action_voltage_index()?;
     Ok((info, index))
@@ -46,7 +49,14 @@ pub async fn scheduler(shared: Arc<Shared>, mut shutdown: watch::Receiver<bool>)
             continue;
         };
         let id = job.snapshot().id;
-        let result = run_job(&shared, &job, shutdown.clone()).await;
+        // Its own task, so that a panic while preparing or running the job fails that job
+        // alone (the scheduler, and every later job, go on).
+        let result = {
+            let (shared, job, shutdown) = (shared.clone(), job.clone(), shutdown.clone());
+            tokio::spawn(async move { run_job(&shared, &job, shutdown).await })
+                .await
+                .unwrap_or_else(|e| Err(format!("internal error: {}", panic_message(e))))
+        };
         shared.pool.withdraw(&id);
         match result {
             Ok(Ended::Finished) => tracing::info!(job = %id, "job succeeded"),
@@ -68,6 +78,18 @@ pub async fn scheduler(shared: Arc<Shared>, mut shutdown: watch::Receiver<bool>)
     }
 }
 
+/// What a failed job task says.
+fn panic_message(e: tokio::task::JoinError) -> String {
+    if !e.is_panic() {
+        return e.to_string();
+    }
+    let p = e.into_panic();
+    p.downcast_ref::<&str>()
+        .map(|s| (*s).to_string())
+        .or_else(|| p.downcast_ref::<String>().cloned())
+        .map_or_else(|| "a panic".to_string(), |m| format!("a panic: {m}"))
+}
+
 enum Ended {
     Finished,
     Cancelled,
@@ -78,9 +100,16 @@ fn checkpoint_path(job: &Job) -> std::path::PathBuf {
     job.dir.join("checkpoint.json")
 }
 
+/// Writes the checkpoint (sealed) and, beside it, the policy of the same iteration (what
+/// `GetPolicy` serves after a restart, a failure or a cancellation).
 fn save_checkpoint(job: &Job, cp: &Checkpoint) -> Result<(), String> {
-    let bytes = serde_json::to_vec(cp).map_err(|e| e.to_string())?;
-    write_atomic(&checkpoint_path(job), &bytes).map_err(|e| format!("cannot checkpoint: {e}"))
+    let policy = lock(&job.policy).clone();
+    if let Some((_, bytes)) = policy {
+        write_atomic(&job.dir.join(CHECKPOINT_POLICY), &bytes)
+            .map_err(|e| format!("cannot checkpoint: {e}"))?;
+    }
+    write_atomic(&checkpoint_path(job), &seal_checkpoint(cp))
+        .map_err(|e| format!("cannot checkpoint: {e}"))
 }
 
 /// The policy file's bytes: deterministic (no time, host or job id inside).
@@ -110,9 +139,13 @@ async fn run_job(
     let (obs, act) = (info.observation_size, info.action_size);
     let cp_path = checkpoint_path(job);
     let mut trainer = if cp_path.exists() {
-        let text = std::fs::read_to_string(&cp_path).map_err(|e| e.to_string())?;
-        let mut cp: Checkpoint = serde_json::from_str(&text)
-            .map_err(|e| format!("{} is damaged: {e}", cp_path.display()))?;
+        let bytes = std::fs::read(&cp_path).map_err(|e| e.to_string())?;
+        let mut cp: Checkpoint = open_checkpoint(&bytes).map_err(|e| {
+            format!(
+                "its checkpoint cannot be resumed ({}: {e})",
+                cp_path.file_name().unwrap_or_default().to_string_lossy()
+            )
+        })?;
         cp.config.iterations = spec.train.iterations;
         let t = Trainer::resume(cp, obs, act, index, scenarios, 1).map_err(|e| e.to_string())?;
         job.truncate_metrics(t.iteration())
@@ -209,8 +242,25 @@ async fn run_job(
                 iteration_started = Instant::now();
             }
             Some(Progress::Iteration(mut m)) => {
+                // Checked results keep the update finite; should it not be, the job fails
+                // here rather than ever ending SUCCEEDED with non-finite parameters.
+                if let Some(i) = trainer
+                    .checkpoint
+                    .optimizer
+                    .params()
+                    .iter()
+                    .position(|x| !x.is_finite())
+                {
+                    return Err(format!(
+                        "iteration {}: parameter {i} is not finite after the update; the last \
+                         checkpoint is kept",
+                        m.iteration
+                    ));
+                }
                 m.wall_s = started.elapsed().as_secs_f64();
                 safe = trainer.checkpoint.clone();
+                // The policy first: the checkpoint writes it beside itself.
+                *lock(&job.policy) = Some((m.iteration, Arc::new(policy_bytes(&trainer))));
                 let every = trainer.checkpoint.config.checkpoint_every;
                 if m.iteration.is_multiple_of(every) || trainer.finished() {
                     let cp = safe.clone();
@@ -219,7 +269,6 @@ async fn run_job(
                         .await
                         .map_err(|e| e.to_string())??;
                 }
-                *lock(&job.policy) = Some((m.iteration, Arc::new(policy_bytes(&trainer))));
                 let line = serde_json::to_string(&m).map_err(|e| e.to_string())?;
                 job.push_metrics(m.iteration, line)
                     .map_err(|e| e.to_string())?;

@@ -16,8 +16,19 @@ use tonic::{Request, Response, Status};
 
 use crate::pool::{BatchFailure, LeaseOutcome};
 use crate::runner::environment_info;
-use crate::store::{lock, Job, State};
+use crate::store::{lock, open_checkpoint, Job, State};
 use crate::Shared;
+
+/// Longest job name, bytes.
+pub const MAX_NAME_BYTES: usize = 256;
+
+/// Jobs per `List` page when the request names no size, and the most it may name.
+pub const DEFAULT_PAGE_SIZE: usize = 100;
+/// The most jobs per `List` page.
+pub const MAX_PAGE_SIZE: usize = 1000;
+
+/// Evaluations running at once on one coordinator.
+pub const MAX_EVALUATIONS: usize = 16;
 
 /// The user-facing service.
 #[derive(Debug, Clone)]
@@ -49,11 +60,76 @@ fn policy_of(job: &Job) -> Result<(u64, Vec<u8>, bool), Status> {
         let bytes = std::fs::read(job.dir.join("policy.json")).map_err(internal)?;
         return Ok((rec.iteration, bytes, true));
     }
-    match &*lock(&job.policy) {
-        Some((it, bytes)) => Ok((*it, bytes.to_vec(), false)),
+    if let Some((it, bytes)) = &*lock(&job.policy) {
+        return Ok((*it, bytes.to_vec(), false));
+    }
+    // Not trained in this coordinator's life (resumed, failed or cancelled before it closed
+    // an iteration): the last checkpoint's policy.
+    match job.checkpoint_policy().map_err(internal)? {
+        Some((it, bytes)) => Ok((it, bytes, false)),
         None => Err(Status::failed_precondition(format!(
-            "job {} has no closed iteration yet",
+            "job {} has no checkpoint or closed iteration yet",
             rec.id
+        ))),
+    }
+}
+
+/// The spec as it is stored and sent to workers, with the environment built once: every case
+/// file it names is read from the data directory (the only files a coordinator reads for a
+/// client) and carried inline, so workers never open one either.
+fn self_contained(
+    shared: &Shared,
+    mut spec: JobSpec,
+) -> Result<(JobSpec, sim_core::env::EnvInfo, String), Status> {
+    let from_data: Vec<&'static str> = spec
+        .env
+        .unread_case_files()
+        .iter()
+        .map(|(field, _)| *field)
+        .collect();
+    if let Some(data) = &shared.data_dir {
+        spec.inline_case_files(|_, path| data.read(path).map_err(|e| e.to_string()))
+            .map_err(|e| Status::invalid_argument(e.to_string()))?;
+    }
+    // A data file is not the client's to see: a reader's error about one names the place and
+    // what was expected, never the text found there.
+    for field in from_data {
+        let env = &spec.env;
+        let name = |p: &Option<std::path::PathBuf>| {
+            p.as_ref()
+                .map(|p| p.display().to_string())
+                .unwrap_or_default()
+        };
+        let checked = match field {
+            "raw" => sim_core::case::raw::read_raw(
+                env.raw_text.as_deref().unwrap_or_default(),
+                &name(&env.raw),
+            )
+            .map(|_| ()),
+            _ => sim_core::case::dyr::read_dyr(
+                env.dyr_text.as_deref().unwrap_or_default(),
+                &name(&env.dyr),
+                sim_core::case::dyr::DyrOptions::default(),
+            )
+            .map(|_| ()),
+        };
+        checked.map_err(|e| {
+            Status::invalid_argument(format!(
+                "job spec field `environment.{field}`: {}",
+                e.redacted()
+            ))
+        })?;
+    }
+    let (info, _) = environment_info(&spec)
+        .map_err(|e| Status::invalid_argument(format!("environment: {e}")))?;
+    let text = spec.to_toml();
+    match JobSpec::from_toml(&text, None) {
+        Ok(back) if back == spec => Ok((spec, info, text)),
+        Ok(_) => Err(Status::internal(
+            "the stored spec does not parse back to the submitted one",
+        )),
+        Err(e) => Err(Status::invalid_argument(format!(
+            "with its case files inline, {e}"
         ))),
     }
 }
@@ -65,12 +141,18 @@ impl Jobs for JobsService {
         request: Request<v1::SubmitRequest>,
     ) -> Result<Response<v1::SubmitReply>, Status> {
         let req = request.into_inner();
+        if req.name.len() > MAX_NAME_BYTES {
+            return Err(Status::invalid_argument(format!(
+                "name: {} bytes, at most {MAX_NAME_BYTES}",
+                req.name.len()
+            )));
+        }
         let spec = JobSpec::from_toml(&req.spec_toml, None)
             .map_err(|e| Status::invalid_argument(e.to_string()))?;
         let checkpoint = if req.resume_checkpoint.is_empty() {
             None
         } else {
-            let mut cp: Checkpoint = serde_json::from_slice(&req.resume_checkpoint)
+            let mut cp: Checkpoint = open_checkpoint(&req.resume_checkpoint)
                 .map_err(|e| Status::invalid_argument(format!("resume_checkpoint: {e}")))?;
             let mut want = spec.train.clone();
             want.iterations = cp.config.iterations;
@@ -83,11 +165,38 @@ impl Jobs for JobsService {
             cp.config.iterations = spec.train.iterations;
             Some(serde_json::to_vec(&cp).map_err(internal)?)
         };
-        let spec2 = spec.clone();
-        let (info, _) = tokio::task::spawn_blocking(move || environment_info(&spec2))
-            .await
-            .map_err(internal)?
-            .map_err(|e| Status::invalid_argument(format!("environment: {e}")))?;
+        if self.0.data_dir.is_none() {
+            if let Some((field, path)) = spec.env.unread_case_files().first() {
+                return Err(Status::invalid_argument(format!(
+                    "job spec field `environment.{field}`: names the file '{}' without its \
+                     text; this coordinator opens no file a job names (it has no --data-dir): \
+                     send the text inline as environment.{field}_text (fidvr submit does)",
+                    path.display()
+                )));
+            }
+        }
+        let shared = self.0.clone();
+        let (spec, info, spec_toml) =
+            tokio::task::spawn_blocking(move || self_contained(&shared, spec))
+                .await
+                .map_err(internal)??;
+        // Before anything is allocated for it: a job the coordinator cannot hold is refused,
+        // never accepted to abort the process (then and at every restart).
+        let need = spec.train.memory_estimate(
+            info.observation_size,
+            info.action_size,
+            spec.scenario_list().len(),
+        );
+        let limit = self.0.config.max_job_memory_bytes;
+        if need > limit {
+            return Err(Status::resource_exhausted(format!(
+                "{}: the job needs about {} MiB of coordinator memory, the limit is {} MiB \
+                 (--max-job-memory-mib)",
+                spec.train.memory_driver(),
+                need >> 20,
+                limit >> 20
+            )));
+        }
         let method = serde_json::to_value(spec.train.method)
             .ok()
             .and_then(|v| v.as_str().map(String::from))
@@ -97,7 +206,7 @@ impl Jobs for JobsService {
             .store
             .create(
                 req.name,
-                spec.to_toml(),
+                spec_toml,
                 info.case_digest,
                 method,
                 spec.train.iterations,
@@ -117,16 +226,35 @@ impl Jobs for JobsService {
 
     async fn list(
         &self,
-        _request: Request<v1::ListRequest>,
+        request: Request<v1::ListRequest>,
     ) -> Result<Response<v1::JobList>, Status> {
-        let jobs = self
-            .0
-            .store
-            .all()
-            .iter()
-            .map(|j| j.snapshot().to_wire())
-            .collect();
-        Ok(Response::new(v1::JobList { jobs }))
+        let req = request.into_inner();
+        let size = match req.page_size {
+            0 => DEFAULT_PAGE_SIZE,
+            n if n as usize > MAX_PAGE_SIZE => {
+                return Err(Status::invalid_argument(format!(
+                    "page_size: at most {MAX_PAGE_SIZE}, got {n}"
+                )))
+            }
+            n => n as usize,
+        };
+        let after = if req.page_token.is_empty() {
+            0
+        } else {
+            req.page_token.parse::<u64>().map_err(|_| {
+                Status::invalid_argument("page_token: not a token this coordinator gave")
+            })?
+        };
+        let (page, more) = self.0.store.page(after, size);
+        let next_page_token = match (more, page.last()) {
+            (true, Some(j)) => j.snapshot().seq.to_string(),
+            _ => String::new(),
+        };
+        let jobs = page.iter().map(|j| j.snapshot().to_wire()).collect();
+        Ok(Response::new(v1::JobList {
+            jobs,
+            next_page_token,
+        }))
     }
 
     type WatchStream = Pin<Box<dyn Stream<Item = Result<v1::Progress, Status>> + Send>>;
@@ -239,6 +367,12 @@ impl Jobs for JobsService {
         };
         let (iteration, bytes, _) = policy_of(&j)?;
         let policy: TrainedPolicy = serde_json::from_slice(&bytes).map_err(internal)?;
+        // Each evaluation holds its policy's parameters until it ends: bounded in number.
+        let _slot = self.0.evaluations.try_acquire().map_err(|_| {
+            Status::resource_exhausted(format!(
+                "{MAX_EVALUATIONS} evaluations are running; try again when one has ended"
+            ))
+        })?;
         // An evaluation version: the policy's parameters, unperturbed, under an id no training
         // version uses.
         let version = (1u64 << 63) | self.0.next_eval_version();
@@ -252,7 +386,8 @@ impl Jobs for JobsService {
             params: policy.params.clone(),
             normalizer: policy.normalizer.clone(),
         };
-        j.publish(proto::convert::version_to_wire(&req.job_id, &ctx));
+        // Unpublished when this call ends, however it ends; training versions stay.
+        let _published = j.publish_eval(proto::convert::version_to_wire(&req.job_id, &ctx));
         // Each scenario's latent by `fidvr evaluate`'s rule; the workers search where it says.
         let tasks: Vec<v1::Task> = scenarios
             .iter()
@@ -268,10 +403,15 @@ impl Jobs for JobsService {
                 }
             })
             .collect();
-        let (_, rx) = self
+        let (batch, rx) = self
             .0
             .pool
             .open(&req.job_id, tasks, policy.shape.observation);
+        // A caller that goes away takes its tasks out of the pool with it.
+        let _open = OpenEvaluation {
+            pool: &self.0.pool,
+            batch,
+        };
         let outcomes = match rx.await {
             Ok(Ok(o)) => o,
             Ok(Err(BatchFailure::Withdrawn)) | Err(_) => {
@@ -279,14 +419,8 @@ impl Jobs for JobsService {
             }
             Ok(Err(e)) => return Err(Status::internal(e.to_string())),
         };
-        let mut evaluations = Vec::with_capacity(outcomes.len());
-        for o in outcomes {
-            evaluations.push(o.evaluation.ok_or_else(|| {
-                Status::internal(
-                    "a worker answered an evaluation task with a plain rollout (is it older than the coordinator?)",
-                )
-            })?);
-        }
+        // The pool took only results that carry an evaluation.
+        let evaluations: Vec<_> = outcomes.into_iter().filter_map(|o| o.evaluation).collect();
         let count = |f: fn(&EpisodeOutcome) -> bool| {
             evaluations.iter().filter(|e| f(&e.outcome)).count() as u32
         };
@@ -314,6 +448,18 @@ impl Jobs for JobsService {
                 .collect(),
         };
         Ok(Response::new(reply))
+    }
+}
+
+/// An evaluation's batch, withdrawn when the `Evaluate` call ends (done or dropped).
+struct OpenEvaluation<'a> {
+    pool: &'a crate::pool::Pool,
+    batch: u64,
+}
+
+impl Drop for OpenEvaluation<'_> {
+    fn drop(&mut self) {
+        self.pool.close(self.batch);
     }
 }
 
@@ -371,15 +517,23 @@ impl Workers for WorkersService {
             return Err(Status::invalid_argument("max_tasks: 1 to 4096"));
         }
         let mut declared = Vec::new();
+        let mut refused_jobs = Vec::new();
         for d in &req.ready_jobs {
-            let j = job(&self.0, &d.job_id)?;
+            let Some(j) = self.0.store.get(&d.job_id) else {
+                // Gone (a damaged record set aside): nothing to lease from it.
+                continue;
+            };
             let expected = j.snapshot().case_digest;
             if d.case_digest != expected {
-                return Err(Status::failed_precondition(format!(
-                    "job {}: the worker's case files have digest {}, the coordinator's {}; \
-                     refusing to mix them",
-                    d.job_id, d.case_digest, expected
-                )));
+                refused_jobs.push(v1::RefusedJob {
+                    job_id: d.job_id.clone(),
+                    reason: format!(
+                        "the worker's case files have digest {}, the coordinator's {}; refusing \
+                         to mix them",
+                        d.case_digest, expected
+                    ),
+                });
+                continue;
             }
             declared.push((d.job_id.clone(), d.case_digest.clone()));
         }
@@ -392,7 +546,7 @@ impl Workers for WorkersService {
                 store.get(id).map(|j| j.snapshot().case_digest)
             });
         let lease_ms = self.0.pool.lease_timeout.as_millis() as u32;
-        let reply = match outcome {
+        let mut reply = match outcome {
             LeaseOutcome::Tasks(tasks) => v1::LeaseReply {
                 tasks,
                 lease_ms,
@@ -406,13 +560,12 @@ impl Workers for WorkersService {
                 retry_after_ms: 50,
                 ..Default::default()
             },
-            LeaseOutcome::UnknownWorker => {
-                return Err(Status::not_found(format!(
-                    "unknown worker '{}': register again",
-                    req.worker_id
-                )))
-            }
+            LeaseOutcome::UnknownWorker => v1::LeaseReply {
+                reregister: true,
+                ..Default::default()
+            },
         };
+        reply.refused_jobs = refused_jobs;
         Ok(Response::new(reply))
     }
 
@@ -422,8 +575,13 @@ impl Workers for WorkersService {
     ) -> Result<Response<v1::ReportReply>, Status> {
         worker_auth(&self.0, &request)?;
         let req = request.into_inner();
-        let (accepted, ignored) = self.0.pool.report(&req.worker_id, req.results);
-        Ok(Response::new(v1::ReportReply { accepted, ignored }))
+        let r = self.0.pool.report(&req.worker_id, req.results);
+        Ok(Response::new(v1::ReportReply {
+            accepted: r.accepted,
+            ignored: r.ignored,
+            rejected: r.rejected,
+            dropped: r.dropped,
+        }))
     }
 
     async fn fetch_job(

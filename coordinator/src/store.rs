@@ -6,11 +6,15 @@
 //!   incarnation            coordinator starts so far (batch ids carry it)
 //!   endpoints.json         the addresses this run listens on
 //!   jobs/<id>/job.json     the record: spec, state, progress
-//!   jobs/<id>/checkpoint.json   the last checkpoint (atomic writes)
+//!   jobs/<id>/checkpoint.json   the last checkpoint, sealed with its SHA-256 (atomic writes)
+//!   jobs/<id>/checkpoint-policy.json   the policy of that checkpoint (what `GetPolicy` serves
+//!                               after a restart, a failure or a cancellation)
 //!   jobs/<id>/metrics.jsonl     one line per closed iteration (0: the start evaluation)
 //!   jobs/<id>/policy.json       the trained policy, once the job succeeded
+//!   jobs/<id>/job.json.damaged  a record that could not be read, set aside at start
 //! ```
-//! Every file is written to a temporary name and renamed, so a crash never leaves a torn one.
+//! Every file is written to a temporary name, synced, renamed, and the directory synced, so a
+//! crash never leaves a torn one and a failed write leaves no temporary file behind.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -95,11 +99,22 @@ impl JobRecord {
             iteration: self.iteration,
             iterations: self.iterations,
             method: self.method.clone(),
-            message: self.message.clone(),
+            message: bounded(&self.message, MAX_MESSAGE_CHARS),
             episodes: self.episodes,
             eval_reward: self.eval_reward,
             eval_failed: self.eval_failed,
         }
+    }
+}
+
+/// Longest failure message a status carries (the record keeps all of it).
+const MAX_MESSAGE_CHARS: usize = 4096;
+
+/// `text`, cut at `max` characters with a mark.
+fn bounded(text: &str, max: usize) -> String {
+    match text.char_indices().nth(max) {
+        None => text.to_string(),
+        Some((at, _)) => format!("{} [...]", &text[..at]),
     }
 }
 
@@ -114,8 +129,11 @@ pub struct Job {
     pub changed: watch::Sender<u64>,
     /// Set to cancel.
     pub cancel: watch::Sender<bool>,
-    /// The parameter versions workers may fetch (the last few).
+    /// The training parameter versions workers may fetch (the last few).
     pub versions: Mutex<Vec<Arc<v1::VersionData>>>,
+    /// The versions of running evaluations, each removed when its evaluation ends; kept apart
+    /// so that no number of evaluations can evict a training version.
+    pub eval_versions: Mutex<BTreeMap<u64, Arc<v1::VersionData>>>,
     /// The policy at the last closed iteration, with that iteration (what `GetPolicy` and
     /// `Evaluate` serve while the job runs).
     pub policy: Mutex<Option<(u64, Arc<Vec<u8>>)>>,
@@ -131,6 +149,7 @@ impl Job {
             changed: watch::channel(0).0,
             cancel: watch::channel(false).0,
             versions: Mutex::new(Vec::new()),
+            eval_versions: Mutex::new(BTreeMap::new()),
             policy: Mutex::new(None),
             dir,
         }
@@ -188,7 +207,17 @@ impl Job {
         write_atomic(&self.dir.join("metrics.jsonl"), text.as_bytes())
     }
 
-    /// Publishes a parameter version (keeping the last four).
+    /// Publishes an evaluation's parameter version for as long as the returned guard lives.
+    pub fn publish_eval(self: &Arc<Self>, v: v1::VersionData) -> EvalVersion {
+        let version = v.version;
+        lock(&self.eval_versions).insert(version, Arc::new(v));
+        EvalVersion {
+            job: self.clone(),
+            version,
+        }
+    }
+
+    /// Publishes a training parameter version (keeping the last four).
     pub fn publish(&self, v: v1::VersionData) {
         let mut vs = lock(&self.versions);
         vs.retain(|x| x.version != v.version);
@@ -200,11 +229,97 @@ impl Job {
 
     /// A published version.
     pub fn version(&self, version: u64) -> Option<Arc<v1::VersionData>> {
-        lock(&self.versions)
+        let training = lock(&self.versions)
             .iter()
             .find(|v| v.version == version)
-            .cloned()
+            .cloned();
+        training.or_else(|| lock(&self.eval_versions).get(&version).cloned())
     }
+
+    /// The policy of the last checkpoint, with its iteration (none before the first).
+    ///
+    /// # Errors
+    /// The file exists but cannot be read.
+    pub fn checkpoint_policy(&self) -> std::io::Result<Option<(u64, Vec<u8>)>> {
+        let path = self.dir.join(CHECKPOINT_POLICY);
+        match std::fs::read(&path) {
+            Ok(bytes) => {
+                let iteration = serde_json::from_slice::<serde_json::Value>(&bytes)
+                    .ok()
+                    .and_then(|v| v.get("provenance")?.get("iteration")?.as_u64())
+                    .unwrap_or(0);
+                Ok(Some((iteration, bytes)))
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(e) => Err(e),
+        }
+    }
+}
+
+/// The file beside a checkpoint with its policy.
+pub const CHECKPOINT_POLICY: &str = "checkpoint-policy.json";
+
+/// An evaluation's published version; dropping it unpublishes the version.
+#[derive(Debug)]
+pub struct EvalVersion {
+    job: Arc<Job>,
+    version: u64,
+}
+
+impl Drop for EvalVersion {
+    fn drop(&mut self) {
+        lock(&self.job.eval_versions).remove(&self.version);
+    }
+}
+
+/// What a sealed checkpoint file starts with; the SHA-256 (hex) of the checkpoint's JSON
+/// follows, then `CHECKPOINT_MIDDLE`, the JSON, and `}`.
+const CHECKPOINT_PREFIX: &str = "{\"sha256\":\"";
+const CHECKPOINT_MIDDLE: &str = "\",\"checkpoint\":";
+
+fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::Digest;
+    sha2::Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+/// A checkpoint's file bytes: its JSON sealed with its SHA-256, so that a damaged file is
+/// refused on load instead of resuming from wrong numbers.
+pub fn seal_checkpoint(cp: &es_core::train::Checkpoint) -> Vec<u8> {
+    let body = serde_json::to_vec(cp).expect("a checkpoint serializes");
+    let mut out = Vec::with_capacity(body.len() + 96);
+    out.extend_from_slice(CHECKPOINT_PREFIX.as_bytes());
+    out.extend_from_slice(sha256_hex(&body).as_bytes());
+    out.extend_from_slice(CHECKPOINT_MIDDLE.as_bytes());
+    out.extend_from_slice(&body);
+    out.push(b'}');
+    out
+}
+
+/// Reads a checkpoint file: a sealed one (its checksum verified) or a plain checkpoint JSON
+/// (what older versions wrote and what a user may hand in).
+///
+/// # Errors
+/// A checksum that does not match, or JSON that is not a checkpoint.
+pub fn open_checkpoint(bytes: &[u8]) -> Result<es_core::train::Checkpoint, String> {
+    let prefix = CHECKPOINT_PREFIX.as_bytes();
+    if let Some(rest) = bytes.strip_prefix(prefix) {
+        let (hex, rest) = rest.split_at_checked(64).ok_or("truncated checksum")?;
+        let body = rest
+            .strip_prefix(CHECKPOINT_MIDDLE.as_bytes())
+            .and_then(|b| b.strip_suffix(b"}"))
+            .ok_or("not a sealed checkpoint (damaged envelope)")?;
+        if sha256_hex(body).as_bytes() != hex {
+            return Err(
+                "its SHA-256 does not match the one it was written with (the file is damaged)"
+                    .into(),
+            );
+        }
+        return serde_json::from_slice(body).map_err(|e| e.to_string());
+    }
+    serde_json::from_slice(bytes).map_err(|e| e.to_string())
 }
 
 /// Locks, taking over a poisoned lock (every update leaves consistent data).
@@ -219,10 +334,27 @@ pub fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     use std::io::Write;
     let tmp = path.with_extension("tmp");
-    let mut f = std::fs::File::create(&tmp)?;
-    f.write_all(bytes)?;
-    f.sync_all()?;
-    std::fs::rename(&tmp, path)
+    let written = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if let Err(e) = written {
+        // A full disk must not leave the partial file behind as well.
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e);
+    }
+    // The rename is durable only once the directory entry is.
+    if let Some(dir) = path.parent() {
+        let dir = if dir.as_os_str().is_empty() {
+            Path::new(".")
+        } else {
+            dir
+        };
+        std::fs::File::open(dir)?.sync_all()?;
+    }
+    Ok(())
 }
 
 /// All jobs.
@@ -254,10 +386,26 @@ impl Store {
             if !path.exists() {
                 continue;
             }
-            let text = std::fs::read_to_string(&path)
-                .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
-            let rec: JobRecord = serde_json::from_str(&text)
-                .map_err(|e| format!("{} is damaged: {e}", path.display()))?;
+            let rec: JobRecord = match std::fs::read_to_string(&path)
+                .map_err(|e| e.to_string())
+                .and_then(|t| serde_json::from_str(&t).map_err(|e| e.to_string()))
+            {
+                Ok(r) => r,
+                Err(e) => {
+                    // One damaged record must not keep the coordinator (and every other job)
+                    // down: it is set aside for an operator to look at.
+                    let aside = jdir.join("job.json.damaged");
+                    tracing::warn!(
+                        "{} is damaged ({e}); set aside as {} and skipped",
+                        path.display(),
+                        aside.display()
+                    );
+                    if let Err(e) = std::fs::rename(&path, &aside) {
+                        tracing::warn!("cannot set {} aside: {e}", path.display());
+                    }
+                    continue;
+                }
+            };
             let history = std::fs::read_to_string(jdir.join("metrics.jsonl"))
                 .unwrap_or_default()
                 .lines()
@@ -325,6 +473,19 @@ impl Store {
     /// A job by id.
     pub fn get(&self, id: &str) -> Option<Arc<Job>> {
         lock(&self.jobs).get(id).cloned()
+    }
+
+    /// Up to `size` jobs submitted after sequence number `after`, in submission order, and
+    /// whether more follow.
+    pub fn page(&self, after: u64, size: usize) -> (Vec<Arc<Job>>, bool) {
+        let mut v: Vec<Arc<Job>> = self
+            .all()
+            .into_iter()
+            .filter(|j| lock(&j.record).seq > after)
+            .collect();
+        let more = v.len() > size;
+        v.truncate(size);
+        (v, more)
     }
 
     /// Every job, in submission order.

@@ -64,6 +64,27 @@ if [[ ! -s "$TOKEN_FILE" ]]; then
 fi
 export FIDVR_JOB_TOKEN
 FIDVR_JOB_TOKEN=$(cat "$TOKEN_FILE")
+# The worker API gets a token of its own (a worker must not be able to submit jobs, and no one
+# else may register as a worker and read the job or forge results).
+WORKER_TOKEN_FILE=$STATE/worker.token
+if [[ ! -s "$WORKER_TOKEN_FILE" ]]; then
+    (umask 077; head -c 24 /dev/urandom | od -An -tx1 | tr -d ' \n' >"$WORKER_TOKEN_FILE")
+fi
+# Off loopback the coordinator refuses tokens without TLS (they would travel in cleartext).
+# With FIDVR_TLS_CERT, FIDVR_TLS_KEY and FIDVR_TLS_CA (a site's certificates for the nodes) both
+# services use TLS; without them the allocation's own interconnect is trusted, said with
+# --allow-insecure and logged.
+if [[ -n "${FIDVR_TLS_CERT:-}" ]]; then
+    [[ -n "${FIDVR_TLS_KEY:-}" && -n "${FIDVR_TLS_CA:-}" ]] ||
+        die "FIDVR_TLS_CERT needs FIDVR_TLS_KEY and FIDVR_TLS_CA"
+    TLS_ARGS=(--tls-cert "$FIDVR_TLS_CERT" --tls-key "$FIDVR_TLS_KEY")
+    CLIENT_ARGS=(--ca "$FIDVR_TLS_CA")
+    URL="https://$HEAD:$PORT"
+else
+    TLS_ARGS=(--allow-insecure)
+    CLIENT_ARGS=()
+    log "no FIDVR_TLS_CERT: tokens travel in cleartext on the allocation's network (--allow-insecure)"
+fi
 
 PIDS=()
 cleanup() {
@@ -76,7 +97,8 @@ trap 'log "SIGTERM (preemption or time limit): checkpointing"; exit 143' TERM
 
 srun --nodes=1 --ntasks=1 --nodelist="$HEAD" --overlap --kill-on-bad-exit=0 \
     "$BIN" coordinator --listen "0.0.0.0:$PORT" --http-listen "0.0.0.0:$HTTP_PORT" \
-    --state-dir "$STATE" --job-token-file "$TOKEN_FILE" >>"$STATE/coordinator.log" 2>&1 &
+    --state-dir "$STATE" --job-token-file "$TOKEN_FILE" --worker-token-file "$WORKER_TOKEN_FILE" \
+    "${TLS_ARGS[@]}" >>"$STATE/coordinator.log" 2>&1 &
 PIDS+=($!)
 
 # Ready means the state is loaded and workers are accepted: ask /readyz, not the clock.
@@ -98,7 +120,8 @@ log "coordinator ready"
 
 srun --nodes="$NNODES" --ntasks=$(( NNODES * PER_NODE )) --ntasks-per-node="$PER_NODE" \
     --cpus-per-task="$THREADS" --overlap --kill-on-bad-exit=0 \
-    "$BIN" worker --coordinator "$URL" --threads "$THREADS" >>"$STATE/workers.log" 2>&1 &
+    "$BIN" worker --coordinator "$URL" --threads "$THREADS" --token-file "$WORKER_TOKEN_FILE" \
+    "${CLIENT_ARGS[@]}" >>"$STATE/workers.log" 2>&1 &
 PIDS+=($!)
 
 # A requeued allocation finds its job id and watches the resumed job instead of submitting.
@@ -107,17 +130,17 @@ if [[ -s "$JOB_FILE" ]]; then
     JOB=$(cat "$JOB_FILE")
     log "resuming job $JOB"
 else
-    JOB=$("$BIN" submit --coordinator "$URL" "$SPEC" | tail -n1)
+    JOB=$("$BIN" submit --coordinator "$URL" "${CLIENT_ARGS[@]}" "$SPEC" | tail -n1)
     echo "$JOB" >"$JOB_FILE"
     log "submitted $SPEC as $JOB"
 fi
 
 set +e
-"$BIN" watch --coordinator "$URL" "$JOB"
+"$BIN" watch --coordinator "$URL" "${CLIENT_ARGS[@]}" "$JOB"
 STATUS=$?
 set -e
 if (( STATUS == 0 )); then
-    "$BIN" fetch-policy --coordinator "$URL" "$JOB" --out "$POLICY_OUT"
+    "$BIN" fetch-policy --coordinator "$URL" "${CLIENT_ARGS[@]}" "$JOB" --out "$POLICY_OUT"
     cp "$STATE/jobs/$JOB/metrics.jsonl" "$(dirname "$POLICY_OUT")/metrics.jsonl" 2>/dev/null || true
     log "policy in $POLICY_OUT"
 else

@@ -216,10 +216,108 @@ impl TrainConfig {
         if self.mso.evaluations == 0 {
             return bad("mso.evaluations", "at least 1".into());
         }
+        // Upper bounds: far beyond the paper's settings, low enough that no accepted config
+        // makes a coordinator or worker allocate without limit.
+        let o = &self.optimizer;
+        let limits: [(&str, u64, u64); 11] = [
+            ("iterations", self.iterations, limits::ITERATIONS),
+            (
+                "scenarios_per_direction",
+                self.scenarios_per_direction as u64,
+                limits::SCENARIOS_PER_DIRECTION,
+            ),
+            (
+                "rollout_length",
+                self.rollout_length as u64,
+                limits::ROLLOUT_LENGTH,
+            ),
+            ("eval_every", self.eval_every, limits::ITERATIONS),
+            (
+                "checkpoint_every",
+                self.checkpoint_every,
+                limits::ITERATIONS,
+            ),
+            ("policy.lstm", self.policy.lstm as u64, limits::HIDDEN),
+            ("policy.fc", self.policy.fc as u64, limits::HIDDEN),
+            (
+                "mso.latent_dim",
+                self.mso.latent_dim as u64,
+                limits::LATENT_DIM,
+            ),
+            (
+                "mso.evaluations",
+                self.mso.evaluations as u64,
+                limits::MSO_EVALUATIONS,
+            ),
+            (
+                "optimizer.directions",
+                u64::from(o.directions),
+                limits::DIRECTIONS,
+            ),
+            ("optimizer.subspace", o.subspace as u64, limits::SUBSPACE),
+        ];
+        for (field, value, max) in limits {
+            if value > max {
+                return bad(field, format!("at most {max}, got {value}"));
+            }
+        }
+        let tasks = 2 * u64::from(o.directions) * self.scenarios_per_direction as u64;
+        if tasks > limits::TASKS_PER_BATCH {
+            return bad(
+                "optimizer.directions",
+                format!(
+                    "2 x directions x scenarios_per_direction = {tasks} rollouts per iteration, at \
+                     most {}",
+                    limits::TASKS_PER_BATCH
+                ),
+            );
+        }
         self.optimizer.validate().map_err(|e| TrainConfigError {
             field: format!("optimizer.{}", e.field),
             message: e.message,
         })
+    }
+
+    /// About how many bytes a coordinator holds for a job with this config on an environment
+    /// of `observation` values, `actions` actions and `scenarios` training scenarios: the
+    /// parameters with the guided subspace, counted in every copy that lives at once (the
+    /// trainer's, the last closed iteration's, four published versions, a version being sent,
+    /// the checkpoint's JSON at about 24 bytes a number), the largest batch's tasks and
+    /// results, and the MSO searches. An estimate to refuse what cannot fit, not an account.
+    pub fn memory_estimate(&self, observation: usize, actions: usize, scenarios: usize) -> u64 {
+        let p = self.policy_shape(observation, actions).n_params() as u64;
+        let k = match self.method.optimizer() {
+            Method::GuidedEs | Method::GuidedMetaEs => self.optimizer.subspace as u64,
+            Method::Es | Method::Ars => 0,
+        };
+        // The subspace keeps its gradients and an orthonormal basis of them.
+        let rows = 1 + 2 * k;
+        let parameters = p.saturating_mul(rows).saturating_mul(8 * 8 + 24);
+        let latent = self.latent_dim() as u64;
+        let scenarios = scenarios as u64;
+        let rollouts =
+            2 * u64::from(self.optimizer.directions) * self.scenarios_per_direction as u64;
+        let searches = if self.method.meta() {
+            scenarios * self.mso.evaluations as u64
+        } else {
+            0
+        };
+        // A task, its result and the observation statistics a result may carry.
+        let per_task = 256 + 16 * latent + 16 * observation as u64;
+        let tasks = rollouts
+            .max(searches)
+            .max(scenarios)
+            .saturating_mul(per_task);
+        // CMA-ES per scenario: mean, covariance, eigenvectors, a generation's samples.
+        let mso = scenarios
+            .saturating_mul(8 * (3 * latent * latent + (self.mso.evaluations as u64 + 4) * latent));
+        parameters.saturating_add(tasks).saturating_add(mso)
+    }
+
+    /// The fields that drive [`TrainConfig::memory_estimate`], for messages.
+    pub fn memory_driver(&self) -> &'static str {
+        "policy.lstm / policy.fc / optimizer.subspace / optimizer.directions / \
+         scenarios_per_direction / mso.latent_dim"
     }
 
     /// The policy shape for an environment with these observation and action sizes.
@@ -255,6 +353,28 @@ impl TrainConfig {
             0
         }
     }
+}
+
+/// The largest values a training config may hold ([`TrainConfig::validate`]).
+pub mod limits {
+    /// Iterations (and `eval_every`, `checkpoint_every`).
+    pub const ITERATIONS: u64 = 1_000_000;
+    /// Scenarios per direction and sign.
+    pub const SCENARIOS_PER_DIRECTION: u64 = 10_000;
+    /// Control steps per rollout.
+    pub const ROLLOUT_LENGTH: u64 = 1_000_000;
+    /// LSTM and FC widths.
+    pub const HIDDEN: u64 = 1024;
+    /// MSO latent length.
+    pub const LATENT_DIM: u64 = 256;
+    /// MSO rollouts per scenario and generation.
+    pub const MSO_EVALUATIONS: u64 = 4096;
+    /// Directions per iteration.
+    pub const DIRECTIONS: u64 = 65_536;
+    /// Guided subspace size.
+    pub const SUBSPACE: u64 = 1024;
+    /// Rollouts per iteration (`2 x directions x scenarios_per_direction`).
+    pub const TASKS_PER_BATCH: u64 = 1_000_000;
 }
 
 /// One line of `metrics.jsonl`.

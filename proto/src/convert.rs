@@ -138,26 +138,66 @@ pub fn evaluation_from_wire(e: v1::ScenarioEvaluation) -> Result<ScenarioEvaluat
     })
 }
 
-/// A task's outcome from the wire; `observation` is the job's observation size, which the
-/// statistics must match.
+/// Why a task result was not taken.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ResultError {
+    /// The worker says it could not run the task (its `error` field).
+    #[error("{0}")]
+    Task(String),
+    /// The result does not fit its task or holds values no simulation produces.
+    #[error("invalid result: {0}")]
+    Invalid(String),
+}
+
+/// A task's outcome from the wire, checked against the task it answers: finite values, the
+/// evaluation exactly when the task was one, observation statistics exactly when asked for,
+/// of the job's `observation` size, one sample per control step, with `m2 >= 0`.
 ///
 /// # Errors
-/// The worker reported an error, or statistics of the wrong size or non-finite values.
-pub fn outcome_from_wire(r: v1::TaskResult, observation: usize) -> Result<TaskOutcome, String> {
+/// [`ResultError::Task`] when the worker reported an error; [`ResultError::Invalid`] for a
+/// result that cannot be a simulation's.
+pub fn outcome_from_wire(
+    r: v1::TaskResult,
+    task: &v1::Task,
+    observation: usize,
+) -> Result<TaskOutcome, ResultError> {
+    let invalid = |m: String| Err(ResultError::Invalid(m));
     if !r.error.is_empty() {
-        return Err(r.error);
+        return Err(ResultError::Task(r.error));
     }
-    let stats = match r.stats {
-        None => None,
-        Some(s) => {
+    if !r.reward.is_finite() {
+        return invalid(format!("reward {}", r.reward));
+    }
+    if !(r.shed_mw.is_finite() && r.shed_mw >= 0.0) {
+        return invalid(format!("shed {} MW", r.shed_mw));
+    }
+    let stats = match (r.stats, task.record_stats) {
+        (None, false) => None,
+        (None, true) => {
+            return invalid("no observation statistics; the task asked for them".into())
+        }
+        (Some(_), false) => {
+            return invalid("observation statistics the task did not ask for".into())
+        }
+        (Some(s), true) => {
             if s.mean.len() != observation || s.m2.len() != observation {
-                return Err(format!(
-                    "observation statistics of {} values, the observation has {observation}",
-                    s.mean.len()
+                return invalid(format!(
+                    "observation statistics of {} and {} values, the observation has {observation}",
+                    s.mean.len(),
+                    s.m2.len()
+                ));
+            }
+            if s.n != u64::from(r.steps) || s.n == 0 {
+                return invalid(format!(
+                    "observation statistics of {} samples for {} control steps",
+                    s.n, r.steps
                 ));
             }
             if !s.mean.iter().chain(&s.m2).all(|x| x.is_finite()) {
-                return Err("non-finite observation statistics".into());
+                return invalid("non-finite observation statistics".into());
+            }
+            if s.m2.iter().any(|&x| x < 0.0) {
+                return invalid("negative squared deviations (m2) in the statistics".into());
             }
             Some(RunningStat {
                 n: s.n,
@@ -166,10 +206,25 @@ pub fn outcome_from_wire(r: v1::TaskResult, observation: usize) -> Result<TaskOu
             })
         }
     };
-    if r.reward.is_nan() {
-        return Err("a NaN reward".into());
-    }
-    let evaluation = r.evaluation.map(evaluation_from_wire).transpose()?;
+    let evaluation = match (r.evaluation, task.evaluation) {
+        (None, false) => None,
+        (None, true) => return invalid("a plain rollout for an evaluation task".into()),
+        (Some(_), false) => return invalid("an evaluation for a rollout task".into()),
+        (Some(e), true) => {
+            let e = evaluation_from_wire(e).map_err(ResultError::Invalid)?;
+            let o = &e.outcome;
+            if !(o.reward.is_finite() && o.shed_mw.is_finite() && o.shed_full_mw.is_finite()) {
+                return invalid("non-finite reward or shed load in the evaluation".into());
+            }
+            if e.adaptation_rollouts > task.adaptation_budget as usize {
+                return invalid(format!(
+                    "{} adaptation rollouts, the budget was {}",
+                    e.adaptation_rollouts, task.adaptation_budget
+                ));
+            }
+            Some(e)
+        }
+    };
     Ok(TaskOutcome {
         reward: r.reward,
         failed: r.failed,

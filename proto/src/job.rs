@@ -10,9 +10,11 @@
 //! ```
 //!
 //! A spec on the wire is self-contained: [`JobSpec::to_toml`] writes the environment config
-//! inline, so coordinator and workers build the same environment from the text alone (case
-//! files named in it are read by each process from its own working directory, and compared by
-//! digest).
+//! inline, and a client carries the text of every case file it names inline too
+//! (`environment.raw_text`, `environment.dyr_text`; see [`JobSpec::inline_case_files`]), so
+//! coordinator and workers build the same environment from the text alone and never open a
+//! path a client wrote. A coordinator started with `--data-dir` may instead read a relative
+//! path under that directory and inline its text before any worker sees the spec.
 
 use es_core::train::TrainConfig;
 use sim_core::env::EnvConfig;
@@ -144,6 +146,32 @@ impl JobSpec {
         toml::to_string(&train).expect("a training config serializes")
     }
 
+    /// Makes the spec self-contained: the text of every case file its environment names is read
+    /// with `read(field, path)` (`field`: `environment.raw` or `environment.dyr`) and carried
+    /// inline. A client does this with its own files before submitting.
+    ///
+    /// # Errors
+    /// The first error of `read`, or an inline text over [`sim_core::env::MAX_CASE_TEXT_BYTES`].
+    pub fn inline_case_files(
+        &mut self,
+        mut read: impl FnMut(&'static str, &std::path::Path) -> Result<String, String>,
+    ) -> Result<(), SpecError> {
+        let mut failed = None;
+        self.env
+            .inline_case_files(|field, path| {
+                let field = if field == "raw" {
+                    "environment.raw"
+                } else {
+                    "environment.dyr"
+                };
+                read(field, path).inspect_err(|_| failed = Some(field))
+            })
+            .map_err(|e| spec_error(failed.unwrap_or("environment"), e))?;
+        self.env
+            .validate()
+            .map_err(|e| spec_error("environment", e.to_string()))
+    }
+
     /// The training scenarios, in task index order.
     pub fn scenario_list(&self) -> Vec<FaultScenario> {
         self.scenarios.scenarios()
@@ -172,6 +200,60 @@ seed = 5
         let text = spec.to_toml();
         assert!(text.contains("[environment]"), "{text}");
         assert_eq!(JobSpec::from_toml(&text, None).unwrap(), spec);
+    }
+
+    #[test]
+    fn inline_case_texts_round_trip_byte_for_byte() {
+        let mut spec = JobSpec::from_toml(SPEC, None).unwrap();
+        spec.env.raw = Some("cases/a.raw".into());
+        spec.env.dyr = Some("cases/a.dyr".into());
+        // What TOML could normalize or choke on: CRLF and lone CR, tabs, both quote kinds and
+        // their triples, backslashes, control characters, a byte-order mark, non-ASCII.
+        let raw = "\u{feff}0, 100.0 / 'PSS/E'\r\n\"\"\"x\"\"\" ''' \\n\t\u{1}\r\nend\rÅ\n";
+        let dyr = "1 'GENCLS' 1 5.0 0.0 /\n\n\n";
+        let mut read = Vec::new();
+        spec.inline_case_files(|field, path| {
+            read.push((field, path.to_path_buf()));
+            Ok(if field == "environment.raw" { raw } else { dyr }.to_string())
+        })
+        .unwrap();
+        assert_eq!(
+            read,
+            vec![
+                ("environment.raw", "cases/a.raw".into()),
+                ("environment.dyr", "cases/a.dyr".into())
+            ]
+        );
+        let back = JobSpec::from_toml(&spec.to_toml(), None).unwrap();
+        assert_eq!(back.env.raw_text.as_deref(), Some(raw));
+        assert_eq!(back.env.dyr_text.as_deref(), Some(dyr));
+        assert_eq!(back, spec);
+        // A config carrying its texts reads nothing more.
+        spec.inline_case_files(|_, _| panic!("read again")).unwrap();
+        // The shipped case and its largest DYR fit one spec with room to spare.
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let mut big = JobSpec::from_toml(SPEC, None).unwrap();
+        big.env.raw = Some(root.join("data/ieee300/IEEE300Bus_modified_noHVDC_v2.raw"));
+        big.env.dyr = Some(root.join("data/ieee300/IEEE300_dyn_cmld_allzones.dyr"));
+        big.inline_case_files(|_, p| std::fs::read_to_string(p).map_err(|e| e.to_string()))
+            .unwrap();
+        let text = big.to_toml();
+        assert!(text.len() < crate::MAX_SPEC_BYTES / 4, "{}", text.len());
+        assert_eq!(JobSpec::from_toml(&text, None).unwrap(), big);
+    }
+
+    #[test]
+    fn a_case_file_that_cannot_be_read_is_named_by_field() {
+        let mut spec = JobSpec::from_toml(SPEC, None).unwrap();
+        spec.env.dyr = Some("missing.dyr".into());
+        let e = spec
+            .inline_case_files(|_, _| Err("no such file".into()))
+            .unwrap_err();
+        assert_eq!(e.field, "environment.dyr");
+        spec.env.dyr_text = Some("x".repeat(sim_core::env::MAX_CASE_TEXT_BYTES + 1));
+        let e = spec.inline_case_files(|_, _| unreachable!()).unwrap_err();
+        assert_eq!(e.field, "environment", "{e}");
+        assert!(e.message.contains("dyr_text"), "{e}");
     }
 
     #[test]

@@ -30,5 +30,7 @@ pub const VERSION: &str = env!("CARGO_PKG_VERSION");
 /// full guided basis is about 2.5 MB; 64 MiB leaves room for much larger policies).
 pub const MAX_MESSAGE_BYTES: usize = 64 << 20;
 
-/// Largest job spec accepted, bytes.
-pub const MAX_SPEC_BYTES: usize = 1 << 20;
+/// Largest job spec accepted, bytes: room for two inline case texts at
+/// `sim_core::env::MAX_CASE_TEXT_BYTES` each (2 MiB) with their TOML escaping, and the rest.
+/// The shipped 300-bus case with its largest DYR makes a spec of about 0.4 MB.
+pub const MAX_SPEC_BYTES: usize = 8 << 20;

@@ -72,11 +72,14 @@ pub(crate) fn with_case(
             )));
         }
     }
+    // A file given here replaces whatever case the config carried, text included.
     if let Some(c) = case {
         config.raw = Some(c);
+        config.raw_text = None;
     }
     if let Some(d) = dyr {
         config.dyr = Some(d);
+        config.dyr_text = None;
     }
     Ok(config)
 }

@@ -114,3 +114,59 @@ impl CaseError {
         }
     }
 }
+
+impl CaseError {
+    /// The message without any text taken from the file: the found value of a field, a
+    /// reference's details and a model's name are left out; the file's name, the line, the
+    /// record, the field and what was expected stay. For a file read on someone else's behalf
+    /// (a coordinator reading a data file a job names), whose content must not travel back in
+    /// an error.
+    pub fn redacted(&self) -> String {
+        match self {
+            CaseError::Field {
+                at,
+                record,
+                field,
+                expected,
+                ..
+            } => format!("{at}: {record} record: field {field} expected {expected}"),
+            CaseError::UnsupportedVersion { at, .. } => {
+                format!("{at}: case identification record: field REV expected one of 30, 33")
+            }
+            CaseError::Reference { at, record, .. } => {
+                format!("{at}: {record} record: refers to something not defined, or repeats a key")
+            }
+            CaseError::UnknownModel { at, .. } => format!("{at}: unknown dynamic model"),
+            CaseError::MissingField { .. }
+            | CaseError::UnexpectedEof { .. }
+            | CaseError::Io { .. } => self.to_string(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::case::dyr::{read_dyr, DyrOptions};
+    use crate::case::raw::read_raw;
+
+    #[test]
+    fn a_redacted_error_keeps_the_place_and_drops_the_file_text() {
+        let secret = "root:$6$s3cr3t:19000:0:99999:7:::";
+        let e = read_raw(&format!("{secret}\n"), "shadow").unwrap_err();
+        assert!(e.to_string().contains("s3cr3t"), "{e}");
+        let r = e.redacted();
+        assert!(r.starts_with("shadow:1: "), "{r}");
+        assert!(!r.contains("s3cr3t") && !r.contains("root"), "{r}");
+        let e = read_dyr(
+            &format!("1 '{secret}' 1 /\n"),
+            "x.dyr",
+            DyrOptions::default(),
+        )
+        .unwrap_err();
+        // The reader upper-cases model names.
+        assert!(e.to_string().to_lowercase().contains("s3cr3t"), "{e}");
+        let r = e.redacted();
+        assert!(r.starts_with("x.dyr:1: "), "{r}");
+        assert!(!r.to_lowercase().contains("s3cr3t"), "{r}");
+    }
+}

@@ -113,7 +113,9 @@ struct JobData {
 impl JobData {
     fn build(ctx: &v1::JobContext) -> Result<JobData, String> {
         let spec = JobSpec::from_toml(&ctx.spec_toml, None).map_err(|e| e.to_string())?;
-        let env = FidvrEnv::new(&spec.env).map_err(|e| e.to_string())?;
+        // The coordinator sends every case text inline; a path in a spec is never opened here,
+        // whoever wrote it.
+        let env = FidvrEnv::from_inline(&spec.env).map_err(|e| e.to_string())?;
         let info = env.info();
         let index = info.action_voltage_index()?;
         let shape = spec
@@ -156,7 +158,14 @@ fn simulation_thread(
                 Err(_) => return,
             }
         };
-        let result = run_one(&mut current, &work);
+        // A panic in the simulation (a bug, or a task no check foresaw) becomes this task's
+        // error; the thread, the worker and its other tasks go on. The environment it left
+        // behind may be half-stepped, so it is rebuilt for the next task.
+        let result = guarded(|| run_one(&mut current, &work)).unwrap_or_else(|panicked| {
+            current = None;
+            tracing::error!(job = %work.task.job_id, scenario = %work.task.scenario_id, "{panicked}");
+            Err(panicked.to_string())
+        });
         let r = match result {
             Ok(r) => r,
             Err(message) => v1::TaskResult {
@@ -173,13 +182,30 @@ fn simulation_thread(
     }
 }
 
+/// A task whose simulation panicked, with the panic's message.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("the simulation panicked: {0}")]
+struct Panicked(String);
+
+/// Runs one task's work; a panic comes back as [`Panicked`] instead of unwinding the thread.
+fn guarded<T>(work: impl FnOnce() -> T) -> Result<T, Panicked> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(work)).map_err(|p| {
+        Panicked(
+            p.downcast_ref::<&str>()
+                .map(|s| (*s).to_string())
+                .or_else(|| p.downcast_ref::<String>().cloned())
+                .unwrap_or_else(|| "no message".into()),
+        )
+    })
+}
+
 fn run_one(
     current: &mut Option<(String, FidvrEnv, TaskRunner)>,
     work: &Work,
 ) -> Result<v1::TaskResult, String> {
     if current.as_ref().map(|c| &c.0) != Some(&work.job.id) {
         *current = None;
-        let env = FidvrEnv::new(&work.job.env).map_err(|e| e.to_string())?;
+        let env = FidvrEnv::from_inline(&work.job.env).map_err(|e| e.to_string())?;
         *current = Some((work.job.id.clone(), env, TaskRunner::new(work.job.shape)));
     }
     let (_, env, runner) = current.as_mut().expect("set above");
@@ -357,6 +383,22 @@ pub async fn run(config: WorkerConfig, shutdown: watch::Receiver<bool>) -> Resul
     }
 }
 
+/// Why one round of the worker loop ended early.
+enum Step {
+    /// An RPC failed.
+    Rpc(Status),
+    /// The coordinator does not know this worker (it restarted, or dropped it).
+    Reregister,
+    /// The worker gave its leases back while shutting down.
+    Left,
+}
+
+impl From<Status> for Step {
+    fn from(s: Status) -> Step {
+        Step::Rpc(s)
+    }
+}
+
 async fn run_until_stopped(
     config: WorkerConfig,
     mut shutdown: watch::Receiver<bool>,
@@ -405,16 +447,23 @@ async fn run_until_stopped(
             draining = Some(Instant::now());
         }
         // Every RPC below may find the coordinator gone: reconnect and register again.
-        let step: Result<(), Status> = async {
+        let step: Result<(), Step> = async {
             if !undelivered.is_empty() {
-                client
+                let r = client
                     .report(v1::ReportRequest {
                         worker_id: worker_id.clone(),
                         results: undelivered.clone(),
                     })
-                    .await?;
+                    .await?
+                    .into_inner();
                 undelivered.clear();
                 last_heartbeat = Instant::now();
+                if r.rejected > 0 {
+                    tracing::error!(worker = %worker_id, rejected = r.rejected, "the coordinator rejected results of this worker as invalid");
+                }
+                if r.dropped {
+                    return Err(Step::Reregister);
+                }
             }
             if last_heartbeat.elapsed() >= heartbeat_every {
                 let r = client
@@ -425,7 +474,7 @@ async fn run_until_stopped(
                     .into_inner();
                 last_heartbeat = Instant::now();
                 if r.reregister {
-                    return Err(Status::not_found("re-register"));
+                    return Err(Step::Reregister);
                 }
             }
             if let Some(since) = draining {
@@ -437,7 +486,7 @@ async fn run_until_stopped(
                         .await?
                         .into_inner();
                     tracing::info!(worker = %worker_id, returned = r.returned, "left the coordinator");
-                    return Err(Status::aborted("done"));
+                    return Err(Step::Left);
                 }
                 wait_for_result(&mut result_rx, &mut in_flight, &mut undelivered, heartbeat_every).await;
                 return Ok(());
@@ -463,21 +512,20 @@ async fn run_until_stopped(
                 .await
             {
                 Ok(r) => r.into_inner(),
-                Err(s) if s.code() == Code::FailedPrecondition => {
-                    // Our case files differ for some job: never declare those again.
-                    tracing::error!(worker = %worker_id, "{}", s.message());
-                    for id in jobs.keys() {
-                        if s.message().contains(id.as_str()) {
-                            refused.insert(id.clone());
-                        }
-                    }
-                    jobs.retain(|id, _| !refused.contains(id));
-                    tokio::time::sleep(Duration::from_millis(500)).await;
-                    return Ok(());
-                }
-                Err(s) => return Err(s),
+                Err(s) => return Err(Step::Rpc(s)),
             };
             last_heartbeat = Instant::now();
+            if reply.reregister {
+                return Err(Step::Reregister);
+            }
+            if !reply.refused_jobs.is_empty() {
+                // Our case files differ for these jobs: never declare them again.
+                for r in &reply.refused_jobs {
+                    tracing::error!(worker = %worker_id, job = %r.job_id, "{}", r.reason);
+                    refused.insert(r.job_id.clone());
+                }
+                jobs.retain(|id, _| !refused.contains(id));
+            }
             if !reply.join_job.is_empty() {
                 let id = reply.join_job;
                 if refused.contains(&id) {
@@ -490,7 +538,8 @@ async fn run_until_stopped(
                     .into_inner();
                 let built = tokio::task::spawn_blocking(move || JobData::build(&ctx))
                     .await
-                    .map_err(|e| Status::internal(e.to_string()))?;
+                    .map_err(|e| Status::internal(e.to_string()))
+                    .map_err(Step::Rpc)?;
                 match built {
                     Ok(j) => {
                         tracing::info!(worker = %worker_id, job = %id, "joined job");
@@ -526,7 +575,7 @@ async fn run_until_stopped(
                             Ok(d) => d.into_inner(),
                             // A stale task (its iteration closed): drop it.
                             Err(s) if s.code() == Code::NotFound => continue,
-                            Err(s) => return Err(s),
+                            Err(s) => return Err(Step::Rpc(s)),
                         };
                         let v = proto::convert::version_from_wire(data);
                         if let Err(e) = v.check(job.shape.n_params(), job.shape.observation) {
@@ -548,7 +597,7 @@ async fn run_until_stopped(
                     }
                 };
                 if work_tx.send(Work { task, job, version }).is_err() {
-                    return Err(Status::internal("the simulation threads stopped"));
+                    return Err(Step::Rpc(Status::internal("the simulation threads stopped")));
                 }
                 in_flight += 1;
             }
@@ -557,26 +606,26 @@ async fn run_until_stopped(
         .await;
         match step {
             Ok(()) => {}
-            Err(s) if s.code() == Code::Aborted && draining.is_some() => break,
-            Err(s) if s.code() == Code::NotFound && s.message().contains("register") => {
+            Err(Step::Left) => break,
+            Err(Step::Reregister) => {
                 tracing::warn!(worker = %worker_id, "the coordinator does not know this worker: registering again");
                 (worker_id, heartbeat_every) =
                     reregister(&config, &mut client, threads, &shutdown).await?;
             }
-            Err(s) if transient(&s) && draining.is_some() => {
+            Err(Step::Rpc(s)) if transient(&s) && draining.is_some() => {
                 // Nobody to give the leases back to: the coordinator re-issues them when it
                 // notices this worker is gone.
                 tracing::warn!(worker = %worker_id, "the coordinator is gone while shutting down ({}): exiting", s.message());
                 break;
             }
-            Err(s) if transient(&s) => {
+            Err(Step::Rpc(s)) if transient(&s) => {
                 tracing::warn!(worker = %worker_id, "lost the coordinator ({}): reconnecting", s.message());
                 client = connect(&config, &shutdown).await?;
                 (worker_id, heartbeat_every) =
                     reregister(&config, &mut client, threads, &shutdown).await?;
                 versions.clear();
             }
-            Err(s) => return Err(WorkerError::Refused(s.message().to_string())),
+            Err(Step::Rpc(s)) => return Err(WorkerError::Refused(s.message().to_string())),
         }
         if draining.is_none() {
             // Wake promptly on shutdown even while idle.
@@ -632,5 +681,27 @@ async fn wait_for_result(
     if let Ok(Some(r)) = tokio::time::timeout(timeout, rx.recv()).await {
         *in_flight -= 1;
         undelivered.push(r);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_panicking_task_becomes_its_error_and_the_thread_goes_on() {
+        let r = guarded(|| {
+            let v: Vec<u32> = Vec::new();
+            v[3]
+        });
+        let e = r.unwrap_err();
+        assert!(e.0.contains("index out of bounds"), "{e}");
+        assert!(
+            e.to_string().starts_with("the simulation panicked: "),
+            "{e}"
+        );
+        let r: Result<u32, Panicked> = guarded(|| panic!("custom {}", 7));
+        assert_eq!(r, Err(Panicked("custom 7".into())));
+        assert_eq!(guarded(|| 5), Ok(5));
     }
 }

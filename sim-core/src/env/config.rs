@@ -3,7 +3,7 @@
 //! environment as it ran) and `paper` (the load model the paper states); both are the TOML
 //! files in `configs/env/`, embedded.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
@@ -11,6 +11,11 @@ use crate::composite_load::CompositeOptions;
 
 /// Names of the built-in configs.
 pub const BUILTIN_CONFIGS: [&str; 2] = ["rlgc", "paper"];
+
+/// Largest case text (RAW or DYR) a config carries inline, bytes: the shipped 300-bus RAW is
+/// 166 kB and its largest DYR 237 kB, so this leaves room for grids ten times that size while
+/// bounding what a job spec makes a coordinator hold.
+pub const MAX_CASE_TEXT_BYTES: usize = 2 << 20;
 
 const RLGC_TOML: &str = include_str!("../../../configs/env/rlgc.toml");
 const PAPER_TOML: &str = include_str!("../../../configs/env/paper.toml");
@@ -22,13 +27,21 @@ pub struct EnvConfig {
     /// Name (reported with every result).
     pub name: String,
     /// RAW case file; `None`: the embedded IEEE 300-bus case
-    /// (`data/ieee300/IEEE300Bus_modified_noHVDC_v2.raw`).
+    /// (`data/ieee300/IEEE300Bus_modified_noHVDC_v2.raw`). With `raw_text` it is only the
+    /// text's name in messages and is never opened.
     #[serde(default)]
     pub raw: Option<PathBuf>,
+    /// The RAW case itself (at most [`MAX_CASE_TEXT_BYTES`]): how a job spec carries a case
+    /// file, so that no coordinator or worker opens a path a client names.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub raw_text: Option<String>,
     /// DYR file with the CMLDBLU2 records; `None`: the embedded
-    /// `data/ieee300/IEEE300_dyn_cmld_zone1.dyr`.
+    /// `data/ieee300/IEEE300_dyn_cmld_zone1.dyr`. With `dyr_text`, only its name.
     #[serde(default)]
     pub dyr: Option<PathBuf>,
+    /// The DYR text itself (at most [`MAX_CASE_TEXT_BYTES`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dyr_text: Option<String>,
     /// Operating points prepared (`pf1` to `pf4`, see [`crate::scenario::OperatingPoint`]).
     pub operating_points: Vec<String>,
     /// Integration steps per second (240: dt = 1/240 s).
@@ -286,6 +299,37 @@ impl EnvConfig {
         Ok(c)
     }
 
+    /// The case files the config names without carrying their text, as (field, path): what
+    /// building it would open. `raw` before `dyr`.
+    pub fn unread_case_files(&self) -> Vec<(&'static str, &Path)> {
+        let mut out = Vec::new();
+        if let (Some(p), None) = (&self.raw, &self.raw_text) {
+            out.push(("raw", p.as_path()));
+        }
+        if let (Some(p), None) = (&self.dyr, &self.dyr_text) {
+            out.push(("dyr", p.as_path()));
+        }
+        out
+    }
+
+    /// Makes the config self-contained: the text of every case file it names without its text
+    /// is read with `read(field, path)` and carried inline (the path stays, as its name).
+    ///
+    /// # Errors
+    /// The first error of `read`.
+    pub fn inline_case_files<E>(
+        &mut self,
+        mut read: impl FnMut(&'static str, &Path) -> Result<String, E>,
+    ) -> Result<(), E> {
+        if let (Some(p), None) = (&self.raw, &self.raw_text) {
+            self.raw_text = Some(read("raw", p)?);
+        }
+        if let (Some(p), None) = (&self.dyr, &self.dyr_text) {
+            self.dyr_text = Some(read("dyr", p)?);
+        }
+        Ok(())
+    }
+
     /// Integration step, s.
     pub fn dt(&self) -> f64 {
         1.0 / f64::from(self.steps_per_second)
@@ -308,6 +352,16 @@ impl EnvConfig {
                 message,
             })
         };
+        for (field, text) in [("raw_text", &self.raw_text), ("dyr_text", &self.dyr_text)] {
+            if let Some(t) = text {
+                if t.len() > MAX_CASE_TEXT_BYTES {
+                    return bad(
+                        field,
+                        format!("{} bytes, at most {MAX_CASE_TEXT_BYTES}", t.len()),
+                    );
+                }
+            }
+        }
         if self.operating_points.is_empty() {
             return bad("operating_points", "at least one operating point".into());
         }

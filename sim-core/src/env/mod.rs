@@ -20,7 +20,7 @@ use serde::Serialize;
 
 pub use config::{
     ActionScope, ConfigError, EnvConfig, InitialLimits, MpcConfig, ObservationScope, RewardConfig,
-    ThresholdConfig,
+    ThresholdConfig, MAX_CASE_TEXT_BYTES,
 };
 pub use episode::{
     record_episode, run_episode, Controller, EpisodeError, EpisodeRecord, StepRecord, BASELINES,
@@ -328,7 +328,7 @@ pub struct OperatingPointLoadability {
 pub fn operating_point_loadability(
     config: &EnvConfig,
 ) -> Result<Vec<OperatingPointLoadability>, EnvError> {
-    let (raw, dyr) = read_case_texts(config)?;
+    let (raw, dyr) = read_case_texts(config, true)?;
     let base = read_raw(&raw.0, &raw.1).map_err(|e| EnvError::Case(e.to_string()))?;
     let dyn_data = read_dyr(&dyr.0, &dyr.1, DyrOptions::default())
         .map_err(|e| EnvError::Case(e.to_string()))?;
@@ -358,28 +358,49 @@ pub fn operating_point_loadability(
 /// A case file's text and its name for messages.
 type NamedText = (String, String);
 
-/// The RAW and DYR texts of a config with their names (the embedded defaults where it names
-/// none).
-fn read_case_texts(config: &EnvConfig) -> Result<(NamedText, NamedText), EnvError> {
-    let read = |p: &Option<std::path::PathBuf>,
+/// The RAW and DYR texts of a config with their names: the inline text where it carries one,
+/// else the named file (when `files`), else the embedded default.
+fn read_case_texts(config: &EnvConfig, files: bool) -> Result<(NamedText, NamedText), EnvError> {
+    let read = |field: &'static str,
+                path: &Option<std::path::PathBuf>,
+                text: &Option<String>,
                 default: &str,
                 default_name: &str|
      -> Result<(String, String), EnvError> {
-        match p {
-            None => Ok((default.to_string(), default_name.to_string())),
-            Some(path) => std::fs::read_to_string(path)
+        match (path, text) {
+            (_, Some(t)) => Ok((
+                t.clone(),
+                path.as_ref().map_or_else(
+                    || format!("environment.{field}_text"),
+                    |p| p.display().to_string(),
+                ),
+            )),
+            (None, None) => Ok((default.to_string(), default_name.to_string())),
+            (Some(path), None) if files => std::fs::read_to_string(path)
                 .map(|t| (t, path.display().to_string()))
                 .map_err(|e| EnvError::Case(format!("{}: {e}", path.display()))),
+            (Some(_), None) => Err(EnvError::Config(ConfigError::Field {
+                config: config.name.clone(),
+                field,
+                message: format!(
+                    "names a case file without its text ({field}_text); here case files are \
+                     carried inline, never opened"
+                ),
+            })),
         }
     };
     Ok((
         read(
+            "raw",
             &config.raw,
+            &config.raw_text,
             DEFAULT_RAW,
             "data/ieee300/IEEE300Bus_modified_noHVDC_v2.raw",
         )?,
         read(
+            "dyr",
             &config.dyr,
+            &config.dyr_text,
             DEFAULT_DYR,
             "data/ieee300/IEEE300_dyn_cmld_zone1.dyr",
         )?,
@@ -469,14 +490,26 @@ pub fn case_digest(raw: &str, dyr: &str) -> String {
 }
 
 impl FidvrEnv {
-    /// Builds the environment from a config, reading its case files (or using the embedded
-    /// defaults).
+    /// Builds the environment from a config: the case texts it carries, else the case files it
+    /// names (read here), else the embedded defaults.
     ///
     /// # Errors
     /// Unreadable or invalid files, operating points without a power-flow solution, unusable
     /// model data.
     pub fn new(config: &EnvConfig) -> Result<FidvrEnv, EnvError> {
-        let (raw, dyr) = read_case_texts(config)?;
+        let (raw, dyr) = read_case_texts(config, true)?;
+        FidvrEnv::from_texts(config, (&raw.0, &raw.1), (&dyr.0, &dyr.1))
+    }
+
+    /// As [`FidvrEnv::new`], but never opens a file: a case file named without its inline text
+    /// is an error. What a coordinator and its workers build a submitted job's environment
+    /// with, so that no path in a job spec reaches their file system.
+    ///
+    /// # Errors
+    /// As [`FidvrEnv::new`], and [`EnvError::Config`] naming `raw` or `dyr` for a case file
+    /// without its text.
+    pub fn from_inline(config: &EnvConfig) -> Result<FidvrEnv, EnvError> {
+        let (raw, dyr) = read_case_texts(config, false)?;
         FidvrEnv::from_texts(config, (&raw.0, &raw.1), (&dyr.0, &dyr.1))
     }
 
@@ -984,5 +1017,64 @@ impl FidvrEnv {
                 end,
             },
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn one_point() -> EnvConfig {
+        let mut c = EnvConfig::builtin("rlgc").unwrap();
+        c.operating_points = vec!["pf1".into()];
+        c
+    }
+
+    #[test]
+    fn inline_texts_build_the_environment_of_the_files_without_opening_them() {
+        let dir = std::env::temp_dir().join(format!("fidvr-inline-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (raw, dyr) = (dir.join("case.raw"), dir.join("case.dyr"));
+        std::fs::write(&raw, DEFAULT_RAW).unwrap();
+        std::fs::write(&dyr, DEFAULT_DYR).unwrap();
+        let mut files = one_point();
+        files.raw = Some(raw.clone());
+        files.dyr = Some(dyr.clone());
+        assert_eq!(
+            files.unread_case_files(),
+            vec![("raw", raw.as_path()), ("dyr", dyr.as_path())]
+        );
+        // Without the texts, the file-free constructor refuses and names the field.
+        let e = FidvrEnv::from_inline(&files).unwrap_err().to_string();
+        assert!(e.contains("field `raw`"), "{e}");
+        let from_files = FidvrEnv::new(&files).unwrap().info().case_digest.clone();
+        let mut inline = files.clone();
+        inline
+            .inline_case_files(|_, p| std::fs::read_to_string(p))
+            .unwrap();
+        assert!(inline.unread_case_files().is_empty());
+        // The paths are names now: once the files are gone, the texts still build it.
+        std::fs::remove_dir_all(&dir).unwrap();
+        let env = FidvrEnv::from_inline(&inline).unwrap();
+        assert_eq!(env.info().case_digest, from_files);
+        assert_eq!(from_files, case_digest(DEFAULT_RAW, DEFAULT_DYR));
+        // The embedded defaults need no file either.
+        assert_eq!(
+            FidvrEnv::from_inline(&one_point())
+                .unwrap()
+                .info()
+                .case_digest,
+            from_files
+        );
+    }
+
+    #[test]
+    fn an_inline_text_over_the_limit_is_refused_by_field() {
+        let mut c = one_point();
+        c.dyr_text = Some("x".repeat(MAX_CASE_TEXT_BYTES + 1));
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("field `dyr_text`"), "{e}");
+        c.dyr_text = Some(DEFAULT_DYR.into());
+        c.validate().unwrap();
     }
 }
