@@ -107,6 +107,30 @@ fn finished(dir: &Path, iterations: u64) -> bool {
         .is_some_and(|p| p.iteration >= iterations)
 }
 
+/// A run's training wall time, s, from its `metrics.jsonl`: each line's `wall_s` counts from
+/// the start of the process that ran it, so a run resumed after an interruption has several
+/// segments, and its time is the sum of each segment's last `wall_s` (the `wall_s` file holds
+/// only the last segment's). A resume drops the interrupted process's lines past the
+/// checkpoint (they are run again), so the sum is the time of the iterations kept.
+fn training_wall(dir: &Path) -> Option<f64> {
+    let text = std::fs::read_to_string(dir.join("metrics.jsonl")).ok()?;
+    let walls: Vec<f64> = text
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|v| v["wall_s"].as_f64())
+        .collect();
+    if walls.is_empty() {
+        return None;
+    }
+    let mut total = 0.0;
+    for (k, w) in walls.iter().enumerate() {
+        if walls.get(k + 1).is_none_or(|next| next < w) {
+            total += w;
+        }
+    }
+    Some(total)
+}
+
 /// Refuses an occupied `out` unless resumed (with the same config) or forced.
 fn claim(out: &Path, text: &str, resume: bool, force: bool) -> Result<(), Failure> {
     let stored = out.join("experiment.toml");
@@ -221,10 +245,12 @@ pub fn run(args: Args) -> Result<(), Failure> {
             )
             .context("cannot record the training time")?;
         }
-        let wall = std::fs::read_to_string(dir.join("wall_s"))
-            .ok()
-            .and_then(|s| s.trim().parse::<f64>().ok())
-            .unwrap_or(f64::NAN);
+        let wall = training_wall(&dir).unwrap_or_else(|| {
+            std::fs::read_to_string(dir.join("wall_s"))
+                .ok()
+                .and_then(|s| s.trim().parse::<f64>().ok())
+                .unwrap_or(f64::NAN)
+        });
         train_wall.insert(name, wall);
         let bytes = std::fs::read(dir.join("policy.json"))
             .with_context(|| format!("cannot read {}", dir.join("policy.json").display()))?;
@@ -1074,5 +1100,27 @@ impl Report<'_> {
         ));
         std::fs::write(self.out.join("report.md"), md).context("cannot write report.md")?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_resumed_runs_training_time_is_the_sum_of_its_segments() {
+        let dir = std::env::temp_dir().join(format!("fidvr-wall-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let line = |i: u64, w: f64| format!("{{\"iteration\":{i},\"wall_s\":{w}}}\n");
+        // 0..=20 in one process (20 s at iteration 20), then resumed from 20 in another.
+        let text = [line(0, 1.0), line(10, 11.0), line(20, 20.5)].concat()
+            + &[line(21, 2.0), line(30, 9.5)].concat();
+        std::fs::write(dir.join("metrics.jsonl"), text).unwrap();
+        assert_eq!(training_wall(&dir), Some(30.0));
+        std::fs::write(dir.join("metrics.jsonl"), line(5, 4.0)).unwrap();
+        assert_eq!(training_wall(&dir), Some(4.0));
+        std::fs::remove_file(dir.join("metrics.jsonl")).unwrap();
+        assert_eq!(training_wall(&dir), None);
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
