@@ -28,8 +28,8 @@ pub struct Args {
     /// The environment config: rlgc (default), paper, or a TOML file.
     #[arg(long, value_name = "NAME|FILE")]
     env_config: Option<String>,
-    /// A small run that finishes in minutes on two cores (fewer directions, scenarios,
-    /// iterations), for trying things out.
+    /// The two-core comparison's settings for 40 iterations (about three minutes on two
+    /// cores): a run that shows learning, not the paper's budget.
     #[arg(long)]
     quick: bool,
     /// Continue from DIR/checkpoint.json.
@@ -70,23 +70,45 @@ impl LocalWorkers {
     }
 }
 
-/// The `--quick` preset applied to a config: a small policy (LSTM 8, FC 8) that starts from
-/// shedding nothing, 16 directions on 2 scenarios each, 30 iterations.
+/// Iterations of the `--quick` preset: about three minutes of training on two cores for the
+/// meta methods (about 4 s an iteration). The two-core comparison's TAM run (seed 1, the
+/// same settings) evaluates every 10 iterations at -7108 (6 of 36 failed) at the start, then
+/// -6517 (6), -6355 (6), -6823 (7), -6028 (5), -6730 (7), -6403 (6): every point is better
+/// than the start, by 5 to 15 %; 40 is the one under five minutes that is clearly so (15 %,
+/// and one failure fewer). The curve is that noisy: see the README.
+pub(crate) const QUICK_ITERATIONS: u64 = 40;
+
+/// The `--quick` preset applied to a config: the settings of the two-core comparison
+/// (`configs/experiments/two-core.toml`, where results/learning-diagnosis explains each) for
+/// [`QUICK_ITERATIONS`] iterations. It starts, as the paper does, from a zero-initialized
+/// network (which with the trainable mask already saves most scenarios), explores with sigma
+/// 0.1, ranks rewards within each scenario so that a failure counts as one rank rather than
+/// most of the variance, and takes the method's step that keeps an update's norm near 5.
 fn quick(mut c: TrainConfig) -> TrainConfig {
-    c.iterations = 30;
-    c.scenarios_per_direction = 2;
+    use es_core::train::TrainMethod;
+    c.iterations = QUICK_ITERATIONS;
+    c.scenarios_per_direction = 4;
     c.rollout_length = 0;
-    c.eval_every = 1;
+    c.scenario_ranks = true;
+    c.eval_every = 10;
     c.checkpoint_every = 10;
-    c.policy.lstm = 8;
-    c.policy.fc = 8;
-    c.policy.init = es_core::train::PolicyInit::NoShedding;
+    c.policy.lstm = 32;
+    c.policy.fc = 32;
+    c.policy.init = es_core::train::PolicyInit::Zeros;
     c.optimizer.directions = 16;
     c.optimizer.top_directions = 8;
-    // The paper's sigma = 2 and eta = 1 suit 128 directions; with 16 they make steps far
-    // larger than the signal supports.
-    c.optimizer.sigma = 0.5;
-    c.optimizer.step_size = 0.05;
+    c.optimizer.sigma = 0.1;
+    c.optimizer.step_size = match c.method {
+        TrainMethod::Ars => 0.05,
+        TrainMethod::GuidedEs => 0.1,
+        TrainMethod::GuidedMetaEs
+        | TrainMethod::GuidedMetaEsMask
+        | TrainMethod::GuidedMetaEsTam => 0.004,
+    };
+    c.optimizer.alpha = 0.5;
+    c.optimizer.subspace = 8;
+    c.optimizer.decay = 0.998;
+    c.mso.latent_dim = 16;
     c.mso.inner_iterations = 20;
     c.mso.evaluations = 12;
     c
@@ -121,6 +143,27 @@ pub(crate) fn claim_output(out: &Path, resume: bool, force: bool) -> Result<(), 
     for f in present {
         std::fs::remove_file(out.join(f))
             .with_context(|| format!("cannot remove {}", out.join(f).display()))?;
+    }
+    Ok(())
+}
+
+/// Drops the lines of `metrics.jsonl` past `iteration` (a missing file is left missing).
+fn keep_metrics_through(path: &Path, iteration: u64) -> Result<(), Failure> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Ok(());
+    };
+    let kept: String = text
+        .lines()
+        .filter(|l| {
+            serde_json::from_str::<serde_json::Value>(l)
+                .ok()
+                .and_then(|v| v["iteration"].as_u64())
+                .is_some_and(|i| i <= iteration)
+        })
+        .map(|l| format!("{l}\n"))
+        .collect();
+    if kept.len() != text.len() {
+        std::fs::write(path, kept).with_context(|| format!("cannot rewrite {}", path.display()))?;
     }
     Ok(())
 }
@@ -255,6 +298,9 @@ pub(crate) fn train_into(
         let iterations = spec.train.iterations;
         spec.train = cp.config.clone();
         spec.train.iterations = iterations;
+        // Iterations logged after the checkpoint by the interrupted process are run again:
+        // their lines go, so that every iteration appears once.
+        keep_metrics_through(&out.join("metrics.jsonl"), cp.optimizer.iteration())?;
         bytes
     } else {
         Vec::new()
@@ -417,4 +463,30 @@ pub(crate) fn train_into(
         last_eval,
         wall_s: started.elapsed().as_secs_f64(),
     }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_resume_drops_the_metrics_lines_past_the_checkpoint() {
+        let dir = std::env::temp_dir().join(format!("fidvr-keep-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("metrics.jsonl");
+        let lines: String = (0..=13)
+            .map(|i| format!("{{\"iteration\":{i},\"wall_s\":{i}.5}}\n"))
+            .collect();
+        std::fs::write(&path, &lines).unwrap();
+        keep_metrics_through(&path, 10).unwrap();
+        let kept = std::fs::read_to_string(&path).unwrap();
+        assert_eq!(kept.lines().count(), 11);
+        assert!(
+            kept.ends_with("{\"iteration\":10,\"wall_s\":10.5}\n"),
+            "{kept}"
+        );
+        keep_metrics_through(&dir.join("none.jsonl"), 3).unwrap();
+        assert!(!dir.join("none.jsonl").exists());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

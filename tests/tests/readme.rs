@@ -32,11 +32,51 @@ fn readme_main_job_runs() {
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
-    // The main job trains a policy and reports its score before and after.
+    // The main job teaches something: the trained policy is clearly better than it started
+    // (mean training reward up by 10 % of its magnitude, or fewer failed scenarios) and better
+    // than both rule-based baselines on the same scenarios.
     let stdout = String::from_utf8_lossy(&out.stdout);
+    let line = stdout
+        .lines()
+        .find(|l| l.starts_with("trained GuidedMetaEsTam for 40 iterations"))
+        .unwrap_or_else(|| panic!("no summary line: {stdout}"));
+    let (end, start) = scores(line);
     assert!(
-        stdout.contains("trained GuidedMetaEsTam for 30 iterations")
-            && stdout.contains("at the start"),
-        "{stdout}"
+        end.0 - start.0 >= 0.1 * start.0.abs() || end.1 < start.1,
+        "not clearly better than at the start: {line}"
     );
+    for baseline in ["uvls", "threshold"] {
+        let out = fidvr(&["evaluate", "--policy", baseline, "--set", "train", "--json"]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let (reward, failed) = (
+            v["mean_reward"].as_f64().unwrap(),
+            v["failed"].as_u64().unwrap(),
+        );
+        assert!(
+            end.0 > reward && end.1 <= failed,
+            "not better than {baseline} ({reward:.1}, {failed} failed): {line}"
+        );
+    }
+}
+
+/// `(reward, failed)` at the end and at the start, from the summary line of `fidvr train`:
+/// "... mean reward over the 36 training scenarios R (F failed), from R0 (F0 failed) at the
+/// start; ...".
+fn scores(line: &str) -> ((f64, u64), (f64, u64)) {
+    let pair = |text: &str| -> (f64, u64) {
+        let (r, rest) = text.trim().split_once(" (").expect("R (F failed)");
+        let f = rest.split_once(' ').expect("F failed").0;
+        (r.parse().expect("a reward"), f.parse().expect("a count"))
+    };
+    let after = line
+        .split_once("training scenarios ")
+        .expect("the training score")
+        .1;
+    let (end, start) = after.split_once(", from ").expect("the start's score");
+    (pair(end), pair(start))
 }
