@@ -135,6 +135,7 @@ impl Running {
     pub async fn shutdown(self) {
         self.shared.ready.store(false, Ordering::SeqCst);
         self.shutdown.send_replace(true);
+        self.shared.pool.close_evaluations();
         for t in self.tasks {
             let _ = t.await;
         }

@@ -98,7 +98,8 @@ pub struct PoolCounters {
     pub rejected: u64,
     /// Workers dropped for repeated invalid results.
     pub dropped_workers: u64,
-    /// Leases re-issued after a deadline or a lost worker.
+    /// Leases re-issued after their deadline or a lost (silent) worker; leases given back by
+    /// `Leave` or taken from a dropped worker are not counted.
     pub reissued: u64,
 }
 
@@ -179,7 +180,12 @@ impl Pool {
     pub fn register(&self, cores: u32, hostname: String) -> String {
         let mut g = self.lock();
         g.next_worker += 1;
-        let id = format!("w{}-{}", g.next_batch >> 32, g.next_worker);
+        let id = format!(
+            "w{}-{}-{}",
+            g.next_batch >> 32,
+            g.next_worker,
+            unguessable(g.next_worker)
+        );
         g.workers.insert(
             id.clone(),
             WorkerState {
@@ -246,6 +252,7 @@ impl Pool {
                 continue;
             }
             let mut out = Vec::with_capacity(max.min(b.pending.len()));
+            let mut passed = Vec::new();
             while out.len() < max {
                 let Some(i) = b.pending.pop_front() else {
                     break;
@@ -254,12 +261,23 @@ impl Pool {
                     // A re-issued copy whose earlier holder answered meanwhile.
                     continue;
                 }
+                if b.task_errors
+                    .get(&i)
+                    .is_some_and(|e| e.iter().any(|(w, _)| w == worker))
+                {
+                    // It said it cannot run this one: another worker gets it.
+                    passed.push(i);
+                    continue;
+                }
                 b.leased.insert(i, (worker.to_string(), deadline));
                 let holders = b.holders.entry(i).or_default();
                 if !holders.iter().any(|h| h == worker) {
                     holders.push(worker.to_string());
                 }
                 out.push(b.tasks[i as usize].clone());
+            }
+            for i in passed.into_iter().rev() {
+                b.pending.push_front(i);
             }
             if out.is_empty() {
                 continue;
@@ -278,9 +296,15 @@ impl Pool {
         if let Some(w) = g.workers.get_mut(worker) {
             w.last_seen = Instant::now();
         }
-        let registered = g.workers.len();
         let mut out = Reported::default();
         for r in results {
+            // Workers that could run the task (they declared its job): a task error fails the
+            // batch once TASK_ERROR_WORKERS of them, or all, have reported it.
+            let eligible = g
+                .workers
+                .values()
+                .filter(|w| w.digests.contains_key(&r.job_id))
+                .count();
             let Some(b) = g.batches.get_mut(&r.batch) else {
                 out.ignored += 1;
                 continue;
@@ -321,7 +345,7 @@ impl Pool {
                         errors.push((worker.to_string(), message.clone()));
                     }
                     let heard = errors.len();
-                    if heard >= TASK_ERROR_WORKERS.min(registered.max(1)) {
+                    if heard >= TASK_ERROR_WORKERS.min(eligible.max(1)) {
                         let b = g.batches.remove(&batch).expect("present");
                         if let Some(tx) = b.done {
                             let _ = tx.send(Err(BatchFailure::Task {
@@ -337,13 +361,13 @@ impl Pool {
                             index,
                             "a worker cannot run a task ({message}); it goes to another worker"
                         );
-                        requeue_one(b, index);
+                        requeue_one(b, index, worker);
                     }
                 }
                 Err(ResultError::Invalid(message)) => {
                     out.rejected += 1;
                     tracing::warn!(worker, batch, index, "result rejected: {message}");
-                    requeue_one(b, index);
+                    requeue_one(b, index, worker);
                     // (Once dropped, a worker's remaining results strike nothing.)
                     if let Some(w) = g.workers.get_mut(worker) {
                         w.strikes += 1;
@@ -474,6 +498,25 @@ impl Pool {
         }
     }
 
+    /// Withdraws every open evaluation (shutdown: their `Evaluate` calls end with ABORTED
+    /// instead of holding the server's graceful stop until workers that are gone answer).
+    pub fn close_evaluations(&self) {
+        let mut g = self.lock();
+        let ids: Vec<u64> = g
+            .batches
+            .iter()
+            .filter(|(_, b)| b.tasks.first().is_some_and(|t| t.evaluation))
+            .map(|(id, _)| *id)
+            .collect();
+        for id in ids {
+            if let Some(b) = g.batches.remove(&id) {
+                if let Some(done) = b.done {
+                    let _ = done.send(Err(BatchFailure::Withdrawn));
+                }
+            }
+        }
+    }
+
     /// Workers connected, tasks leased, tasks waiting.
     pub fn gauges(&self) -> (usize, usize, usize) {
         let g = self.lock();
@@ -500,12 +543,33 @@ impl Pool {
     }
 }
 
-/// Puts task `index` of `b` back at the front of its queue (unless it is already waiting).
-fn requeue_one(b: &mut OpenBatch, index: u32) {
-    b.leased.remove(&index);
+/// Puts task `index` of `b` back at the front of its queue after `reporter` gave it up (a bad
+/// result or a task error). A live lease of another worker stays: that worker is on it.
+fn requeue_one(b: &mut OpenBatch, index: u32, reporter: &str) {
+    match b.leased.get(&index) {
+        Some((owner, _)) if owner != reporter => return,
+        Some(_) => {
+            b.leased.remove(&index);
+        }
+        None => {}
+    }
     if !b.pending.contains(&index) {
         b.pending.push_front(index);
     }
+}
+
+/// 128 bits no other worker can predict, for worker ids: a worker id is what `Report` and
+/// `Leave` trust, so a counter alone would let one worker speak for another. SipHash keyed
+/// by the process's random `RandomState` keys.
+fn unguessable(n: u64) -> String {
+    use std::hash::{BuildHasher, Hasher};
+    let half = |salt: u64| {
+        let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+        h.write_u64(n);
+        h.write_u64(salt);
+        h.finish()
+    };
+    format!("{:016x}{:016x}", half(1), half(2))
 }
 
 /// Puts the leases matching `expired(owner, deadline)` back at the front of their queues (in
@@ -766,5 +830,34 @@ mod tests {
         assert_eq!(pool.reap(), 1, "the lease ended at its deadline");
         let b = ready(&pool, "b");
         assert_eq!(leased(&pool, &b, 1)[0].index, 0);
+    }
+
+    #[tokio::test]
+    async fn a_task_error_is_not_leased_back_to_its_reporter_nor_steals_a_live_lease() {
+        let pool = Pool::new(1, Duration::from_secs(60), Duration::from_secs(60));
+        let a = ready(&pool, "a");
+        let b = ready(&pool, "b");
+        let (_, rx) = pool.open("j", vec![task(); 2], 0);
+        let ta = leased(&pool, &a, 1);
+        let mut err = result(&ta[0], 0.0);
+        err.error = "cannot build".into();
+        assert_eq!(pool.report(&a, vec![err.clone()]), rep(1, 0));
+        // a gets task 1, not task 0 back; b gets task 0.
+        let ta2 = leased(&pool, &a, 2);
+        assert_eq!(ta2.iter().map(|t| t.index).collect::<Vec<_>>(), [1]);
+        let tb = leased(&pool, &b, 2);
+        assert_eq!(tb.iter().map(|t| t.index).collect::<Vec<_>>(), [0]);
+        // a's second word on task 0 (it held it once) does not take b's live lease away.
+        assert_eq!(pool.report(&a, vec![err]), rep(1, 0));
+        assert_eq!(pool.gauges().1, 2, "both leases live");
+        assert_eq!(pool.report(&b, vec![result(&tb[0], 1.0),]), rep(1, 0));
+        assert_eq!(pool.report(&a, vec![result(&ta2[0], 2.0)]), rep(1, 0));
+        let out = rx.await.unwrap().unwrap();
+        assert_eq!(out.iter().map(|o| o.reward).collect::<Vec<_>>(), [1.0, 2.0]);
+        // Worker ids carry 128 unpredictable bits: two pools never agree.
+        let other = Pool::new(1, Duration::from_secs(60), Duration::from_secs(60));
+        let c = other.register(1, "a".into());
+        assert_ne!(c, a);
+        assert_eq!(c.rsplit('-').next().unwrap().len(), 32, "{c}");
     }
 }

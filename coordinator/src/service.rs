@@ -163,7 +163,7 @@ impl Jobs for JobsService {
                 ));
             }
             cp.config.iterations = spec.train.iterations;
-            Some(serde_json::to_vec(&cp).map_err(internal)?)
+            Some(crate::store::seal_checkpoint(&cp))
         };
         if self.0.data_dir.is_none() {
             if let Some((field, path)) = spec.env.unread_case_files().first() {
@@ -195,6 +195,26 @@ impl Jobs for JobsService {
                 spec.train.memory_driver(),
                 need >> 20,
                 limit >> 20
+            )));
+        }
+        // A parameter version (parameters and the guided subspace's basis) must fit one
+        // message to the workers, and the policy file one reply.
+        let params = spec
+            .train
+            .policy_shape(info.observation_size, info.action_size)
+            .n_params() as u64;
+        let version_bytes = params
+            .saturating_mul(1 + spec.train.optimizer.subspace as u64)
+            .saturating_mul(8);
+        let message_limit = (proto::MAX_MESSAGE_BYTES as u64) * 7 / 8;
+        if version_bytes > message_limit {
+            return Err(Status::resource_exhausted(format!(
+                "policy.lstm / policy.fc / optimizer.subspace: a parameter version of {params} \
+                 parameters and a {}-vector subspace is {} MiB, more than a message carries \
+                 ({} MiB)",
+                spec.train.optimizer.subspace,
+                version_bytes >> 20,
+                message_limit >> 20
             )));
         }
         let method = serde_json::to_value(spec.train.method)

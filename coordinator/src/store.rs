@@ -352,7 +352,15 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
         } else {
             dir
         };
-        std::fs::File::open(dir)?.sync_all()?;
+        // Some filesystems cannot sync a directory; the rename itself has happened then.
+        if let Err(e) = std::fs::File::open(dir).and_then(|d| d.sync_all()) {
+            if !matches!(
+                e.kind(),
+                std::io::ErrorKind::Unsupported | std::io::ErrorKind::InvalidInput
+            ) {
+                return Err(e);
+            }
+        }
     }
     Ok(())
 }
@@ -370,7 +378,7 @@ impl Store {
     /// Opens (or creates) a state directory and loads its jobs.
     ///
     /// # Errors
-    /// The directory cannot be read or holds a damaged record.
+    /// The directory cannot be read (a damaged record is set aside, not an error).
     pub fn open(dir: &Path) -> Result<Store, String> {
         let jobs_dir = dir.join("jobs");
         std::fs::create_dir_all(&jobs_dir)
@@ -393,7 +401,16 @@ impl Store {
                 Ok(r) => r,
                 Err(e) => {
                     // One damaged record must not keep the coordinator (and every other job)
-                    // down: it is set aside for an operator to look at.
+                    // down: it is set aside for an operator to look at. Its id stays taken, so
+                    // that no new job gets its directory (and its checkpoint).
+                    if let Some(seq) = jdir
+                        .file_name()
+                        .and_then(|n| n.to_str())
+                        .and_then(|n| n.strip_prefix("job-"))
+                        .and_then(|n| n.parse::<u64>().ok())
+                    {
+                        next_seq = next_seq.max(seq + 1);
+                    }
                     let aside = jdir.join("job.json.damaged");
                     tracing::warn!(
                         "{} is damaged ({e}); set aside as {} and skipped",
@@ -445,6 +462,13 @@ impl Store {
         };
         let id = format!("job-{seq:04}");
         let dir = self.dir.join("jobs").join(&id);
+        if dir.join("job.json.damaged").exists() || dir.join("job.json").exists() {
+            // Never reuse a directory that holds another job's files.
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::AlreadyExists,
+                format!("{} already holds a job", dir.display()),
+            ));
+        }
         std::fs::create_dir_all(&dir)?;
         if let Some(cp) = checkpoint {
             write_atomic(&dir.join("checkpoint.json"), cp)?;

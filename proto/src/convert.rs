@@ -149,7 +149,14 @@ pub enum ResultError {
     Invalid(String),
 }
 
-/// A task's outcome from the wire, checked against the task it answers: finite values, the
+/// Largest magnitude a result's reward, shed or observation mean may have.
+pub const MAX_RESULT_MAGNITUDE: f64 = 1e9;
+
+/// Longest task error kept, bytes (longer ones are cut).
+pub const MAX_TASK_ERROR_BYTES: usize = 4096;
+
+/// A task's outcome from the wire, checked against the task it answers: finite values within
+/// [`MAX_RESULT_MAGNITUDE`], the
 /// evaluation exactly when the task was one, observation statistics exactly when asked for,
 /// of the job's `observation` size, one sample per control step, with `m2 >= 0`.
 ///
@@ -163,12 +170,25 @@ pub fn outcome_from_wire(
 ) -> Result<TaskOutcome, ResultError> {
     let invalid = |m: String| Err(ResultError::Invalid(m));
     if !r.error.is_empty() {
-        return Err(ResultError::Task(r.error));
+        // Bounded: it is logged and may end up in the job's record.
+        let mut message = r.error;
+        if message.len() > MAX_TASK_ERROR_BYTES {
+            let mut cut = MAX_TASK_ERROR_BYTES;
+            while !message.is_char_boundary(cut) {
+                cut -= 1;
+            }
+            message.truncate(cut);
+            message.push_str(" [...]");
+        }
+        return Err(ResultError::Task(message));
     }
-    if !r.reward.is_finite() {
+    // Finite is not enough: a reward of 1e308 would make the update's parameters infinite,
+    // and statistics near it would overflow when merged. The bounds are far beyond anything an
+    // episode produces (rewards of order 1e5, shed in thousands of MW, observations in pu).
+    if !(r.reward.is_finite() && r.reward.abs() <= MAX_RESULT_MAGNITUDE) {
         return invalid(format!("reward {}", r.reward));
     }
-    if !(r.shed_mw.is_finite() && r.shed_mw >= 0.0) {
+    if !(r.shed_mw.is_finite() && (0.0..=MAX_RESULT_MAGNITUDE).contains(&r.shed_mw)) {
         return invalid(format!("shed {} MW", r.shed_mw));
     }
     let stats = match (r.stats, task.record_stats) {
@@ -193,8 +213,14 @@ pub fn outcome_from_wire(
                     s.n, r.steps
                 ));
             }
-            if !s.mean.iter().chain(&s.m2).all(|x| x.is_finite()) {
-                return invalid("non-finite observation statistics".into());
+            let bound = MAX_RESULT_MAGNITUDE * MAX_RESULT_MAGNITUDE * s.n as f64;
+            if !(s
+                .mean
+                .iter()
+                .all(|x| x.is_finite() && x.abs() <= MAX_RESULT_MAGNITUDE)
+                && s.m2.iter().all(|x| x.is_finite() && *x <= bound))
+            {
+                return invalid("non-finite or out-of-range observation statistics".into());
             }
             if s.m2.iter().any(|&x| x < 0.0) {
                 return invalid("negative squared deviations (m2) in the statistics".into());
