@@ -190,28 +190,6 @@ fn result_with_reward(task: &v1::Task, reward: f64) -> v1::TaskResult {
     }
 }
 
-/// GET over HTTP/1.1 with the standard library.
-fn http_get(addr: &str, path: &str) -> String {
-    use std::io::{Read, Write};
-    let mut s = std::net::TcpStream::connect(addr).unwrap();
-    write!(
-        s,
-        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
-    )
-    .unwrap();
-    let mut text = String::new();
-    s.read_to_string(&mut text).unwrap();
-    text
-}
-
-fn metric(text: &str, name: &str) -> f64 {
-    text.lines()
-        .find(|l| l.starts_with(name) && l[name.len()..].starts_with(' '))
-        .and_then(|l| l.split_whitespace().nth(1))
-        .and_then(|v| v.parse().ok())
-        .unwrap_or_else(|| panic!("no metric {name} in\n{text}"))
-}
-
 fn assert_invalid(status: &tonic::Status, code: tonic::Code, names: &[&str]) {
     let shown = format!("{:?}: {}", status.code(), status.message());
     assert_eq!(status.code(), code, "{shown}");
