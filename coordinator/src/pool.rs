@@ -470,42 +470,29 @@ impl Pool {
 
     /// Withdraws one batch, if it is still open (its runner sees [`BatchFailure::Withdrawn`]).
     pub fn close(&self, batch: u64) {
-        let mut g = self.lock();
-        if let Some(b) = g.batches.remove(&batch) {
-            if let Some(done) = b.done {
-                let _ = done.send(Err(BatchFailure::Withdrawn));
-            }
-        }
+        self.withdraw_where(|id, _| id == batch);
     }
 
     /// Withdraws every open training batch of `job_id` (its runner sees
     /// [`BatchFailure::Withdrawn`]). Evaluations of the job go on: each has its own pinned
     /// version, and its caller waits for it (its `Evaluate` call closes it when it ends).
     pub fn withdraw(&self, job_id: &str) {
-        let mut g = self.lock();
-        let ids: Vec<u64> = g
-            .batches
-            .iter()
-            .filter(|(_, b)| b.job_id == job_id && !b.tasks.first().is_some_and(|t| t.evaluation))
-            .map(|(id, _)| *id)
-            .collect();
-        for id in ids {
-            if let Some(b) = g.batches.remove(&id) {
-                if let Some(done) = b.done {
-                    let _ = done.send(Err(BatchFailure::Withdrawn));
-                }
-            }
-        }
+        self.withdraw_where(|_, b| b.job_id == job_id && !is_evaluation(b));
     }
 
     /// Withdraws every open evaluation (shutdown: their `Evaluate` calls end with ABORTED
     /// instead of holding the server's graceful stop until workers that are gone answer).
     pub fn close_evaluations(&self) {
+        self.withdraw_where(|_, b| is_evaluation(b));
+    }
+
+    /// Removes the open batches that `pick` selects, telling each one's waiter.
+    fn withdraw_where(&self, pick: impl Fn(u64, &OpenBatch) -> bool) {
         let mut g = self.lock();
         let ids: Vec<u64> = g
             .batches
             .iter()
-            .filter(|(_, b)| b.tasks.first().is_some_and(|t| t.evaluation))
+            .filter(|(id, b)| pick(**id, b))
             .map(|(id, _)| *id)
             .collect();
         for id in ids {
@@ -541,6 +528,11 @@ impl Pool {
         v.sort_by(|a, b| a.0.cmp(&b.0));
         v
     }
+}
+
+/// Whether a batch is an `Evaluate` call's (its tasks are evaluations).
+fn is_evaluation(b: &OpenBatch) -> bool {
+    b.tasks.first().is_some_and(|t| t.evaluation)
 }
 
 /// Puts task `index` of `b` back at the front of its queue after `reporter` gave it up (a bad
