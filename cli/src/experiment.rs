@@ -17,7 +17,7 @@ use std::time::Instant;
 
 use anyhow::{anyhow, Context};
 use es_core::experiment::{
-    method_name, summarize, ExperimentConfig, ScenarioResult, TableRow, PAPER_TABLE_II,
+    method_name, summarize, ExperimentConfig, ScenarioResult, TableRow, Verdict, PAPER_TABLE_II,
     PAPER_TABLE_III,
 };
 use es_core::train::{TrainMethod, TrainedPolicy};
@@ -63,8 +63,9 @@ pub struct Args {
 /// What an experiment writes into its output directory (removed by `--force`; nothing else
 /// there is touched).
 const OUTPUT_DIRS: [&str; 4] = ["runs", "eval", "trajectories", "figures"];
-const OUTPUT_FILES: [&str; 5] = [
+const OUTPUT_FILES: [&str; 6] = [
     "report.md",
+    "ranking.csv",
     "table2.csv",
     "table3.csv",
     "training-curves.csv",
@@ -282,8 +283,18 @@ pub fn run(args: Args) -> Result<(), Failure> {
                     scenarios.len(),
                     cfg.test_set
                 );
-                let rows = evaluate(&env_config, s, &scenarios, threads, cfg.adaptation_budget)?;
+                let progress = path.with_extension("partial");
+                let rows = evaluate(
+                    &env_config,
+                    s,
+                    &scenarios,
+                    threads,
+                    cfg.adaptation_budget,
+                    &progress,
+                )?;
                 write_results(&path, &rows)?;
+                // The whole CSV is in place: the progress file has served.
+                let _ = std::fs::remove_file(&progress);
                 rows
             }
         };
@@ -351,21 +362,44 @@ fn fmt_time(s: f64) -> String {
 const RESULT_HEADER: &str =
     "scenario,reward,failed,failed_sustained,shed_mw,decision_s,decisions,adaptation_rollouts";
 
+/// One row of the per-scenario CSV, with its newline (`{}` prints an `f64` so that it parses
+/// back to the same bits).
+fn result_line(r: &ScenarioResult) -> String {
+    format!(
+        "{},{},{},{},{},{},{},{}\n",
+        r.scenario,
+        r.reward,
+        r.failed,
+        r.failed_sustained,
+        r.shed_mw,
+        r.decision_s,
+        r.decisions,
+        r.adaptation_rollouts
+    )
+}
+
+fn parse_result(line: &str) -> Option<ScenarioResult> {
+    let f: Vec<&str> = line.split(',').collect();
+    if f.len() != 8 {
+        return None;
+    }
+    Some(ScenarioResult {
+        scenario: f[0].to_string(),
+        reward: f[1].parse().ok()?,
+        failed: f[2].parse().ok()?,
+        failed_sustained: f[3].parse().ok()?,
+        shed_mw: f[4].parse().ok()?,
+        decision_s: f[5].parse().ok()?,
+        decisions: f[6].parse().ok()?,
+        adaptation_rollouts: f[7].parse().ok()?,
+    })
+}
+
 fn write_results(path: &Path, rows: &[ScenarioResult]) -> Result<(), Failure> {
     let mut text = String::from(RESULT_HEADER);
     text.push('\n');
     for r in rows {
-        text.push_str(&format!(
-            "{},{},{},{},{},{},{},{}\n",
-            r.scenario,
-            r.reward,
-            r.failed,
-            r.failed_sustained,
-            r.shed_mw,
-            r.decision_s,
-            r.decisions,
-            r.adaptation_rollouts
-        ));
+        text.push_str(&result_line(r));
     }
     // Written whole and renamed: an interrupted evaluation leaves no partial CSV behind.
     let tmp = path.with_extension("csv.tmp");
@@ -380,49 +414,119 @@ fn read_results(path: &Path) -> Option<Vec<ScenarioResult>> {
     if lines.next()? != RESULT_HEADER {
         return None;
     }
-    lines
-        .map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            if f.len() != 8 {
-                return None;
+    lines.map(parse_result).collect()
+}
+
+/// The scenarios an interrupted evaluation finished, from its progress file (`<name>.partial`):
+/// only whole lines (a line cut by the interruption has no newline) of scenarios in `wanted`,
+/// the first of any repeated one.
+fn read_progress(path: &Path, wanted: &[FaultScenario]) -> BTreeMap<String, ScenarioResult> {
+    let mut done = BTreeMap::new();
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return done;
+    };
+    let mut lines = text.split_inclusive('\n');
+    if lines.next().map(str::trim_end) != Some(RESULT_HEADER) {
+        return done;
+    }
+    for line in lines {
+        let Some(line) = line.strip_suffix('\n') else {
+            break;
+        };
+        if let Some(r) = parse_result(line) {
+            if wanted.iter().any(|s| s.id == r.scenario) {
+                done.entry(r.scenario.clone()).or_insert(r);
             }
-            Some(ScenarioResult {
-                scenario: f[0].to_string(),
-                reward: f[1].parse().ok()?,
-                failed: f[2].parse().ok()?,
-                failed_sustained: f[3].parse().ok()?,
-                shed_mw: f[4].parse().ok()?,
-                decision_s: f[5].parse().ok()?,
-                decisions: f[6].parse().ok()?,
-                adaptation_rollouts: f[7].parse().ok()?,
-            })
+        }
+    }
+    done
+}
+
+/// Appends finished scenarios to an evaluation's progress file, one whole line per write, so
+/// that an interrupted evaluation (a 40-minute MPC run) resumes where it stopped.
+struct Progress {
+    file: std::sync::Mutex<std::fs::File>,
+    path: PathBuf,
+}
+
+impl Progress {
+    /// Opens `path` for appending, rewritten to hold `done` only (a torn last line or rows of
+    /// other scenarios are dropped).
+    fn open(path: &Path, done: &BTreeMap<String, ScenarioResult>) -> Result<Progress, Failure> {
+        let mut text = String::from(RESULT_HEADER);
+        text.push('\n');
+        for r in done.values() {
+            text.push_str(&result_line(r));
+        }
+        // Rewritten aside and renamed: a kill here keeps the rows already there.
+        let tmp = path.with_extension("partial.tmp");
+        std::fs::write(&tmp, text).with_context(|| format!("cannot write {}", tmp.display()))?;
+        std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
+        let file = std::fs::OpenOptions::new()
+            .append(true)
+            .open(path)
+            .with_context(|| format!("cannot open {}", path.display()))?;
+        Ok(Progress {
+            file: std::sync::Mutex::new(file),
+            path: path.to_path_buf(),
         })
-        .collect()
+    }
+
+    fn push(&self, r: &ScenarioResult) -> Result<(), Failure> {
+        let mut f = self.file.lock().unwrap_or_else(|e| e.into_inner());
+        f.write_all(result_line(r).as_bytes())
+            .and_then(|()| f.flush())
+            .with_context(|| format!("cannot write {}", self.path.display()))?;
+        Ok(())
+    }
 }
 
 /// Evaluates one controller on `scenarios` over `threads` environments (results in scenario
 /// order whatever the threads do): a trained policy through `es_core::evaluation` (the one
 /// evaluation `fidvr evaluate` and the coordinator use), a baseline judged the same way.
+/// Each finished scenario is appended to the progress file `progress`; scenarios already
+/// there are taken from it, not run again (every scenario's result depends on the scenario
+/// alone, not on the thread or what ran before it, so a resumed evaluation gives the same
+/// rows).
 fn evaluate(
     config: &EnvConfig,
     subject: &Subject,
     scenarios: &[FaultScenario],
     threads: usize,
     budget: usize,
+    progress: &Path,
 ) -> Result<Vec<ScenarioResult>, Failure> {
-    let threads = threads.clamp(1, scenarios.len().max(1));
+    let done = read_progress(progress, scenarios);
+    if !done.is_empty() {
+        eprintln!(
+            "{}: {} of {} scenarios taken from {}",
+            subject.file_name(),
+            done.len(),
+            scenarios.len(),
+            progress.display()
+        );
+    }
+    let log = Progress::open(progress, &done)?;
+    let todo: Vec<(usize, &FaultScenario)> = scenarios
+        .iter()
+        .enumerate()
+        .filter(|(_, sc)| !done.contains_key(&sc.id))
+        .collect();
+    let threads = threads.clamp(1, todo.len().max(1));
     let chunks: Vec<Vec<(usize, &FaultScenario)>> = (0..threads)
         .map(|t| {
-            scenarios
-                .iter()
+            todo.iter()
                 .enumerate()
-                .filter(|(i, _)| i % threads == t)
+                .filter(|(k, _)| k % threads == t)
+                .map(|(_, &job)| job)
                 .collect()
         })
         .collect();
+    let log = &log;
     let outcomes: Vec<Result<Vec<(usize, ScenarioResult)>, Failure>> = std::thread::scope(|s| {
         let handles: Vec<_> = chunks
             .into_iter()
+            .filter(|chunk| !chunk.is_empty())
             .map(|chunk| {
                 s.spawn(move || -> Result<Vec<(usize, ScenarioResult)>, Failure> {
                     let mut env = build_env(config)?;
@@ -446,6 +550,7 @@ fn evaluate(
                                 }
                                 (Subject::Baseline(_), None) => unreachable!("built above"),
                             };
+                            log.push(&r)?;
                             Ok((i, r))
                         })
                         .collect()
@@ -457,9 +562,14 @@ fn evaluate(
             .map(|h| h.join().expect("an evaluation thread panicked"))
             .collect()
     });
-    let mut all = Vec::with_capacity(scenarios.len());
+    let mut all: Vec<(usize, ScenarioResult)> = Vec::with_capacity(scenarios.len());
     for o in outcomes {
         all.extend(o?);
+    }
+    for (i, sc) in scenarios.iter().enumerate() {
+        if let Some(r) = done.get(&sc.id) {
+            all.push((i, r.clone()));
+        }
     }
     all.sort_by_key(|(i, _)| *i);
     Ok(all.into_iter().map(|(_, r)| r).collect())
@@ -703,18 +813,21 @@ fn commit() -> String {
 }
 
 impl Report<'_> {
+    /// The per-scenario results of a method's evaluated seeds, in seed order.
+    fn method_runs(&self, m: TrainMethod) -> Vec<Vec<ScenarioResult>> {
+        self.cfg
+            .seeds
+            .iter()
+            .filter_map(|s| self.results.get(&format!("{}-seed-{s}", method_name(m))))
+            .cloned()
+            .collect()
+    }
+
     /// The Table II rows: each method over its seeds, then each baseline.
     fn table_rows(&self) -> Vec<TableRow> {
         let mut rows = Vec::new();
         for &m in &self.cfg.methods {
-            let runs: Vec<Vec<ScenarioResult>> = self
-                .cfg
-                .seeds
-                .iter()
-                .filter_map(|s| self.results.get(&format!("{}-seed-{s}", method_name(m))))
-                .cloned()
-                .collect();
-            rows.push(summarize(&method_name(m), &runs));
+            rows.push(summarize(&method_name(m), &self.method_runs(m)));
         }
         for b in &self.cfg.baselines {
             if let Some(r) = self.results.get(b) {
@@ -738,6 +851,89 @@ impl Report<'_> {
                 (name, per_step)
             })
             .collect()
+    }
+
+    /// The paper's ranking step by step, as it came out here (`ranking.csv` beside it).
+    fn ranking_section(&self, rows: &[TableRow]) -> Result<String, Failure> {
+        let steps = es_core::experiment::paper_ranking(rows);
+        if steps.is_empty() {
+            return Ok(String::new());
+        }
+        let mut md = String::from(
+            "\n### The paper's ranking, step by step\n\nEach line compares a controller with the next one up in the paper's order (ARS < guided ES < guided meta ES < + fixed mask < + TAM, MPC last). \"Spread\": the two rewards' standard deviations over seeds, added; a difference within it is a tie.\n\n| paper: lower | paper: higher | reward gain here | spread | failures saved here | verdict |\n|---|---|---|---|---|---|\n",
+        );
+        for s in &steps {
+            md.push_str(&format!(
+                "| {} | {} | {:+.0} | {:.0} | {:+.1} | {} |\n",
+                s.lower,
+                s.higher,
+                s.reward_gain,
+                s.spread,
+                s.failures_saved,
+                match s.verdict {
+                    Verdict::Agrees => "as in the paper",
+                    Verdict::Tie => "tie (within the spread)",
+                    Verdict::Reversed => "reversed",
+                }
+            ));
+        }
+        let mut csv = String::from("lower,higher,reward_gain,spread,failures_saved,verdict\n");
+        for s in &steps {
+            let verdict = match s.verdict {
+                Verdict::Agrees => "agrees",
+                Verdict::Tie => "tie",
+                Verdict::Reversed => "reversed",
+            };
+            csv.push_str(&format!(
+                "{},{},{},{},{},{verdict}\n",
+                s.lower, s.higher, s.reward_gain, s.spread, s.failures_saved
+            ));
+        }
+        std::fs::write(self.out.join("ranking.csv"), csv).context("cannot write ranking.csv")?;
+        Ok(md)
+    }
+
+    /// How hard the test scenarios are across every controller.
+    fn difficulty_section(&self) -> String {
+        let mut runs: BTreeMap<String, Vec<Vec<ScenarioResult>>> = BTreeMap::new();
+        for &m in &self.cfg.methods {
+            let seeds = self.method_runs(m);
+            if !seeds.is_empty() {
+                runs.insert(method_name(m), seeds);
+            }
+        }
+        let baselines: BTreeMap<String, Vec<ScenarioResult>> = self
+            .cfg
+            .baselines
+            .iter()
+            .filter_map(|b| self.results.get(b).map(|r| (b.clone(), r.clone())))
+            .collect();
+        let d = es_core::experiment::difficulty(&runs, &baselines);
+        let saved: Vec<String> = d
+            .every_run_fails_but_saved_by
+            .iter()
+            .map(|(b, n)| format!("{b} {n}"))
+            .collect();
+        let mut md = format!(
+            "\n### How hard the test scenarios are\n\nOf the {} test scenarios (reference rule): {} fail under every trained run and every baseline (nothing here saves them); {} fail under every trained run, and of those the baselines save: {}; {} are saved by every controller.\n\nSeed agreement (scenarios failed by every seed / by at least one):",
+            d.scenarios,
+            d.failed_by_all,
+            d.failed_by_every_run,
+            if saved.is_empty() {
+                "-".to_string()
+            } else {
+                saved.join(", ")
+            },
+            d.saved_by_all
+        );
+        for &m in &self.cfg.methods {
+            if let Some((every, any)) = d.seed_agreement.get(&method_name(m)) {
+                md.push_str(&format!(" {} {every} / {any};", method_name(m)));
+            }
+        }
+        md.pop();
+        md.push_str(".\n");
+        md
     }
 
     fn write(&self) -> Result<(), Failure> {
@@ -1092,6 +1288,8 @@ impl Report<'_> {
         );
         md.push_str("## Table II: test results\n\nMean ± sample standard deviation over seeds (baselines: one run). \"Reference rule\": a voltage below 0.9 pu 5 s after clearing (what training optimizes); \"sustained\": below 0.9 pu at any control step from 5 s after clearing to the end of the 10 s. The paper counts a case as failed when its reward is below -10^4.\n\n");
         md.push_str(&md2);
+        md.push_str(&self.ranking_section(&rows)?);
+        md.push_str(&self.difficulty_section());
         md.push_str("\n## Table III: computation time\n\nDecision time per control step on the hard scenario below (100 steps of 0.1 s; the paper's column is its total for 100 steps), training wall time per run (mean over seeds) and the episodes each run simulated.\n\n");
         md.push_str(&md3);
         md.push_str(&format!(
@@ -1121,6 +1319,48 @@ mod tests {
         assert_eq!(training_wall(&dir), Some(4.0));
         std::fs::remove_file(dir.join("metrics.jsonl")).unwrap();
         assert_eq!(training_wall(&dir), None);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn an_interrupted_evaluation_resumes_from_its_progress_file_with_the_same_rows() {
+        let dir = std::env::temp_dir().join(format!("fidvr-progress-{}", std::process::id()));
+        std::fs::remove_dir_all(&dir).ok();
+        std::fs::create_dir_all(&dir).unwrap();
+        let config = load_config(Some("rlgc")).unwrap();
+        let scenarios: Vec<FaultScenario> = ScenarioSet::Test.scenarios()[..5].to_vec();
+        let subject = Subject::Baseline("threshold".into());
+        let fresh_path = dir.join("fresh.partial");
+        let fresh = evaluate(&config, &subject, &scenarios, 2, 0, &fresh_path).unwrap();
+        assert_eq!(fresh.len(), 5);
+        // Every finished scenario reached the progress file, in whichever order.
+        assert_eq!(read_progress(&fresh_path, &scenarios).len(), 5);
+
+        // Interrupted after two scenarios, the second line cut short, plus a row of a
+        // scenario that is not in the set and a repeated row.
+        let path = dir.join("resumed.partial");
+        let mut stranger = fresh[0].clone();
+        stranger.scenario = "not/a/scenario".into();
+        let torn = result_line(&fresh[3]);
+        let text = format!(
+            "{RESULT_HEADER}\n{}{}{}{}",
+            result_line(&fresh[1]),
+            result_line(&stranger),
+            result_line(&fresh[1]),
+            &torn[..torn.len() - 3]
+        );
+        std::fs::write(&path, text).unwrap();
+        let done = read_progress(&path, &scenarios);
+        assert_eq!(done.keys().collect::<Vec<_>>(), vec![&fresh[1].scenario]);
+        let resumed = evaluate(&config, &subject, &scenarios, 2, 0, &path).unwrap();
+        let key = |r: &ScenarioResult| (r.scenario.clone(), r.reward.to_bits(), r.failed);
+        assert_eq!(
+            resumed.iter().map(key).collect::<Vec<_>>(),
+            fresh.iter().map(key).collect::<Vec<_>>()
+        );
+        // The resumed file holds each scenario once.
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert_eq!(text.lines().count(), 1 + 5);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

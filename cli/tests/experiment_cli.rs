@@ -43,6 +43,9 @@ fn the_smoke_experiment_writes_the_report_and_resumes() {
         "| guided-meta-es-tam | 1 |",
         "-1.890e3",
         "0.63 s",
+        "### The paper's ranking, step by step",
+        "| guided-meta-es-mask | guided-meta-es-tam |",
+        "### How hard the test scenarios are",
     ] {
         assert!(report.contains(needle), "{needle} missing:\n{report}");
     }
@@ -104,6 +107,34 @@ fn the_smoke_experiment_writes_the_report_and_resumes() {
         csv_rows(&dir.join("table2.csv")),
         table,
         "the same tables from the same CSVs"
+    );
+    // The four steps of the paper's order present here (no MPC in the smoke preset).
+    let ranking = csv_rows(&dir.join("ranking.csv"));
+    assert_eq!(ranking.len(), 4, "{ranking:?}");
+    assert_eq!(
+        (ranking[0][0].as_str(), ranking[0][1].as_str()),
+        ("ars", "guided-es")
+    );
+    // An evaluation cut short resumes from its progress file: the scenarios there are not
+    // run again, and the rows are the same.
+    let uvls = std::fs::read_to_string(dir.join("eval/uvls.csv")).unwrap();
+    let first_three: String = uvls.split_inclusive('\n').take(4).collect();
+    std::fs::write(dir.join("eval/uvls.partial"), first_three).unwrap();
+    std::fs::remove_file(dir.join("eval/uvls.csv")).unwrap();
+    let continued = fidvr(&resume);
+    assert!(continued.status.success(), "{}", stderr(&continued));
+    assert!(
+        stderr(&continued).contains("uvls: 3 of 36 scenarios taken from"),
+        "{}",
+        stderr(&continued)
+    );
+    assert_eq!(
+        std::fs::read_to_string(dir.join("eval/uvls.csv")).unwrap(),
+        uvls
+    );
+    assert!(
+        !dir.join("eval/uvls.partial").exists(),
+        "the progress file has served"
     );
     // A resume with another config is refused.
     let other = dir.join("other.toml");

@@ -297,6 +297,147 @@ pub fn summarize(name: &str, runs: &[Vec<ScenarioResult>]) -> TableRow {
     }
 }
 
+/// The paper's ranking by average test reward, worst first (Table II; MPC, its reference,
+/// last).
+pub const PAPER_ORDER: [&str; 6] = [
+    "ars",
+    "guided-es",
+    "guided-meta-es",
+    "guided-meta-es-mask",
+    "guided-meta-es-tam",
+    "mpc",
+];
+
+/// How a difference between two controllers compares with the spread over seeds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Verdict {
+    /// The one the paper ranks higher is better by more than the seeds' spread.
+    Agrees,
+    /// The difference is within the seeds' spread (the two sample standard deviations added).
+    Tie,
+    /// The one the paper ranks higher is worse by more than the seeds' spread.
+    Reversed,
+}
+
+/// One step of the paper's ranking as it came out here.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RankStep {
+    /// The controller the paper ranks lower.
+    pub lower: String,
+    /// The one it ranks next above it.
+    pub higher: String,
+    /// `higher`'s average test reward minus `lower`'s (positive: as in the paper).
+    pub reward_gain: f64,
+    /// The two rewards' sample standard deviations over seeds, added.
+    pub spread: f64,
+    /// `lower`'s failed cases minus `higher`'s (positive: as in the paper).
+    pub failures_saved: f64,
+    /// The reward's verdict.
+    pub verdict: Verdict,
+}
+
+/// Each consecutive pair of [`PAPER_ORDER`] present in `rows`, compared by average test
+/// reward against the spread over seeds.
+pub fn paper_ranking(rows: &[TableRow]) -> Vec<RankStep> {
+    let present: Vec<&TableRow> = PAPER_ORDER
+        .iter()
+        .filter_map(|n| rows.iter().find(|r| r.name == *n))
+        .collect();
+    present
+        .windows(2)
+        .map(|w| {
+            let (lo, hi) = (w[0], w[1]);
+            let gain = hi.reward.mean - lo.reward.mean;
+            let spread = lo.reward.std + hi.reward.std;
+            let verdict = if gain > spread {
+                Verdict::Agrees
+            } else if gain < -spread {
+                Verdict::Reversed
+            } else {
+                Verdict::Tie
+            };
+            RankStep {
+                lower: lo.name.clone(),
+                higher: hi.name.clone(),
+                reward_gain: gain,
+                spread,
+                failures_saved: lo.failed.mean - hi.failed.mean,
+                verdict,
+            }
+        })
+        .collect()
+}
+
+/// How hard the test scenarios are across every evaluated controller (reference rule).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Difficulty {
+    /// Test scenarios.
+    pub scenarios: usize,
+    /// Failed by every trained run and every baseline: nothing here saves them.
+    pub failed_by_all: usize,
+    /// Failed by every trained run (some baseline may save them).
+    pub failed_by_every_run: usize,
+    /// Of those, saved by each baseline.
+    pub every_run_fails_but_saved_by: BTreeMap<String, usize>,
+    /// Saved by every trained run and every baseline.
+    pub saved_by_all: usize,
+    /// Per method: scenarios failed by every seed, and by at least one seed.
+    pub seed_agreement: BTreeMap<String, (usize, usize)>,
+}
+
+/// The difficulty of the scenarios from the per-scenario results: `runs` by method (one list
+/// per seed), `baselines` by name; every list covers the same scenarios in the same order.
+pub fn difficulty(
+    runs: &BTreeMap<String, Vec<Vec<ScenarioResult>>>,
+    baselines: &BTreeMap<String, Vec<ScenarioResult>>,
+) -> Difficulty {
+    let all_runs: Vec<&Vec<ScenarioResult>> = runs.values().flatten().collect();
+    // Every list should cover the same scenarios; the shortest bounds what can be compared.
+    let n = all_runs
+        .iter()
+        .map(|r| r.len())
+        .chain(baselines.values().map(Vec::len))
+        .min()
+        .unwrap_or(0);
+    let every_run_fails = |k: usize| !all_runs.is_empty() && all_runs.iter().all(|r| r[k].failed);
+    let mut d = Difficulty {
+        scenarios: n,
+        failed_by_all: 0,
+        failed_by_every_run: 0,
+        every_run_fails_but_saved_by: baselines.keys().map(|b| (b.clone(), 0)).collect(),
+        saved_by_all: 0,
+        seed_agreement: BTreeMap::new(),
+    };
+    for k in 0..n {
+        let baseline_fails = baselines.values().all(|r| r[k].failed);
+        if every_run_fails(k) {
+            d.failed_by_every_run += 1;
+            if baseline_fails {
+                d.failed_by_all += 1;
+            }
+            for (b, r) in baselines {
+                if !r[k].failed {
+                    *d.every_run_fails_but_saved_by.entry(b.clone()).or_default() += 1;
+                }
+            }
+        }
+        if all_runs.iter().all(|r| !r[k].failed) && baselines.values().all(|r| !r[k].failed) {
+            d.saved_by_all += 1;
+        }
+    }
+    for (m, seeds) in runs.iter().filter(|(_, s)| !s.is_empty()) {
+        let every = (0..n)
+            .filter(|&k| seeds.iter().all(|r| r[k].failed))
+            .count();
+        let any = (0..n)
+            .filter(|&k| seeds.iter().any(|r| r[k].failed))
+            .count();
+        d.seed_agreement.insert(m.clone(), (every, any));
+    }
+    d
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -436,5 +577,88 @@ step_size = 0.02
         );
         assert!((row.decision_s_per_step - 0.001).abs() < 1e-15);
         assert_eq!(row.adaptation_rollouts, 2.0);
+    }
+
+    fn result(failed: bool) -> ScenarioResult {
+        ScenarioResult {
+            scenario: "s".into(),
+            reward: if failed { -10000.0 } else { -100.0 },
+            failed,
+            failed_sustained: failed,
+            shed_mw: 0.0,
+            decision_s: 0.0,
+            decisions: 0,
+            adaptation_rollouts: 0,
+        }
+    }
+
+    #[test]
+    fn the_paper_ranking_is_judged_against_the_seeds_spread() {
+        let row = |name: &str, rewards: &[f64], failed: &[f64]| TableRow {
+            name: name.into(),
+            runs: rewards.len(),
+            reward: Spread::of(rewards),
+            failed: Spread::of(failed),
+            failed_sustained: Spread::of(failed),
+            decision_s_per_step: 0.0,
+            adaptation_rollouts: 0.0,
+        };
+        let rows = [
+            // Out of the paper's order on purpose, with a baseline the ranking ignores.
+            row("guided-es", &[-900.0, -1100.0], &[9.0, 11.0]),
+            row("ars", &[-500.0, -700.0], &[12.0, 14.0]),
+            row("none", &[-5000.0], &[100.0]),
+            row("guided-meta-es", &[-1000.0, -1010.0], &[5.0, 7.0]),
+            row("guided-meta-es-tam", &[-100.0, -110.0], &[1.0, 1.0]),
+        ];
+        let steps = paper_ranking(&rows);
+        let pairs: Vec<(&str, &str, Verdict)> = steps
+            .iter()
+            .map(|s| (s.lower.as_str(), s.higher.as_str(), s.verdict))
+            .collect();
+        assert_eq!(
+            pairs,
+            [
+                // -1000 vs -600: 400 worse, beyond 141 + 141.
+                ("ars", "guided-es", Verdict::Reversed),
+                // -1005 vs -1000: within 141 + 7.
+                ("guided-es", "guided-meta-es", Verdict::Tie),
+                // The mask is missing: the meta method is compared with TAM.
+                ("guided-meta-es", "guided-meta-es-tam", Verdict::Agrees),
+            ]
+        );
+        assert_eq!(steps[0].reward_gain, -400.0);
+        assert_eq!(steps[0].failures_saved, 3.0);
+        assert!((steps[0].spread - 2.0 * 141.421356).abs() < 1e-4);
+    }
+
+    #[test]
+    fn difficulty_counts_what_every_controller_fails_and_what_the_seeds_agree_on() {
+        let list = |f: &[bool]| f.iter().map(|&x| result(x)).collect::<Vec<_>>();
+        // Four scenarios: 0 failed by everyone, 1 by every run but not MPC, 2 by one seed,
+        // 3 by nobody.
+        let runs = BTreeMap::from([
+            (
+                "ars".to_string(),
+                vec![
+                    list(&[true, true, true, false]),
+                    list(&[true, true, false, false]),
+                ],
+            ),
+            ("tam".to_string(), vec![list(&[true, true, false, false])]),
+        ]);
+        let baselines = BTreeMap::from([
+            ("mpc".to_string(), list(&[true, false, false, false])),
+            ("none".to_string(), list(&[true, true, true, false])),
+        ]);
+        let d = difficulty(&runs, &baselines);
+        assert_eq!(d.scenarios, 4);
+        assert_eq!(d.failed_by_all, 1);
+        assert_eq!(d.failed_by_every_run, 2);
+        assert_eq!(d.every_run_fails_but_saved_by["mpc"], 1);
+        assert_eq!(d.every_run_fails_but_saved_by["none"], 0);
+        assert_eq!(d.saved_by_all, 1);
+        assert_eq!(d.seed_agreement["ars"], (2, 3));
+        assert_eq!(d.seed_agreement["tam"], (2, 2));
     }
 }
