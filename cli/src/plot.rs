@@ -487,7 +487,10 @@ pub fn plot_voltage_panels(
             .map_err(|e| err(&e))?;
         let n_bus = volts.first().map_or(0, Vec::len);
         for b in 0..n_bus {
-            let color = Palette99::pick(b).mix(0.6);
+            // One opaque colour for every bus: the panel reads as the band of voltages
+            // against the envelope, and the PNG stays small (100-odd anti-aliased colours
+            // made a 9-panel figure 3.3 MB).
+            let color = RGBColor(31, 90, 160);
             let line = times
                 .iter()
                 .zip(volts)
