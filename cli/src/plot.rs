@@ -448,11 +448,48 @@ pub fn plot_voltage_panels(
     envelope: Option<&Envelope>,
 ) -> anyhow::Result<()> {
     register_font();
-    let err = |e: &dyn std::fmt::Display| anyhow::anyhow!("{e}");
     let cols = 2usize.min(panels.len().max(1));
     let rows = panels.len().div_ceil(cols).max(1);
-    let root =
-        BitMapBackend::new(path, (700 * cols as u32, 420 * rows as u32 + 40)).into_drawing_area();
+    let (width, height) = (700 * cols as u32, 420 * rows as u32 + 40);
+    let mut pixels = vec![0u8; width as usize * height as usize * 3];
+    draw_voltage_panels(
+        &mut pixels,
+        (width, height),
+        title,
+        panels,
+        envelope,
+        cols,
+        rows,
+    )?;
+    write_png_compact(path, &pixels, width, height)
+}
+
+/// Writes RGB pixels as a PNG at the best compression (plotters' own encoder writes fast
+/// and large: the 9-panel voltage figure was 3 MB).
+fn write_png_compact(path: &Path, pixels: &[u8], width: u32, height: u32) -> anyhow::Result<()> {
+    use image::ImageEncoder;
+    let file = std::fs::File::create(path)
+        .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
+    image::codecs::png::PngEncoder::new_with_quality(
+        std::io::BufWriter::new(file),
+        image::codecs::png::CompressionType::Best,
+        image::codecs::png::FilterType::Adaptive,
+    )
+    .write_image(pixels, width, height, image::ColorType::Rgb8)
+    .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))
+}
+
+fn draw_voltage_panels(
+    pixels: &mut [u8],
+    size: (u32, u32),
+    title: &str,
+    panels: &[VoltagePanel],
+    envelope: Option<&Envelope>,
+    cols: usize,
+    rows: usize,
+) -> anyhow::Result<()> {
+    let err = |e: &dyn std::fmt::Display| anyhow::anyhow!("{e}");
+    let root = BitMapBackend::with_buffer(pixels, size).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
     let root = root
         .titled(title, ("sans-serif", 24))
