@@ -455,11 +455,10 @@ pub fn plot_voltage_panels(
     draw_voltage_panels(
         &mut pixels,
         (width, height),
+        (rows, cols),
         title,
         panels,
         envelope,
-        cols,
-        rows,
     )?;
     write_png_compact(path, &pixels, width, height)
 }
@@ -479,14 +478,15 @@ fn write_png_compact(path: &Path, pixels: &[u8], width: u32, height: u32) -> any
     .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))
 }
 
+/// Draws [`plot_voltage_panels`]' figure into RGB `pixels` of `size`, panels on a grid of
+/// `(rows, cols)`.
 fn draw_voltage_panels(
     pixels: &mut [u8],
     size: (u32, u32),
+    (rows, cols): (usize, usize),
     title: &str,
     panels: &[VoltagePanel],
     envelope: Option<&Envelope>,
-    cols: usize,
-    rows: usize,
 ) -> anyhow::Result<()> {
     let err = |e: &dyn std::fmt::Display| anyhow::anyhow!("{e}");
     let root = BitMapBackend::with_buffer(pixels, size).into_drawing_area();
