@@ -496,7 +496,7 @@ fn evaluate(
     budget: usize,
     progress: &Path,
 ) -> Result<Vec<ScenarioResult>, Failure> {
-    let done = read_progress(progress, scenarios);
+    let mut done = read_progress(progress, scenarios);
     if !done.is_empty() {
         eprintln!(
             "{}: {} of {} scenarios taken from {}",
@@ -567,8 +567,8 @@ fn evaluate(
         all.extend(o?);
     }
     for (i, sc) in scenarios.iter().enumerate() {
-        if let Some(r) = done.get(&sc.id) {
-            all.push((i, r.clone()));
+        if let Some(r) = done.remove(&sc.id) {
+            all.push((i, r));
         }
     }
     all.sort_by_key(|(i, _)| *i);
