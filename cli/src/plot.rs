@@ -126,72 +126,73 @@ pub fn plot_voltages(
     } else {
         title.to_string()
     };
-    let root = BitMapBackend::new(path, (1200, 700)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(caption, ("sans-serif", 22))
-        .margin(15)
-        .x_label_area_size(45)
-        .y_label_area_size(60)
-        .build_cartesian_2d(0.0..t_end, 0.0..y_max)
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    chart
-        .configure_mesh()
-        .x_desc("time (s)")
-        .y_desc("voltage (pu)")
-        .label_style(("sans-serif", 16))
-        .draw()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    for (k, &i) in observed.iter().enumerate() {
-        let color = Palette99::pick(k).mix(0.6);
-        let series = times.iter().enumerate().map(|(s, &t)| {
-            let v = value(s, i);
-            (
-                t,
-                if v <= PLOT_CEILING_PU {
-                    v
-                } else {
-                    PLOT_CEILING_PU
-                },
-            )
-        });
-        let drawn = chart
-            .draw_series(LineSeries::new(series, color.stroke_width(1)))
+    render_png(path, (1200, 700), |root| {
+        root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(caption, ("sans-serif", 22))
+            .margin(15)
+            .x_label_area_size(45)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..t_end, 0.0..y_max)
             .map_err(|e| anyhow::anyhow!("{e}"))?;
-        if k == 0 {
-            drawn
-                .label(format!("bus voltages ({} buses)", observed.len()))
-                .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLUE.stroke_width(2)));
-        }
-    }
-    if let Some(env) = envelope {
-        let pts = env.points(t_end);
-        let dashed = pts
-            .windows(2)
-            .enumerate()
-            .filter(|(k, _)| k % 2 == 0)
-            .map(|(_, w)| (w[0], w[1]));
-        for (k, (a, b)) in dashed.enumerate() {
+        chart
+            .configure_mesh()
+            .x_desc("time (s)")
+            .y_desc("voltage (pu)")
+            .label_style(("sans-serif", 16))
+            .draw()
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        for (k, &i) in observed.iter().enumerate() {
+            let color = Palette99::pick(k).mix(0.6);
+            let series = times.iter().enumerate().map(|(s, &t)| {
+                let v = value(s, i);
+                (
+                    t,
+                    if v <= PLOT_CEILING_PU {
+                        v
+                    } else {
+                        PLOT_CEILING_PU
+                    },
+                )
+            });
             let drawn = chart
-                .draw_series(DashedLineSeries::new([a, b], 8, 5, BLACK.stroke_width(2)))
+                .draw_series(LineSeries::new(series, color.stroke_width(1)))
                 .map_err(|e| anyhow::anyhow!("{e}"))?;
             if k == 0 {
                 drawn
-                    .label("recovery envelope (minimum voltage after clearing)")
-                    .legend(|(x, y)| {
-                        PathElement::new([(x, y), (x + 20, y)], BLACK.stroke_width(2))
-                    });
+                    .label(format!("bus voltages ({} buses)", observed.len()))
+                    .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLUE.stroke_width(2)));
             }
         }
-        chart
-            .draw_series(LineSeries::new(pts, BLACK.mix(0.5).stroke_width(1)))
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-    }
-    draw_legend(&mut chart, 16)?;
-    root.present().map_err(|e| anyhow::anyhow!("{e}"))?;
-    Ok(PlotReport {
-        y_max,
-        clipped_points,
+        if let Some(env) = envelope {
+            let pts = env.points(t_end);
+            let dashed = pts
+                .windows(2)
+                .enumerate()
+                .filter(|(k, _)| k % 2 == 0)
+                .map(|(_, w)| (w[0], w[1]));
+            for (k, (a, b)) in dashed.enumerate() {
+                let drawn = chart
+                    .draw_series(DashedLineSeries::new([a, b], 8, 5, BLACK.stroke_width(2)))
+                    .map_err(|e| anyhow::anyhow!("{e}"))?;
+                if k == 0 {
+                    drawn
+                        .label("recovery envelope (minimum voltage after clearing)")
+                        .legend(|(x, y)| {
+                            PathElement::new([(x, y), (x + 20, y)], BLACK.stroke_width(2))
+                        });
+                }
+            }
+            chart
+                .draw_series(LineSeries::new(pts, BLACK.mix(0.5).stroke_width(1)))
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+        }
+        draw_legend(&mut chart, 16)?;
+        root.present().map_err(|e| anyhow::anyhow!("{e}"))?;
+        Ok(PlotReport {
+            y_max,
+            clipped_points,
+        })
     })
 }
 
@@ -256,71 +257,74 @@ pub fn plot_training(path: &Path, points: &[TrainingPoint], title: &str) -> anyh
         .max()
         .unwrap_or(1)
         .max(1) as f64;
-    let root = BitMapBackend::new(path, (1200, 800)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| err(&e))?;
-    let root = root
-        .titled(title, ("sans-serif", 22))
-        .map_err(|e| err(&e))?;
-    let (top, bottom) = root.split_vertically(500);
-    let mut chart = ChartBuilder::on(&top)
-        .margin(15)
-        .x_label_area_size(35)
-        .y_label_area_size(80)
-        .build_cartesian_2d(0.0..last as f64, lo..hi)
-        .map_err(|e| err(&e))?;
-    chart
-        .configure_mesh()
-        .y_desc("mean reward")
-        .label_style(("sans-serif", 16))
-        .draw()
-        .map_err(|e| err(&e))?;
-    let directions: Vec<(f64, f64)> = points
-        .iter()
-        .filter_map(|p| Some((p.iteration as f64, p.directions_mean?)))
-        .collect();
-    chart
-        .draw_series(LineSeries::new(directions, BLUE.mix(0.5).stroke_width(1)))
-        .map_err(|e| err(&e))?
-        .label("perturbed policies of the iteration (mean)")
-        .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLUE.mix(0.5).stroke_width(2)));
-    let evals: Vec<(f64, f64)> = points
-        .iter()
-        .filter_map(|p| Some((p.iteration as f64, p.eval_reward?)))
-        .collect();
-    chart
-        .draw_series(LineSeries::new(evals.clone(), RED.stroke_width(2)))
-        .map_err(|e| err(&e))?
-        .label("policy on the training scenarios")
-        .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RED.stroke_width(2)));
-    chart
-        .draw_series(evals.iter().map(|&p| Circle::new(p, 3, RED.filled())))
-        .map_err(|e| err(&e))?;
-    draw_legend(&mut chart, 16)?;
-    let mut lower = ChartBuilder::on(&bottom)
-        .margin(15)
-        .x_label_area_size(45)
-        .y_label_area_size(80)
-        .build_cartesian_2d(0.0..last as f64, 0.0..failed_max * 1.1)
-        .map_err(|e| err(&e))?;
-    lower
-        .configure_mesh()
-        .x_desc("iteration")
-        .y_desc("failed scenarios")
-        .label_style(("sans-serif", 16))
-        .draw()
-        .map_err(|e| err(&e))?;
-    let failed: Vec<(f64, f64)> = points
-        .iter()
-        .filter_map(|p| Some((p.iteration as f64, p.eval_failed? as f64)))
-        .collect();
-    lower
-        .draw_series(LineSeries::new(failed.clone(), BLACK.stroke_width(2)))
-        .map_err(|e| err(&e))?;
-    lower
-        .draw_series(failed.iter().map(|&p| Circle::new(p, 3, BLACK.filled())))
-        .map_err(|e| err(&e))?;
-    root.present().map_err(|e| err(&e))?;
-    Ok(())
+    render_png(path, (1200, 800), |root| {
+        root.fill(&WHITE).map_err(|e| err(&e))?;
+        let root = root
+            .titled(title, ("sans-serif", 22))
+            .map_err(|e| err(&e))?;
+        let (top, bottom) = root.split_vertically(500);
+        let mut chart = ChartBuilder::on(&top)
+            .margin(15)
+            .x_label_area_size(35)
+            .y_label_area_size(80)
+            .build_cartesian_2d(0.0..last as f64, lo..hi)
+            .map_err(|e| err(&e))?;
+        chart
+            .configure_mesh()
+            .y_desc("mean reward")
+            .label_style(("sans-serif", 16))
+            .draw()
+            .map_err(|e| err(&e))?;
+        let directions: Vec<(f64, f64)> = points
+            .iter()
+            .filter_map(|p| Some((p.iteration as f64, p.directions_mean?)))
+            .collect();
+        chart
+            .draw_series(LineSeries::new(directions, BLUE.mix(0.5).stroke_width(1)))
+            .map_err(|e| err(&e))?
+            .label("perturbed policies of the iteration (mean)")
+            .legend(|(x, y)| {
+                PathElement::new([(x, y), (x + 20, y)], BLUE.mix(0.5).stroke_width(2))
+            });
+        let evals: Vec<(f64, f64)> = points
+            .iter()
+            .filter_map(|p| Some((p.iteration as f64, p.eval_reward?)))
+            .collect();
+        chart
+            .draw_series(LineSeries::new(evals.clone(), RED.stroke_width(2)))
+            .map_err(|e| err(&e))?
+            .label("policy on the training scenarios")
+            .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RED.stroke_width(2)));
+        chart
+            .draw_series(evals.iter().map(|&p| Circle::new(p, 3, RED.filled())))
+            .map_err(|e| err(&e))?;
+        draw_legend(&mut chart, 16)?;
+        let mut lower = ChartBuilder::on(&bottom)
+            .margin(15)
+            .x_label_area_size(45)
+            .y_label_area_size(80)
+            .build_cartesian_2d(0.0..last as f64, 0.0..failed_max * 1.1)
+            .map_err(|e| err(&e))?;
+        lower
+            .configure_mesh()
+            .x_desc("iteration")
+            .y_desc("failed scenarios")
+            .label_style(("sans-serif", 16))
+            .draw()
+            .map_err(|e| err(&e))?;
+        let failed: Vec<(f64, f64)> = points
+            .iter()
+            .filter_map(|p| Some((p.iteration as f64, p.eval_failed? as f64)))
+            .collect();
+        lower
+            .draw_series(LineSeries::new(failed.clone(), BLACK.stroke_width(2)))
+            .map_err(|e| err(&e))?;
+        lower
+            .draw_series(failed.iter().map(|&p| Circle::new(p, 3, BLACK.filled())))
+            .map_err(|e| err(&e))?;
+        root.present().map_err(|e| err(&e))?;
+        Ok(())
+    })
 }
 
 /// One line of a [`plot_series`] chart.
@@ -375,57 +379,58 @@ pub fn plot_series(
     } else {
         (0.0, 1.0)
     };
-    let root = BitMapBackend::new(path, (1200, 700)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| err(&e))?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 22))
-        .margin(15)
-        .x_label_area_size(45)
-        .y_label_area_size(80)
-        .build_cartesian_2d(x0..x1, y0..y1)
-        .map_err(|e| err(&e))?;
-    chart
-        .configure_mesh()
-        .x_desc(x_desc)
-        .y_desc(y_desc)
-        .label_style(("sans-serif", 16))
-        .draw()
-        .map_err(|e| err(&e))?;
-    for (k, s) in series.iter().enumerate() {
-        let color = Palette99::pick(k).to_rgba();
-        if !s.band.is_empty() {
-            let upper = s.band.iter().map(|b| (b.0, b.2));
-            let lower = s.band.iter().rev().map(|b| (b.0, b.1));
-            chart
-                .draw_series(std::iter::once(Polygon::new(
-                    upper.chain(lower).collect::<Vec<_>>(),
-                    color.mix(0.18).filled(),
-                )))
-                .map_err(|e| err(&e))?;
+    render_png(path, (1200, 700), |root| {
+        root.fill(&WHITE).map_err(|e| err(&e))?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 22))
+            .margin(15)
+            .x_label_area_size(45)
+            .y_label_area_size(80)
+            .build_cartesian_2d(x0..x1, y0..y1)
+            .map_err(|e| err(&e))?;
+        chart
+            .configure_mesh()
+            .x_desc(x_desc)
+            .y_desc(y_desc)
+            .label_style(("sans-serif", 16))
+            .draw()
+            .map_err(|e| err(&e))?;
+        for (k, s) in series.iter().enumerate() {
+            let color = Palette99::pick(k).to_rgba();
+            if !s.band.is_empty() {
+                let upper = s.band.iter().map(|b| (b.0, b.2));
+                let lower = s.band.iter().rev().map(|b| (b.0, b.1));
+                chart
+                    .draw_series(std::iter::once(Polygon::new(
+                        upper.chain(lower).collect::<Vec<_>>(),
+                        color.mix(0.18).filled(),
+                    )))
+                    .map_err(|e| err(&e))?;
+            }
+            let pts: Vec<(f64, f64)> = s.points.iter().copied().filter(|p| finite(p)).collect();
+            let style = color.stroke_width(2);
+            let drawn = if s.dashed {
+                chart
+                    .draw_series(DashedLineSeries::new(pts.clone(), 8, 5, style))
+                    .map_err(|e| err(&e))?
+            } else {
+                chart
+                    .draw_series(LineSeries::new(pts.clone(), style))
+                    .map_err(|e| err(&e))?
+            };
+            drawn.label(s.name.clone()).legend(move |(x, y)| {
+                PathElement::new([(x, y), (x + 20, y)], color.stroke_width(3))
+            });
+            if s.markers {
+                chart
+                    .draw_series(pts.iter().map(|&p| Circle::new(p, 3, color.filled())))
+                    .map_err(|e| err(&e))?;
+            }
         }
-        let pts: Vec<(f64, f64)> = s.points.iter().copied().filter(|p| finite(p)).collect();
-        let style = color.stroke_width(2);
-        let drawn = if s.dashed {
-            chart
-                .draw_series(DashedLineSeries::new(pts.clone(), 8, 5, style))
-                .map_err(|e| err(&e))?
-        } else {
-            chart
-                .draw_series(LineSeries::new(pts.clone(), style))
-                .map_err(|e| err(&e))?
-        };
-        drawn
-            .label(s.name.clone())
-            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color.stroke_width(3)));
-        if s.markers {
-            chart
-                .draw_series(pts.iter().map(|&p| Circle::new(p, 3, color.filled())))
-                .map_err(|e| err(&e))?;
-        }
-    }
-    draw_legend(&mut chart, 15)?;
-    root.present().map_err(|e| err(&e))?;
-    Ok(())
+        draw_legend(&mut chart, 15)?;
+        root.present().map_err(|e| err(&e))?;
+        Ok(())
+    })
 }
 
 /// One panel of [`plot_voltage_panels`].
@@ -451,45 +456,97 @@ pub fn plot_voltage_panels(
     let cols = 2usize.min(panels.len().max(1));
     let rows = panels.len().div_ceil(cols).max(1);
     let (width, height) = (700 * cols as u32, 420 * rows as u32 + 40);
-    let mut pixels = vec![0u8; width as usize * height as usize * 3];
-    draw_voltage_panels(
-        &mut pixels,
-        (width, height),
-        (rows, cols),
-        title,
-        panels,
-        envelope,
-    )?;
-    write_png_compact(path, &pixels, width, height)
+    render_png(path, (width, height), |root| {
+        draw_voltage_panels(root, (rows, cols), title, panels, envelope)
+    })
 }
 
-/// Writes RGB pixels as a PNG at the best compression (plotters' own encoder writes fast
-/// and large: the 9-panel voltage figure was 3 MB).
-fn write_png_compact(path: &Path, pixels: &[u8], width: u32, height: u32) -> anyhow::Result<()> {
-    use image::ImageEncoder;
+/// Draws a figure of `size` pixels with `draw` and writes it to `path` as a PNG, compactly
+/// (see [`encode_png`]).
+fn render_png<R>(
+    path: &Path,
+    size: (u32, u32),
+    draw: impl FnOnce(DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> anyhow::Result<R>,
+) -> anyhow::Result<R> {
+    let mut pixels = vec![0u8; size.0 as usize * size.1 as usize * 3];
+    let drawn = draw(BitMapBackend::with_buffer(&mut pixels, size).into_drawing_area())?;
     let file = std::fs::File::create(path)
         .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
-    image::codecs::png::PngEncoder::new_with_quality(
-        std::io::BufWriter::new(file),
-        image::codecs::png::CompressionType::Best,
-        image::codecs::png::FilterType::Adaptive,
-    )
-    .write_image(pixels, width, height, image::ColorType::Rgb8)
-    .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))
+    encode_png(std::io::BufWriter::new(file), &pixels, size)
+        .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
+    Ok(drawn)
 }
 
-/// Draws [`plot_voltage_panels`]' figure into RGB `pixels` of `size`, panels on a grid of
-/// `(rows, cols)`.
+/// Encodes RGB `pixels` of `(width, height)` as an 8-bit palette PNG at the best compression:
+/// a third of the bytes before deflate, and runs of one index compress far better than RGB
+/// triples (plotters' own RGB encoder wrote the 9-panel voltage figure in 3 MB; this, 0.75).
+/// See [`palette_of`] for the palette.
+fn encode_png(
+    out: impl std::io::Write,
+    pixels: &[u8],
+    (width, height): (u32, u32),
+) -> Result<(), png::EncodingError> {
+    let (palette, index_of) = palette_of(pixels);
+    let indices: Vec<u8> = pixels
+        .chunks_exact(3)
+        .map(|px| index_of[&[px[0], px[1], px[2]]])
+        .collect();
+    let mut encoder = png::Encoder::new(out, width, height);
+    encoder.set_compression(png::Compression::Best);
+    encoder.set_color(png::ColorType::Indexed);
+    encoder.set_depth(png::BitDepth::Eight);
+    encoder.set_palette(palette.concat());
+    // Palette indices are labels, not intensities: predicting them from their neighbours
+    // (PNG's filters) only adds noise.
+    encoder.set_filter(png::FilterType::NoFilter);
+    encoder.write_header()?.write_image_data(&indices)
+}
+
+/// The palette of an RGB image and every colour's index in it. A figure of at most 256
+/// colours keeps them all (lossless). Antialiased lines and text blend their colours into
+/// thousands more; then the palette is the 256 most frequent colours (the background, the
+/// lines' and the text's own colours among them, exactly) and every other colour, a blend a
+/// pixel wide, takes its nearest palette entry.
+fn palette_of(pixels: &[u8]) -> (Vec<[u8; 3]>, std::collections::HashMap<[u8; 3], u8>) {
+    let mut count = std::collections::HashMap::<[u8; 3], u64>::new();
+    for px in pixels.chunks_exact(3) {
+        *count.entry([px[0], px[1], px[2]]).or_default() += 1;
+    }
+    let mut by_frequency: Vec<([u8; 3], u64)> = count.into_iter().collect();
+    // Most frequent first, ties by colour: the same image always gets the same palette.
+    by_frequency.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
+    let palette: Vec<[u8; 3]> = by_frequency.iter().take(256).map(|c| c.0).collect();
+    let distance = |a: &[u8; 3], b: &[u8; 3]| -> i32 {
+        (0..3)
+            .map(|k| (i32::from(a[k]) - i32::from(b[k])).pow(2))
+            .sum()
+    };
+    let index_of = by_frequency
+        .iter()
+        .enumerate()
+        .map(|(k, (rgb, _))| {
+            let index = if k < palette.len() {
+                k
+            } else {
+                (0..palette.len())
+                    .min_by_key(|&p| distance(rgb, &palette[p]))
+                    .unwrap_or(0)
+            };
+            (*rgb, index as u8)
+        })
+        .collect();
+    (palette, index_of)
+}
+
+/// Draws [`plot_voltage_panels`]' figure on `root`, panels on a grid of `(rows, cols)`.
 fn draw_voltage_panels(
-    pixels: &mut [u8],
-    size: (u32, u32),
+    root: DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
     (rows, cols): (usize, usize),
     title: &str,
     panels: &[VoltagePanel],
     envelope: Option<&Envelope>,
 ) -> anyhow::Result<()> {
     let err = |e: &dyn std::fmt::Display| anyhow::anyhow!("{e}");
-    let root = BitMapBackend::with_buffer(pixels, size).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
     let root = root
         .titled(title, ("sans-serif", 24))
@@ -554,6 +611,68 @@ fn draw_voltage_panels(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Decodes a PNG to RGB pixels.
+    fn decode_rgb(bytes: &[u8]) -> (u32, u32, Vec<u8>) {
+        let mut decoder = png::Decoder::new(bytes);
+        decoder.set_transformations(png::Transformations::EXPAND);
+        let mut reader = decoder.read_info().unwrap();
+        let mut buf = vec![0; reader.output_buffer_size()];
+        let info = reader.next_frame(&mut buf).unwrap();
+        assert_eq!(info.color_type, png::ColorType::Rgb);
+        buf.truncate(info.buffer_size());
+        (info.width, info.height, buf)
+    }
+
+    #[test]
+    fn a_figure_of_few_colours_is_encoded_losslessly() {
+        // 40 x 10 pixels of 200 distinct colours.
+        let pixels: Vec<u8> = (0..400u32)
+            .flat_map(|k| [(k % 200) as u8, 7, (k % 200 / 2) as u8])
+            .collect();
+        let mut png_bytes = Vec::new();
+        encode_png(&mut png_bytes, &pixels, (40, 10)).unwrap();
+        assert_eq!(decode_rgb(&png_bytes), (40, 10, pixels));
+    }
+
+    #[test]
+    fn a_figure_of_many_colours_keeps_its_frequent_ones_and_maps_the_rest_to_the_nearest() {
+        // White background, then 300 grey levels 0, 1, ..., 254 and 46 reds; 255 distinct
+        // colours appear twice, the 46 reds once.
+        let mut pixels = vec![255u8; 3 * 1000];
+        let mut put = |at: usize, rgb: [u8; 3]| pixels[3 * at..3 * at + 3].copy_from_slice(&rgb);
+        for g in 0..255u8 {
+            put(2 * g as usize, [g, g, g]);
+            put(2 * g as usize + 1, [g, g, g]);
+        }
+        for r in 0..46u8 {
+            put(600 + r as usize, [200 + r, 0, 0]);
+        }
+        let (palette, index_of) = palette_of(&pixels);
+        assert_eq!(palette.len(), 256);
+        assert_eq!(
+            palette[0],
+            [255, 255, 255],
+            "the most frequent colour comes first"
+        );
+        for g in 0..255u8 {
+            assert_eq!(palette[index_of[&[g, g, g]] as usize], [g, g, g]);
+        }
+        // Every red is rare: it takes the grey nearest to it, (200+r)^2 + 0 + 0 against
+        // the grey g: (200+r-g)^2 + 2 g^2, least at g = (200+r)/3.
+        let nearest = |r: u8| {
+            let g = (200 + u32::from(r) + 1) / 3;
+            [g as u8; 3]
+        };
+        for r in [0u8, 10, 45] {
+            assert_eq!(palette[index_of[&[200 + r, 0, 0]] as usize], nearest(r));
+        }
+        let mut png_bytes = Vec::new();
+        encode_png(&mut png_bytes, &pixels, (100, 10)).unwrap();
+        let (_, _, decoded) = decode_rgb(&png_bytes);
+        assert_eq!(&decoded[3 * 600..3 * 601], &nearest(0));
+        assert_eq!(&decoded[..3 * 510], &pixels[..3 * 510]);
+    }
 
     #[test]
     fn out_of_range_voltages_stay_visible_and_are_reported() {
