@@ -10,6 +10,7 @@
 //! the figures and the table CSVs.
 
 use std::collections::BTreeMap;
+use std::fmt::Write as _;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -159,7 +160,7 @@ fn claim(out: &Path, text: &str, resume: bool, force: bool) -> Result<(), Failur
         } else {
             let old = std::fs::read_to_string(&stored)
                 .with_context(|| format!("cannot read {}", stored.display()))?;
-            if old != text {
+            if !same_experiment(&old, text) {
                 return Err(Failure::Input(anyhow!(
                     "{} was started with another config ({}); --force starts it afresh",
                     out.display(),
@@ -171,6 +172,22 @@ fn claim(out: &Path, text: &str, resume: bool, force: bool) -> Result<(), Failur
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     std::fs::write(&stored, text).with_context(|| format!("cannot write {}", stored.display()))?;
     Ok(())
+}
+
+/// Whether two experiment configs ask for the same runs and evaluations: their parsed values
+/// agree except for `description` (comments, layout and the report's prose may change between
+/// a run and its resumption; a setting may not).
+fn same_experiment(old: &str, new: &str) -> bool {
+    let parse = |text: &str| {
+        ExperimentConfig::from_toml(text, "experiment.toml").map(|mut cfg| {
+            cfg.description.clear();
+            cfg
+        })
+    };
+    match (parse(old), parse(new)) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    }
 }
 
 /// Runs `fidvr experiment`.
@@ -681,13 +698,19 @@ impl Trajectory {
             header.push_str(&format!(",v{b}"));
         }
         writeln!(f, "{header}").context("cannot write a trajectory")?;
+        // Voltages to 1e-5 pu and load to 1 kW: far finer than anything the figures or the
+        // reward resolve, and a third of the size of shortest round-trip digits.
+        let mut line = String::new();
         for k in 0..self.times.len() {
-            let mut line = format!(
-                "{},{},{},{}",
+            line.clear();
+            write!(
+                line,
+                "{:.2},{:.3},{:.5},{:.3e}",
                 self.times[k], self.remaining_mw[k], self.tam_threshold[k], self.decision_s[k]
-            );
+            )
+            .expect("writing to a String cannot fail");
             for v in &self.voltages[k] {
-                line.push_str(&format!(",{v}"));
+                write!(line, ",{v:.5}").expect("writing to a String cannot fail");
             }
             writeln!(f, "{line}").context("cannot write a trajectory")?;
         }
@@ -1320,6 +1343,25 @@ mod tests {
         std::fs::remove_file(dir.join("metrics.jsonl")).unwrap();
         assert_eq!(training_wall(&dir), None);
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_resumption_ignores_comments_and_the_description_but_not_a_setting() {
+        let preset = include_str!("../../configs/experiments/two-core.toml");
+        assert!(same_experiment(preset, preset));
+        let reworded = format!(
+            "# a new comment\n{}",
+            preset.replace("About 1 %", "Roughly 1 %")
+        );
+        assert!(same_experiment(preset, &reworded));
+        let relaid = preset.replace("seeds = [1, 2, 3]", "seeds = [\n  1,\n  2,\n  3,\n]");
+        assert!(same_experiment(preset, &relaid));
+        let other_sigma = preset.replace("sigma = 0.1", "sigma = 0.2");
+        assert_ne!(other_sigma, preset);
+        assert!(!same_experiment(preset, &other_sigma));
+        let fewer_seeds = preset.replace("seeds = [1, 2, 3]", "seeds = [1, 2]");
+        assert!(!same_experiment(preset, &fewer_seeds));
+        assert!(!same_experiment(preset, "not toml ["));
     }
 
     #[test]
