@@ -82,32 +82,31 @@ fn rate(workers: usize, run: usize, sigma: f64, directions: usize, scenarios: us
     ((e3 - e1) / (t3 - t1), (s3 - s1) / (t3 - t1))
 }
 
-/// The bare environment on one thread: control steps per second over the 36 training
-/// scenarios, each to the environment's end (median of three passes), with the action the
-/// "no-shedding" start policy takes (zero weights: `tanh` of its +3 action biases, a sliver
-/// of shedding every step, which costs a network re-solution per control step).
-fn bare_steps_per_second() -> f64 {
-    let mut env = FidvrEnv::new(&EnvConfig::builtin("rlgc").unwrap()).unwrap();
+/// The bare environment on one thread: control steps per second over one pass of the 36
+/// training scenarios, each to the environment's end, with the action the "no-shedding" start
+/// policy takes (zero weights: `tanh` of its +3 action biases, a sliver of shedding every
+/// step, which costs a network re-solution per control step).
+fn bare_steps_per_second(env: &mut FidvrEnv) -> f64 {
     let scenarios = ScenarioSet::Train.scenarios();
     let keep = vec![3.0f64.tanh(); env.action_size()];
-    let mut rates: Vec<f64> = (0..3)
-        .map(|_| {
-            let start = std::time::Instant::now();
-            let mut steps = 0u64;
-            for s in &scenarios {
-                env.reset(s).unwrap();
-                loop {
-                    steps += 1;
-                    if env.step(&keep).done {
-                        break;
-                    }
-                }
+    let start = std::time::Instant::now();
+    let mut steps = 0u64;
+    for s in &scenarios {
+        env.reset(s).unwrap();
+        loop {
+            steps += 1;
+            if env.step(&keep).done {
+                break;
             }
-            steps as f64 / start.elapsed().as_secs_f64()
-        })
-        .collect();
-    rates.sort_by(f64::total_cmp);
-    rates[1]
+        }
+    }
+    steps as f64 / start.elapsed().as_secs_f64()
+}
+
+/// The middle of three values.
+fn median3(mut v: [f64; 3]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[1]
 }
 
 /// The machine's own scaling, without the service: `fidvr evaluate` on the 136 test scenarios
@@ -147,18 +146,34 @@ fn main() {
         .unwrap_or_else(|| vec![1, 2]);
     // The service's efficiency: one worker, two directions, every training scenario per
     // direction, perturbations of sigma 1e-9 around the start policy: the same episodes as the
-    // bare environment's, so the two differ only by what the service adds.
-    let bare = bare_steps_per_second();
-    let mut service: Vec<f64> = (0..3).map(|k| rate(1, k, 1e-9, 2, 36).1).collect();
-    service.sort_by(f64::total_cmp);
+    // bare environment's, so the two differ only by what the service adds. Each training run
+    // sits between two bare passes and is compared with their mean: this VM's speed drifts by
+    // tens of percent within minutes, and a pair measured back to back shares the drift.
+    let mut env = FidvrEnv::new(&EnvConfig::builtin("rlgc").unwrap()).unwrap();
+    let mut before = bare_steps_per_second(&mut env);
+    let mut pairs = Vec::new();
+    for k in 0..3 {
+        let service = rate(1, k, 1e-9, 2, 36).1;
+        let after = bare_steps_per_second(&mut env);
+        let bare = 0.5 * (before + after);
+        println!(
+            "  run {}: bare environment {bare:.0} control steps/s (passes {before:.0} and {after:.0}), inside training iterations {service:.0}: {:.2}",
+            k + 1,
+            service / bare
+        );
+        pairs.push((bare, service));
+        before = after;
+    }
+    let ratio = |k: usize| pairs[k].1 / pairs[k].0;
     println!(
-        "control steps/s on one core: bare environment {bare:.0}, inside training iterations \
-         {:.0} (median of {:.0}, {:.0}, {:.0}): {:.2} of the bare environment",
-        service[1],
-        service[0],
-        service[1],
-        service[2],
-        service[1] / bare
+        "control steps/s on one core: bare environment {:.0}, inside training iterations {:.0} \
+         (medians of three): {:.2} of the bare environment (median of the runs' ratios {:.2}, {:.2}, {:.2})",
+        median3([pairs[0].0, pairs[1].0, pairs[2].0]),
+        median3([pairs[0].1, pairs[1].1, pairs[2].1]),
+        median3([ratio(0), ratio(1), ratio(2)]),
+        ratio(0),
+        ratio(1),
+        ratio(2)
     );
     let mut medians = Vec::new();
     for &w in &counts {

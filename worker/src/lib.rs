@@ -1,6 +1,8 @@
 //! # worker: runs rollout tasks for a coordinator
 //!
-//! A worker registers, leases tasks (as many as it has free threads), rebuilds each task's
+//! A worker registers, leases tasks (enough for every thread to have one running and one
+//! waiting, so a thread never idles through the report and lease round trips between two
+//! episodes), rebuilds each task's
 //! perturbed parameters from the published version (seed, noise scale, guided basis: fetched
 //! once per version, not per task), runs the full episode on its own copy of the environment,
 //! and reports the outcome. Simulation runs on plain OS threads, one episode per thread and
@@ -491,7 +493,10 @@ async fn run_until_stopped(
                 wait_for_result(&mut result_rx, &mut in_flight, &mut undelivered, heartbeat_every).await;
                 return Ok(());
             }
-            let free = threads - in_flight;
+            // One task running and one waiting per thread: the next episode starts as the
+            // last ends, not after a report and a lease (a few hundred microseconds each on
+            // loopback, a whole round trip across a cluster).
+            let free = (2 * threads).saturating_sub(in_flight);
             if free == 0 {
                 wait_for_result(&mut result_rx, &mut in_flight, &mut undelivered, heartbeat_every).await;
                 return Ok(());
