@@ -237,6 +237,40 @@ impl Pool {
         };
         w.last_seen = now;
         let digests = w.digests.clone();
+        let cores = w.cores as usize;
+        // Workers ask for a task to keep waiting beside each running one. That helps only
+        // while there is work for everyone: while the open batches hold no more pending tasks
+        // than the workers able to run them have cores, a worker gets only as many as it has
+        // cores not already busy, so no batch waits for a second episode on one worker while
+        // another sits idle.
+        let can_run = |w: &WorkerState, b: &OpenBatch| {
+            w.digests
+                .get(&b.job_id)
+                .is_some_and(|d| expected_digest(&b.job_id).as_deref() == Some(d.as_str()))
+        };
+        let open: Vec<&OpenBatch> = g
+            .batches
+            .values()
+            .filter(|b| !b.pending.is_empty())
+            .collect();
+        let all_cores: usize = g
+            .workers
+            .values()
+            .filter(|w| open.iter().any(|b| can_run(w, b)))
+            .map(|w| w.cores as usize)
+            .sum();
+        let pending: usize = open.iter().map(|b| b.pending.len()).sum();
+        let max = if pending > all_cores {
+            max
+        } else {
+            let held = g
+                .batches
+                .values()
+                .flat_map(|b| b.leased.values())
+                .filter(|(owner, _)| owner == worker)
+                .count();
+            max.min(cores.saturating_sub(held))
+        };
         let mut join = None;
         for b in g.batches.values_mut() {
             if b.pending.is_empty() {
@@ -619,10 +653,41 @@ mod tests {
     }
 
     #[tokio::test]
-    async fn outcomes_come_in_task_order_whoever_ran_them() {
+    async fn a_worker_leases_ahead_only_while_there_is_work_for_everyone() {
         let pool = Pool::new(1, Duration::from_secs(60), Duration::from_secs(60));
+        // Two one-core workers, each asking for a task to run and one to keep waiting.
         let a = pool.register(1, "a".into());
         let b = pool.register(1, "b".into());
+        pool.declare(&a, &[("j".into(), "d".into())]);
+        pool.declare(&b, &[("j".into(), "d".into())]);
+        let count = |o: LeaseOutcome| match o {
+            LeaseOutcome::Tasks(t) => t.len(),
+            _ => 0,
+        };
+        // Five tasks: more than the two cores, so a may take its waiting task too.
+        let _five = pool.open("j", vec![task(); 5], 0);
+        assert_eq!(count(pool.lease(&a, 2, digest)), 2);
+        // Three left, still more than two cores.
+        assert_eq!(count(pool.lease(&b, 2, digest)), 2);
+        // One left: only a worker with a free core gets it, and neither has one.
+        assert_eq!(count(pool.lease(&a, 2, digest)), 0);
+        assert_eq!(count(pool.lease(&b, 2, digest)), 0);
+        // A batch of two for two idle workers: one each, not both to the first that asks.
+        let pool = Pool::new(2, Duration::from_secs(60), Duration::from_secs(60));
+        let a = pool.register(1, "a".into());
+        let b = pool.register(1, "b".into());
+        pool.declare(&a, &[("j".into(), "d".into())]);
+        pool.declare(&b, &[("j".into(), "d".into())]);
+        let _two = pool.open("j", vec![task(); 2], 0);
+        assert_eq!(count(pool.lease(&a, 2, digest)), 1);
+        assert_eq!(count(pool.lease(&b, 2, digest)), 1);
+    }
+
+    #[tokio::test]
+    async fn outcomes_come_in_task_order_whoever_ran_them() {
+        let pool = Pool::new(1, Duration::from_secs(60), Duration::from_secs(60));
+        let a = pool.register(2, "a".into());
+        let b = pool.register(2, "b".into());
         assert_eq!(pool.lease(&a, 2, digest), LeaseOutcome::Idle);
         let (_, rx) = pool.open("j", vec![task(); 4], 0);
         assert_eq!(pool.lease(&a, 2, digest), LeaseOutcome::Join("j".into()));

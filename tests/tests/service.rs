@@ -134,11 +134,12 @@ fn a_worker_killed_mid_iteration_and_another_started_later_change_nothing() {
     let _b = start_worker(&c.url, 1, &[], &dir.join("b.log"));
     let job = submit(&c.url, "configs/smoke.toml", &[]);
     // The start evaluation is done: the first iteration's latent searches (216 episodes) are
-    // running, and worker a holds a lease.
+    // running, and worker a holds a lease: a one-thread worker holds at most two (one running,
+    // one waiting), so three in flight means both hold some.
     wait_for_iteration(&state, &job, 0, Duration::from_secs(120));
     let http = c.http.clone().unwrap();
     let start = Instant::now();
-    while metric(&http_get(&http, "/metrics"), "fidvr_tasks_in_flight") < 2.0 {
+    while metric(&http_get(&http, "/metrics"), "fidvr_tasks_in_flight") < 3.0 {
         assert!(
             start.elapsed().as_secs() < 60,
             "both workers never held a lease"

@@ -12,8 +12,8 @@
 //! before it gets any task of a job, the worker declares their digest and the coordinator
 //! refuses a mismatch. When the coordinator goes away the worker reconnects with backoff and
 //! registers again; results it could not deliver are delivered then. On shutdown it stops
-//! leasing, finishes what it runs (up to a drain timeout), reports, and gives back any lease
-//! left.
+//! leasing, takes the waiting tasks off its queue unstarted, finishes what it runs (up to a
+//! drain timeout), reports, and gives back any lease left (the unstarted ones included).
 //!
 //! Architecture invariant: the worker knows the coordinator only through `proto`.
 
@@ -448,6 +448,16 @@ async fn run_until_stopped(
             tracing::info!(worker = %worker_id, in_flight, "shutting down: finishing running episodes");
             draining = Some(Instant::now());
         }
+        if draining.is_some() {
+            // Waiting tasks are not started: `Leave` gives their leases back. An idle thread
+            // holds the queue's lock while it waits in `recv`, and then the queue is empty,
+            // so a failed `try_lock` leaves nothing behind.
+            if let Ok(q) = work_rx.try_lock() {
+                while q.try_recv().is_ok() {
+                    in_flight -= 1;
+                }
+            }
+        }
         // Every RPC below may find the coordinator gone: reconnect and register again.
         let step: Result<(), Step> = async {
             if !undelivered.is_empty() {
@@ -511,7 +521,8 @@ async fn run_until_stopped(
             let reply = match client
                 .lease(v1::LeaseRequest {
                     worker_id: worker_id.clone(),
-                    max_tasks: free as u32,
+                    // The coordinator refuses requests for more than 4096.
+                    max_tasks: free.min(4096) as u32,
                     ready_jobs,
                 })
                 .await
