@@ -10,7 +10,6 @@
 //! the figures and the table CSVs.
 
 use std::collections::BTreeMap;
-use std::fmt::Write as _;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -134,7 +133,13 @@ fn training_wall(dir: &Path) -> Option<f64> {
 }
 
 /// Refuses an occupied `out` unless resumed (with the same config) or forced.
-fn claim(out: &Path, text: &str, resume: bool, force: bool) -> Result<(), Failure> {
+fn claim(
+    out: &Path,
+    text: &str,
+    cfg: &ExperimentConfig,
+    resume: bool,
+    force: bool,
+) -> Result<(), Failure> {
     let stored = out.join("experiment.toml");
     if stored.exists() {
         if force {
@@ -160,7 +165,14 @@ fn claim(out: &Path, text: &str, resume: bool, force: bool) -> Result<(), Failur
         } else {
             let old = std::fs::read_to_string(&stored)
                 .with_context(|| format!("cannot read {}", stored.display()))?;
-            if !same_experiment(&old, text) {
+            let stored_cfg = ExperimentConfig::from_toml(&old, &stored.display().to_string())
+                .map_err(|e| {
+                    Failure::Input(anyhow!(
+                        "{} cannot be resumed: its stored config no longer reads ({e}); --force starts it afresh",
+                        out.display()
+                    ))
+                })?;
+            if !same_experiment(&stored_cfg, cfg) {
                 return Err(Failure::Input(anyhow!(
                     "{} was started with another config ({}); --force starts it afresh",
                     out.display(),
@@ -174,20 +186,16 @@ fn claim(out: &Path, text: &str, resume: bool, force: bool) -> Result<(), Failur
     Ok(())
 }
 
-/// Whether two experiment configs ask for the same runs and evaluations: their parsed values
-/// agree except for `description` (comments, layout and the report's prose may change between
-/// a run and its resumption; a setting may not).
-fn same_experiment(old: &str, new: &str) -> bool {
-    let parse = |text: &str| {
-        ExperimentConfig::from_toml(text, "experiment.toml").map(|mut cfg| {
-            cfg.description.clear();
-            cfg
-        })
+/// Whether two experiment configs ask for the same runs and evaluations: their values agree
+/// except for `description` (comments, layout and the report's prose may change between a run
+/// and its resumption; a setting may not). `name` counts as a setting: it titles the report
+/// and names the experiment's jobs on a coordinator.
+fn same_experiment(a: &ExperimentConfig, b: &ExperimentConfig) -> bool {
+    let without_description = |c: &ExperimentConfig| ExperimentConfig {
+        description: String::new(),
+        ..c.clone()
     };
-    match (parse(old), parse(new)) {
-        (Ok(a), Ok(b)) => a == b,
-        _ => false,
-    }
+    without_description(a) == without_description(b)
 }
 
 /// Runs `fidvr experiment`.
@@ -207,7 +215,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
             cfg.test_set
         ))
     })?;
-    claim(&args.out, &text, args.resume, args.force)?;
+    claim(&args.out, &text, &cfg, args.resume, args.force)?;
     let threads = args.local.threads();
     let remote = match &args.coordinator {
         None => None,
@@ -699,21 +707,21 @@ impl Trajectory {
         }
         writeln!(f, "{header}").context("cannot write a trajectory")?;
         // Voltages to 1e-5 pu and load to 1 kW: far finer than anything the figures or the
-        // reward resolve, and a third of the size of shortest round-trip digits.
-        let mut line = String::new();
+        // reward resolve, and a third of the size of shortest round-trip digits. Times to
+        // 0.1 ms, for any control step.
         for k in 0..self.times.len() {
-            line.clear();
             write!(
-                line,
-                "{:.2},{:.3},{:.5},{:.3e}",
+                f,
+                "{:.4},{:.3},{:.5},{:.3e}",
                 self.times[k], self.remaining_mw[k], self.tam_threshold[k], self.decision_s[k]
             )
-            .expect("writing to a String cannot fail");
+            .context("cannot write a trajectory")?;
             for v in &self.voltages[k] {
-                write!(line, ",{v:.5}").expect("writing to a String cannot fail");
+                write!(f, ",{v:.5}").context("cannot write a trajectory")?;
             }
-            writeln!(f, "{line}").context("cannot write a trajectory")?;
+            writeln!(f).context("cannot write a trajectory")?;
         }
+        f.flush().context("cannot write a trajectory")?;
         Ok(())
     }
 }
@@ -1348,20 +1356,28 @@ mod tests {
     #[test]
     fn a_resumption_ignores_comments_and_the_description_but_not_a_setting() {
         let preset = include_str!("../../configs/experiments/two-core.toml");
-        assert!(same_experiment(preset, preset));
+        let same = |a: &str, b: &str| {
+            same_experiment(
+                &ExperimentConfig::from_toml(a, "a").unwrap(),
+                &ExperimentConfig::from_toml(b, "b").unwrap(),
+            )
+        };
+        assert!(same(preset, preset));
         let reworded = format!(
             "# a new comment\n{}",
             preset.replace("About 1 %", "Roughly 1 %")
         );
-        assert!(same_experiment(preset, &reworded));
+        assert!(reworded.contains("Roughly 1 %"));
+        assert!(same(preset, &reworded));
         let relaid = preset.replace("seeds = [1, 2, 3]", "seeds = [\n  1,\n  2,\n  3,\n]");
-        assert!(same_experiment(preset, &relaid));
+        assert_ne!(relaid, preset);
+        assert!(same(preset, &relaid));
         let other_sigma = preset.replace("sigma = 0.1", "sigma = 0.2");
         assert_ne!(other_sigma, preset);
-        assert!(!same_experiment(preset, &other_sigma));
+        assert!(!same(preset, &other_sigma));
         let fewer_seeds = preset.replace("seeds = [1, 2, 3]", "seeds = [1, 2]");
-        assert!(!same_experiment(preset, &fewer_seeds));
-        assert!(!same_experiment(preset, "not toml ["));
+        assert_ne!(fewer_seeds, preset);
+        assert!(!same(preset, &fewer_seeds));
     }
 
     #[test]

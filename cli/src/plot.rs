@@ -470,16 +470,19 @@ fn render_png<R>(
 ) -> anyhow::Result<R> {
     let mut pixels = vec![0u8; size.0 as usize * size.1 as usize * 3];
     let drawn = draw(BitMapBackend::with_buffer(&mut pixels, size).into_drawing_area())?;
-    let file = std::fs::File::create(path)
-        .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
-    encode_png(std::io::BufWriter::new(file), &pixels, size)
+    // Encoded in memory first: a failed encoding leaves no empty file behind.
+    let mut png_bytes = Vec::new();
+    encode_png(&mut png_bytes, &pixels, size)
+        .map_err(|e| anyhow::anyhow!("cannot encode {}: {e}", path.display()))?;
+    std::fs::write(path, png_bytes)
         .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
     Ok(drawn)
 }
 
 /// Encodes RGB `pixels` of `(width, height)` as an 8-bit palette PNG at the best compression:
 /// a third of the bytes before deflate, and runs of one index compress far better than RGB
-/// triples (plotters' own RGB encoder wrote the 9-panel voltage figure in 3 MB; this, 0.75).
+/// triples (the two-core report's 9-panel voltage figure: 1.8 MB as RGB at the same
+/// compression, 0.75 MB so).
 /// See [`palette_of`] for the palette.
 fn encode_png(
     out: impl std::io::Write,
@@ -505,8 +508,8 @@ fn encode_png(
 /// The palette of an RGB image and every colour's index in it. A figure of at most 256
 /// colours keeps them all (lossless). Antialiased lines and text blend their colours into
 /// thousands more; then the palette is the 256 most frequent colours (the background, the
-/// lines' and the text's own colours among them, exactly) and every other colour, a blend a
-/// pixel wide, takes its nearest palette entry.
+/// lines' and the text's own colours are usually among them, exactly) and every other colour,
+/// mostly a blend a pixel wide, takes its nearest palette entry.
 fn palette_of(pixels: &[u8]) -> (Vec<[u8; 3]>, std::collections::HashMap<[u8; 3], u8>) {
     let mut count = std::collections::HashMap::<[u8; 3], u64>::new();
     for px in pixels.chunks_exact(3) {
@@ -530,7 +533,7 @@ fn palette_of(pixels: &[u8]) -> (Vec<[u8; 3]>, std::collections::HashMap<[u8; 3]
             } else {
                 (0..palette.len())
                     .min_by_key(|&p| distance(rgb, &palette[p]))
-                    .unwrap_or(0)
+                    .expect("the palette is full here")
             };
             (*rgb, index as u8)
         })
@@ -582,8 +585,7 @@ fn draw_voltage_panels(
         let n_bus = volts.first().map_or(0, Vec::len);
         for b in 0..n_bus {
             // One opaque colour for every bus: the panel reads as the band of voltages
-            // against the envelope, and the PNG stays small (100-odd anti-aliased colours
-            // made a 9-panel figure 3.3 MB).
+            // against the envelope.
             let color = RGBColor(31, 90, 160);
             let line = times
                 .iter()
@@ -636,9 +638,28 @@ mod tests {
     }
 
     #[test]
+    fn the_palette_keeps_256_colours_exactly_and_breaks_ties_by_colour() {
+        // 257 colours, each once: the palette is full at 256, and of the equally frequent
+        // colours the greatest, (0, 1, 0), is the one left out (ties go by colour).
+        let mut pixels: Vec<u8> = (0..256u32).flat_map(|k| [0, 0, k as u8]).collect();
+        pixels.extend([0, 1, 0]);
+        let (palette, index_of) = palette_of(&pixels);
+        assert_eq!(palette.len(), 256);
+        assert!(!palette.contains(&[0, 1, 0]));
+        // Its nearest kept colour is black, (0, 0, 0), at distance 1.
+        assert_eq!(palette[index_of[&[0, 1, 0]] as usize], [0, 0, 0]);
+        // With the 257th colour gone, all 256 are kept: lossless.
+        let (palette, _) = palette_of(&pixels[..3 * 256]);
+        assert_eq!(palette.len(), 256);
+        let mut png_bytes = Vec::new();
+        encode_png(&mut png_bytes, &pixels[..3 * 256], (16, 16)).unwrap();
+        assert_eq!(decode_rgb(&png_bytes).2, &pixels[..3 * 256]);
+    }
+
+    #[test]
     fn a_figure_of_many_colours_keeps_its_frequent_ones_and_maps_the_rest_to_the_nearest() {
-        // White background, then 300 grey levels 0, 1, ..., 254 and 46 reds; 255 distinct
-        // colours appear twice, the 46 reds once.
+        // White background, then the 255 grey levels 0, 1, ..., 254 twice each and 46 reds
+        // once each: 302 colours, of which the 46 reds are the rarest.
         let mut pixels = vec![255u8; 3 * 1000];
         let mut put = |at: usize, rgb: [u8; 3]| pixels[3 * at..3 * at + 3].copy_from_slice(&rgb);
         for g in 0..255u8 {

@@ -150,6 +150,8 @@ fn main() {
     // sits between two bare passes and is compared with their mean: this VM's speed drifts by
     // tens of percent within minutes, and a pair measured back to back shares the drift.
     let mut env = FidvrEnv::new(&EnvConfig::builtin("rlgc").unwrap()).unwrap();
+    // A first pass on the fresh environment warms it up and is not counted.
+    bare_steps_per_second(&mut env);
     let mut before = bare_steps_per_second(&mut env);
     let mut pairs = Vec::new();
     for k in 0..3 {
