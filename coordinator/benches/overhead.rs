@@ -13,7 +13,6 @@ use std::time::Duration;
 use coordinator::pool::{LeaseOutcome, Pool};
 use criterion::{criterion_group, criterion_main, Criterion};
 use es_core::train::{Progress, TrainConfig, Trainer};
-use prost::Message;
 use proto::v1;
 use sim_core::scenario::ScenarioSet;
 
@@ -77,8 +76,8 @@ fn service_round(
     workers: &[String],
 ) -> Vec<es_core::work::TaskOutcome> {
     // The version every worker fetches once: encoded here as the server would.
-    let version = proto::convert::version_to_wire("job-0001", &trainer.context());
-    let encoded = version.encode_to_vec();
+    let version = proto::convert::version_to_wire("job-0001", trainer.context());
+    let encoded = proto::convert::encode_version(&version);
     std::hint::black_box(encoded.len());
     let ids: Vec<String> = trainer.scenarios().iter().map(|s| s.id.clone()).collect();
     let tasks: Vec<v1::Task> = batch
@@ -136,9 +135,13 @@ fn bench(c: &mut Criterion) {
     for _ in 0..16 {
         iteration(&mut trainer, &pool, &workers);
     }
+    let version = proto::convert::version_to_wire("job-0001", trainer.context());
     eprintln!(
-        "policy parameters: {}, tasks per iteration: 3072, workers: {WORKERS}",
-        trainer.shape().n_params()
+        "policy parameters: {}, guided basis: {} vectors, encoded version: {} bytes, tasks per \
+         iteration: 3072, workers: {WORKERS}",
+        trainer.shape().n_params(),
+        version.basis_k,
+        proto::convert::encode_version(&version).len()
     );
     let mut g = c.benchmark_group("coordinator");
     g.sample_size(30);

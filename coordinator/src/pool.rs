@@ -236,30 +236,51 @@ impl Pool {
             return LeaseOutcome::UnknownWorker;
         };
         w.last_seen = now;
-        let digests = w.digests.clone();
         let cores = w.cores as usize;
+        // Each open batch with the digest its job expects, asked once per batch and lease:
+        // the lookup may read the job's record, and a lease must not cost a lookup per worker.
+        struct Open {
+            id: u64,
+            expected: Option<String>,
+            /// Whether this worker declared the job, and with the expected digest.
+            declared: bool,
+            ready: bool,
+        }
+        let mine = &g.workers[worker].digests;
+        let open: Vec<Open> = g
+            .batches
+            .iter()
+            .filter(|(_, b)| !b.pending.is_empty())
+            .map(|(&id, b)| {
+                let expected = expected_digest(&b.job_id);
+                let declared = mine.get(&b.job_id);
+                Open {
+                    id,
+                    ready: declared.is_some_and(|d| expected.as_deref() == Some(d.as_str())),
+                    declared: declared.is_some(),
+                    expected,
+                }
+            })
+            .collect();
         // Workers ask for a task to keep waiting beside each running one. That helps only
         // while there is work for everyone: while the open batches hold no more pending tasks
         // than the workers able to run them have cores, a worker gets only as many as it has
         // cores not already busy, so no batch waits for a second episode on one worker while
         // another sits idle.
-        let can_run = |w: &WorkerState, b: &OpenBatch| {
-            w.digests
-                .get(&b.job_id)
-                .is_some_and(|d| expected_digest(&b.job_id).as_deref() == Some(d.as_str()))
-        };
-        let open: Vec<&OpenBatch> = g
-            .batches
-            .values()
-            .filter(|b| !b.pending.is_empty())
-            .collect();
         let all_cores: usize = g
             .workers
             .values()
-            .filter(|w| open.iter().any(|b| can_run(w, b)))
+            .filter(|w| {
+                open.iter().any(|o| {
+                    let job = &g.batches[&o.id].job_id;
+                    w.digests
+                        .get(job)
+                        .is_some_and(|d| o.expected.as_deref() == Some(d.as_str()))
+                })
+            })
             .map(|w| w.cores as usize)
             .sum();
-        let pending: usize = open.iter().map(|b| b.pending.len()).sum();
+        let pending: usize = open.iter().map(|o| g.batches[&o.id].pending.len()).sum();
         let max = if pending > all_cores {
             max
         } else {
@@ -272,15 +293,13 @@ impl Pool {
             max.min(cores.saturating_sub(held))
         };
         let mut join = None;
-        for b in g.batches.values_mut() {
-            if b.pending.is_empty() {
-                continue;
-            }
-            let ready = digests
-                .get(&b.job_id)
-                .is_some_and(|d| expected_digest(&b.job_id).as_deref() == Some(d.as_str()));
-            if !ready {
-                if !digests.contains_key(&b.job_id) {
+        for o in &open {
+            let b = g
+                .batches
+                .get_mut(&o.id)
+                .expect("open batches are in the map");
+            if !o.ready {
+                if !o.declared {
                     join.get_or_insert_with(|| b.job_id.clone());
                 }
                 continue;
@@ -333,12 +352,17 @@ impl Pool {
         let mut out = Reported::default();
         for r in results {
             // Workers that could run the task (they declared its job): a task error fails the
-            // batch once TASK_ERROR_WORKERS of them, or all, have reported it.
-            let eligible = g
-                .workers
-                .values()
-                .filter(|w| w.digests.contains_key(&r.job_id))
-                .count();
+            // batch once TASK_ERROR_WORKERS of them, or all, have reported it. Counted only for
+            // a task error: for every result it was a scan of all workers (a third of the
+            // service's time per iteration with 64 workers).
+            let eligible = if r.error.is_empty() {
+                0
+            } else {
+                g.workers
+                    .values()
+                    .filter(|w| w.digests.contains_key(&r.job_id))
+                    .count()
+            };
             let Some(b) = g.batches.get_mut(&r.batch) else {
                 out.ignored += 1;
                 continue;
@@ -650,6 +674,32 @@ mod tests {
 
     fn digest(_: &str) -> Option<String> {
         Some("d".into())
+    }
+
+    #[tokio::test]
+    async fn a_lease_looks_up_each_open_batch_once_however_many_workers_there_are() {
+        // The service's lookup reads the job's record: a lease that asked once per worker
+        // and batch cost 64 lookups on a 64-worker cluster, under the pool's lock.
+        let pool = Pool::new(1, Duration::from_secs(60), Duration::from_secs(60));
+        let workers: Vec<String> = (0..50)
+            .map(|k| {
+                let id = pool.register(4, format!("w{k}"));
+                pool.declare(&id, &[("j".into(), "d".into())]);
+                id
+            })
+            .collect();
+        let _one = pool.open("j", vec![task(); 10], 0);
+        let _two = pool.open("j", vec![task(); 10], 0);
+        let calls = std::cell::Cell::new(0);
+        let counted = |_: &str| {
+            calls.set(calls.get() + 1);
+            Some("d".to_string())
+        };
+        match pool.lease(&workers[7], 2, counted) {
+            LeaseOutcome::Tasks(t) => assert_eq!(t.len(), 2),
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(calls.get(), 2);
     }
 
     #[tokio::test]

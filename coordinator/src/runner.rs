@@ -194,8 +194,7 @@ async fn run_job(
             break;
         };
         if published != Some(batch.version) {
-            let ctx = trainer.context();
-            job.publish(proto::convert::version_to_wire(&rec.id, &ctx));
+            job.publish(&proto::convert::version_to_wire(&rec.id, trainer.context()));
             published = Some(batch.version);
         }
         let tasks: Vec<v1::Task> = batch

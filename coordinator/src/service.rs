@@ -407,7 +407,7 @@ impl Jobs for JobsService {
             normalizer: policy.normalizer.clone(),
         };
         // Unpublished when this call ends, however it ends; training versions stay.
-        let _published = j.publish_eval(proto::convert::version_to_wire(&req.job_id, &ctx));
+        let _published = j.publish_eval(&proto::convert::version_to_wire(&req.job_id, ctx));
         // Each scenario's latent by `fidvr evaluate`'s rule; the workers search where it says.
         let tasks: Vec<v1::Task> = scenarios
             .iter()
@@ -543,7 +543,7 @@ impl Workers for WorkersService {
                 // Gone (a damaged record set aside): nothing to lease from it.
                 continue;
             };
-            let expected = j.snapshot().case_digest;
+            let expected = j.case_digest();
             if d.case_digest != expected {
                 refused_jobs.push(v1::RefusedJob {
                     job_id: d.job_id.clone(),
@@ -563,7 +563,7 @@ impl Workers for WorkersService {
             .0
             .pool
             .lease(&req.worker_id, req.max_tasks as usize, |id| {
-                store.get(id).map(|j| j.snapshot().case_digest)
+                store.get(id).map(|j| j.case_digest())
             });
         let lease_ms = self.0.pool.lease_timeout.as_millis() as u32;
         let mut reply = match outcome {
@@ -613,7 +613,7 @@ impl Workers for WorkersService {
         let rec = j.snapshot();
         Ok(Response::new(v1::JobContext {
             job_id: rec.id,
-            spec_toml: rec.spec_toml,
+            spec_toml: rec.spec_toml.to_string(),
             case_digest: rec.case_digest,
         }))
     }
@@ -621,7 +621,7 @@ impl Workers for WorkersService {
     async fn fetch_version(
         &self,
         request: Request<v1::VersionRef>,
-    ) -> Result<Response<v1::VersionData>, Status> {
+    ) -> Result<Response<v1::EncodedVersion>, Status> {
         worker_auth(&self.0, &request)?;
         let req = request.into_inner();
         let j = job(&self.0, &req.job_id)?;
@@ -631,7 +631,7 @@ impl Workers for WorkersService {
                 req.job_id, req.version
             ))
         })?;
-        Ok(Response::new((*v).clone()))
+        Ok(Response::new(v1::EncodedVersion { version_data: v }))
     }
 
     async fn leave(

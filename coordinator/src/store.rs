@@ -20,6 +20,8 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
+use proto::Bytes;
+
 use proto::v1;
 use serde::{Deserialize, Serialize};
 use tokio::sync::watch;
@@ -71,8 +73,9 @@ pub struct JobRecord {
     pub state: State,
     /// Why it failed or was cancelled.
     pub message: String,
-    /// The self-contained spec (TOML).
-    pub spec_toml: String,
+    /// The self-contained spec (TOML), case files inline (hundreds of kB): shared, so that
+    /// a snapshot of the record (every status, listing and lease asks for one) copies none.
+    pub spec_toml: Arc<str>,
     /// Digest of the case files, as this coordinator read them.
     pub case_digest: String,
     /// Method (for listings).
@@ -129,11 +132,12 @@ pub struct Job {
     pub changed: watch::Sender<u64>,
     /// Set to cancel.
     pub cancel: watch::Sender<bool>,
-    /// The training parameter versions workers may fetch (the last few).
-    pub versions: Mutex<Vec<Arc<v1::VersionData>>>,
+    /// The training parameter versions workers may fetch (the last few), each encoded once
+    /// when published: every fetch is answered with the same bytes.
+    pub versions: Mutex<Vec<(u64, Bytes)>>,
     /// The versions of running evaluations, each removed when its evaluation ends; kept apart
     /// so that no number of evaluations can evict a training version.
-    pub eval_versions: Mutex<BTreeMap<u64, Arc<v1::VersionData>>>,
+    pub eval_versions: Mutex<BTreeMap<u64, Bytes>>,
     /// The policy at the last closed iteration, with that iteration (what `GetPolicy` and
     /// `Evaluate` serve while the job runs).
     pub policy: Mutex<Option<(u64, Arc<Vec<u8>>)>>,
@@ -158,6 +162,11 @@ impl Job {
     /// A copy of the record.
     pub fn snapshot(&self) -> JobRecord {
         lock(&self.record).clone()
+    }
+
+    /// The digest of the job's case files (what every lease checks a worker's against).
+    pub fn case_digest(&self) -> String {
+        lock(&self.record).case_digest.clone()
     }
 
     /// Changes the record, persists it, and wakes the watchers.
@@ -208,9 +217,10 @@ impl Job {
     }
 
     /// Publishes an evaluation's parameter version for as long as the returned guard lives.
-    pub fn publish_eval(self: &Arc<Self>, v: v1::VersionData) -> EvalVersion {
+    pub fn publish_eval(self: &Arc<Self>, v: &v1::VersionData) -> EvalVersion {
         let version = v.version;
-        lock(&self.eval_versions).insert(version, Arc::new(v));
+        let data = proto::convert::encode_version(v);
+        lock(&self.eval_versions).insert(version, data);
         EvalVersion {
             job: self.clone(),
             version,
@@ -218,21 +228,23 @@ impl Job {
     }
 
     /// Publishes a training parameter version (keeping the last four).
-    pub fn publish(&self, v: v1::VersionData) {
+    pub fn publish(&self, v: &v1::VersionData) {
+        // Encoded before the lock is taken (megabytes with a guided subspace).
+        let data = proto::convert::encode_version(v);
         let mut vs = lock(&self.versions);
-        vs.retain(|x| x.version != v.version);
-        vs.push(Arc::new(v));
+        vs.retain(|(version, _)| *version != v.version);
+        vs.push((v.version, data));
         if vs.len() > 4 {
             vs.remove(0);
         }
     }
 
-    /// A published version.
-    pub fn version(&self, version: u64) -> Option<Arc<v1::VersionData>> {
+    /// A published version, encoded (a `VersionData`).
+    pub fn version(&self, version: u64) -> Option<Bytes> {
         let training = lock(&self.versions)
             .iter()
-            .find(|v| v.version == version)
-            .cloned();
+            .find(|(v, _)| *v == version)
+            .map(|(_, data)| data.clone());
         training.or_else(|| lock(&self.eval_versions).get(&version).cloned())
     }
 
@@ -479,7 +491,7 @@ impl Store {
             name,
             state: State::Queued,
             message: String::new(),
-            spec_toml,
+            spec_toml: spec_toml.into(),
             case_digest,
             method,
             iteration: 0,
@@ -527,5 +539,50 @@ impl Store {
             .find(|j| lock(&j.record).state == State::Running)
             .or_else(|| all.iter().find(|j| lock(&j.record).state == State::Queued))
             .cloned()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_published_version_is_encoded_once_and_every_fetch_shares_the_bytes() {
+        let dir = std::env::temp_dir().join(format!("fidvr-store-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let store = Store::open(&dir).unwrap();
+        let job = store
+            .create(
+                "n".into(),
+                "spec".into(),
+                "digest".into(),
+                "es".into(),
+                3,
+                None,
+            )
+            .unwrap();
+        let v = v1::VersionData {
+            job_id: job.snapshot().id,
+            version: 7,
+            sigma: 0.05,
+            params: vec![0.25, -1.5, 3.0],
+            basis: vec![1.0; 6],
+            basis_k: 2,
+            ..Default::default()
+        };
+        job.publish(&v);
+        let (a, b) = (job.version(7).unwrap(), job.version(7).unwrap());
+        assert_eq!(a.as_ptr(), b.as_ptr(), "two fetches, one buffer");
+        let back = proto::convert::decode_version(v1::EncodedVersion { version_data: a }).unwrap();
+        assert_eq!(back.params, v.params);
+        assert_eq!((back.basis_k, back.basis.len()), (2, 6));
+        assert!(job.version(8).is_none());
+        // A record snapshot shares the spec text too.
+        assert!(Arc::ptr_eq(
+            &job.snapshot().spec_toml,
+            &job.snapshot().spec_toml
+        ));
+        assert_eq!(job.case_digest(), "digest");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -6,10 +6,13 @@ use es_core::normalizer::{Normalizer, RunningStat};
 use es_core::work::{RolloutTask, TaskOutcome, VersionContext};
 use sim_core::env::{EpisodeEnd, EpisodeOutcome};
 
+use prost::Message;
+
 use crate::v1;
 
-/// A parameter version for the wire.
-pub fn version_to_wire(job_id: &str, c: &VersionContext) -> v1::VersionData {
+/// A parameter version for the wire (its vectors move: with a guided basis they are
+/// megabytes).
+pub fn version_to_wire(job_id: &str, c: VersionContext) -> v1::VersionData {
     v1::VersionData {
         job_id: job_id.to_string(),
         version: c.version,
@@ -17,11 +20,27 @@ pub fn version_to_wire(job_id: &str, c: &VersionContext) -> v1::VersionData {
         sigma: c.sigma,
         alpha: c.alpha,
         basis_k: c.basis_k as u32,
-        basis: c.basis.clone(),
-        params: c.params.clone(),
-        normalizer_mean: c.normalizer.mean.clone(),
-        normalizer_inv_std: c.normalizer.inv_std.clone(),
+        basis: c.basis,
+        params: c.params,
+        normalizer_mean: c.normalizer.mean,
+        normalizer_inv_std: c.normalizer.inv_std,
     }
+}
+
+/// A parameter version encoded once for all the workers that fetch it (an `EncodedVersion`'s
+/// bytes).
+pub fn encode_version(v: &v1::VersionData) -> prost::bytes::Bytes {
+    v.encode_to_vec().into()
+}
+
+/// A fetched parameter version, decoded (sizes are checked by [`VersionContext::check`]).
+///
+/// # Errors
+/// The bytes are not a `VersionData`.
+pub fn decode_version(e: v1::EncodedVersion) -> Result<VersionContext, String> {
+    v1::VersionData::decode(e.version_data)
+        .map(version_from_wire)
+        .map_err(|e| format!("not a parameter version: {e}"))
 }
 
 /// A parameter version from the wire (sizes are checked by [`VersionContext::check`]).

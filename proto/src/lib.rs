@@ -12,6 +12,9 @@ pub mod auth;
 pub mod convert;
 pub mod job;
 
+/// Shared immutable bytes (an encoded parameter version is sent to every worker as one).
+pub use prost::bytes::Bytes;
+
 /// The generated messages, clients and servers (package `fidvr.v1`).
 #[allow(
     missing_docs,

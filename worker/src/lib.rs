@@ -593,18 +593,24 @@ async fn run_until_stopped(
                             Err(s) if s.code() == Code::NotFound => continue,
                             Err(s) => return Err(Step::Rpc(s)),
                         };
-                        let v = proto::convert::version_from_wire(data);
-                        if let Err(e) = v.check(job.shape.n_params(), job.shape.observation) {
-                            undelivered.push(v1::TaskResult {
-                                job_id: task.job_id.clone(),
-                                batch: task.batch,
-                                index: task.index,
-                                error: format!("parameter version {}: {e}", task.version),
-                                ..Default::default()
-                            });
-                            continue;
-                        }
-                        let v = Arc::new(v);
+                        let checked = proto::convert::decode_version(data).and_then(|v| {
+                            v.check(job.shape.n_params(), job.shape.observation)
+                                .map(|()| v)
+                                .map_err(|e| e.to_string())
+                        });
+                        let v = match checked {
+                            Ok(v) => Arc::new(v),
+                            Err(e) => {
+                                undelivered.push(v1::TaskResult {
+                                    job_id: task.job_id.clone(),
+                                    batch: task.batch,
+                                    index: task.index,
+                                    error: format!("parameter version {}: {e}", task.version),
+                                    ..Default::default()
+                                });
+                                continue;
+                            }
+                        };
                         versions.push_back((key, v.clone()));
                         if versions.len() > 8 {
                             versions.pop_front();
