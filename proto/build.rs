@@ -7,7 +7,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     tonic_prost_build::configure()
         .build_client(true)
         .build_server(true)
-        // Shared, not copied, when the coordinator answers each worker's fetch.
+        // One buffer for every worker's fetch: the version is encoded once, not cloned and
+        // re-encoded per worker (tonic still copies it into each reply's frames).
         .bytes(".fidvr.v1.EncodedVersion.version_data")
         .compile_fds(fds)?;
     Ok(())

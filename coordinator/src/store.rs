@@ -143,11 +143,15 @@ pub struct Job {
     pub policy: Mutex<Option<(u64, Arc<Vec<u8>>)>>,
     /// Its directory.
     pub dir: PathBuf,
+    /// The record's case digest, which never changes: read by every lease without the
+    /// record's lock (which `update` holds through a write to disk).
+    case_digest: Arc<str>,
 }
 
 impl Job {
     fn new(record: JobRecord, dir: PathBuf, history: Vec<(u64, String)>) -> Job {
         Job {
+            case_digest: record.case_digest.as_str().into(),
             record: Mutex::new(record),
             history: Mutex::new(history),
             changed: watch::channel(0).0,
@@ -166,7 +170,7 @@ impl Job {
 
     /// The digest of the job's case files (what every lease checks a worker's against).
     pub fn case_digest(&self) -> String {
-        lock(&self.record).case_digest.clone()
+        self.case_digest.to_string()
     }
 
     /// Changes the record, persists it, and wakes the watchers.

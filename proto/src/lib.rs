@@ -26,11 +26,15 @@ pub mod v1 {
     tonic::include_proto!("fidvr.v1");
 }
 
-/// The fidvr version every process reports; coordinator and workers must agree on it.
-pub const VERSION: &str = env!("CARGO_PKG_VERSION");
+/// The version every process reports on registration; coordinator and workers must agree on
+/// it exactly. It is the fidvr version with the wire revision: the revision changes whenever
+/// a message or RPC changes shape within one fidvr version, so that a worker and a coordinator
+/// built from either side of the change refuse each other at `Register` instead of failing
+/// jobs (revision 2: `FetchVersion` answers with an `EncodedVersion`).
+pub const VERSION: &str = concat!(env!("CARGO_PKG_VERSION"), "+wire.2");
 
 /// Largest message a coordinator or worker decodes (a paper-size parameter version with a
-/// full guided basis is about 2.5 MB; 64 MiB leaves room for much larger policies).
+/// full 16-vector guided basis is about 3.4 MB; 64 MiB leaves room for much larger policies).
 pub const MAX_MESSAGE_BYTES: usize = 64 << 20;
 
 /// Largest job spec accepted, bytes: room for two inline case texts at
