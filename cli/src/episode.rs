@@ -8,7 +8,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{anyhow, Context};
-use es_core::evaluation::{check_fits, LearnedPolicy};
+use es_core::evaluation::{check_fits, check_shape, LearnedPolicy};
 use es_core::train::TrainedPolicy;
 use serde::Serialize;
 use sim_core::env::{
@@ -39,14 +39,27 @@ pub(crate) fn load_config(name: Option<&str>) -> Result<EnvConfig, Failure> {
 }
 
 /// Reads a trained policy (`policy.json` of `fidvr train`) and checks that it fits the
-/// environment.
-pub(crate) fn read_trained_policy(path: &Path, info: &EnvInfo) -> Result<TrainedPolicy, Failure> {
+/// environment and was trained for it; with `other_environment`, one trained for another
+/// environment (name, case or settings) is used with a warning instead of refused.
+pub(crate) fn read_trained_policy(
+    path: &Path,
+    info: &EnvInfo,
+    other_environment: bool,
+) -> Result<TrainedPolicy, Failure> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| anyhow!("cannot read {}: {e}", path.display()))?;
     let tp: TrainedPolicy = serde_json::from_str(&text)
         .map_err(|e| anyhow!("{} is not a trained policy: {e}", path.display()))?;
-    check_fits(&tp, info)
+    if !other_environment {
+        check_fits(&tp, info)
+            .map_err(|e| anyhow!("{} is not a usable trained policy: {e}", path.display()))?;
+        return Ok(tp);
+    }
+    check_shape(&tp, info)
         .map_err(|e| anyhow!("{} is not a usable trained policy: {e}", path.display()))?;
+    if let Err(e) = tp.check_environment(&info.config, &info.case_digest, &info.settings) {
+        tracing::warn!("{}: {e}; used anyway (--other-environment)", path.display());
+    }
     Ok(tp)
 }
 
@@ -57,7 +70,7 @@ fn load_learned(
     info: &EnvInfo,
     scenario: &FaultScenario,
 ) -> Result<Box<dyn Policy + Send>, Failure> {
-    let tp = read_trained_policy(path, info)?;
+    let tp = read_trained_policy(path, info, false)?;
     let policy = LearnedPolicy::for_scenario(Arc::new(tp), info, scenario)
         .map_err(|e| Failure::Input(anyhow!(e)))?;
     Ok(Box::new(policy))

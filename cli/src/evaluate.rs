@@ -39,6 +39,11 @@ pub struct Args {
     /// A DYR file with the composite loads (and machines) instead of the config's.
     #[arg(long, value_name = "DYR")]
     dyr: Option<std::path::PathBuf>,
+    /// Evaluate a trained policy on an environment other than the one it was trained for
+    /// (another config name, case files or episode settings: a robustness study), with a
+    /// warning naming what differs, instead of refusing it. Its sizes must still fit.
+    #[arg(long)]
+    other_environment: bool,
     /// Worker threads (default: all cores). Results do not depend on it.
     #[arg(long, value_name = "N", value_parser = crate::simulate::parse_count)]
     threads: Option<usize>,
@@ -159,7 +164,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
             .map_err(|e| Failure::Input(anyhow!(e)))?;
         Evaluated::Baseline(args.policy.clone())
     } else {
-        let tp = crate::episode::read_trained_policy(path, &info)?;
+        let tp = crate::episode::read_trained_policy(path, &info, args.other_environment)?;
         Evaluated::Learned(std::sync::Arc::new(tp))
     };
     let threads = args

@@ -206,8 +206,9 @@ pub fn run(args: Args) -> Result<(), Failure> {
     let cfg = ExperimentConfig::from_toml(&text, &args.config.display().to_string())
         .map_err(|e| Failure::Input(anyhow!(e)))?;
     let env_config = load_config(Some(&cfg.environment))?;
-    // Built once here to report the environment's initial-limit changes once.
-    crate::episode::build_env(&env_config)?;
+    // Built once here to report the environment's initial-limit changes once, and to check
+    // the trained policies against.
+    let env_info = crate::episode::build_env(&env_config)?.info().clone();
     let test_set = ScenarioSet::from_name(&cfg.test_set).ok_or_else(|| {
         Failure::Input(anyhow!(
             "{}: test_set must be train or test, not {:?}",
@@ -282,6 +283,13 @@ pub fn run(args: Args) -> Result<(), Failure> {
             .with_context(|| format!("cannot read {}", dir.join("policy.json").display()))?;
         let policy: TrainedPolicy = serde_json::from_slice(&bytes)
             .with_context(|| format!("{} is not a trained policy", dir.display()))?;
+        // A finished run is reused as it is: it must have been trained for this environment.
+        es_core::evaluation::check_fits(&policy, &env_info).map_err(|e| {
+            Failure::Input(anyhow!(
+                "{}: {e}; --force retrains the experiment",
+                dir.join("policy.json").display()
+            ))
+        })?;
         subjects.push(Subject::Run {
             method,
             seed,

@@ -120,6 +120,36 @@ fn a_short_run_writes_metrics_checkpoint_and_policy_the_same_on_any_thread_count
     ]);
     assert!(out.status.success(), "{}", stderr(&out));
     assert_eq!(params(&two), params(&three), "resumed equals uninterrupted");
+    // Resuming under the same environment name but another integration step is refused, by
+    // field, before anything runs: the checkpoint records the settings it was trained under.
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    let coarse = base.join("rlgc-120.toml");
+    std::fs::write(
+        &coarse,
+        std::fs::read_to_string(root.join("configs/env/rlgc.toml"))
+            .unwrap()
+            .replace("steps_per_second = 240", "steps_per_second = 120"),
+    )
+    .unwrap();
+    let out = fidvr(&[
+        "train",
+        "--config",
+        "configs/train/ars.toml",
+        "--quick",
+        "--iterations",
+        "3",
+        "--env-config",
+        coarse.to_str().unwrap(),
+        "--resume",
+        "--out",
+        one.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("steps_per_second: 240 and 120"),
+        "{}",
+        stderr(&out)
+    );
     std::fs::remove_dir_all(&base).ok();
 }
 

@@ -158,7 +158,7 @@ async fn run_job(
         Trainer::new(spec.train.clone(), obs, act, index, scenarios, 1)
             .map_err(|e| e.to_string())?
     };
-    trainer.set_environment(&info.config, &info.case_digest);
+    trainer.set_environment(&info.config, &info.case_digest, &info.settings);
     // A user may have cancelled the job while it was being prepared (it was still queued
     // then): the state change and that check happen under one lock.
     let mut cancelled_early = false;

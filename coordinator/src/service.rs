@@ -149,6 +149,7 @@ impl Jobs for JobsService {
         }
         let spec = JobSpec::from_toml(&req.spec_toml, None)
             .map_err(|e| Status::invalid_argument(e.to_string()))?;
+        let mut resume_environment = None;
         let checkpoint = if req.resume_checkpoint.is_empty() {
             None
         } else {
@@ -163,6 +164,7 @@ impl Jobs for JobsService {
                 ));
             }
             cp.config.iterations = spec.train.iterations;
+            resume_environment = cp.environment.clone();
             Some(crate::store::seal_checkpoint(&cp))
         };
         if self.0.data_dir.is_none() {
@@ -180,6 +182,18 @@ impl Jobs for JobsService {
             tokio::task::spawn_blocking(move || self_contained(&shared, spec))
                 .await
                 .map_err(internal)??;
+        // A run continues on the environment it started on: same config name, grid and
+        // episode settings (a checkpoint written before they were recorded is checked by
+        // name and grid).
+        if let Some(e) = &resume_environment {
+            e.check(
+                "resume_checkpoint: it was written",
+                &info.config,
+                &info.case_digest,
+                &info.settings,
+            )
+            .map_err(Status::invalid_argument)?;
+        }
         // Before anything is allocated for it: a job the coordinator cannot hold is refused,
         // never accepted to abort the process (then and at every restart).
         let need = spec.train.memory_estimate(

@@ -48,11 +48,25 @@ pub enum EvaluationError {
     Env(#[from] EnvError),
 }
 
-/// Checks that `tp` is consistent and fits the environment described by `info`.
+/// Checks that `tp` is consistent, fits the environment described by `info` and was trained
+/// for it ([`TrainedPolicy::check_environment`]): what a policy read from a file must pass.
 ///
 /// # Errors
 /// The first part that does not fit.
 pub fn check_fits(tp: &TrainedPolicy, info: &EnvInfo) -> Result<(), EvaluationError> {
+    check_shape(tp, info)?;
+    tp.check_environment(&info.config, &info.case_digest, &info.settings)
+        .map_err(EvaluationError::Mismatch)
+}
+
+/// Checks that `tp` is consistent and fits the environment described by `info` (sizes and
+/// action buses), whatever environment it was trained for: what acting needs. A policy
+/// deliberately evaluated on another environment (`fidvr evaluate --other-environment`)
+/// passes this and not [`check_fits`].
+///
+/// # Errors
+/// The first part that does not fit.
+pub fn check_shape(tp: &TrainedPolicy, info: &EnvInfo) -> Result<(), EvaluationError> {
     tp.check().map_err(EvaluationError::Mismatch)?;
     if tp.shape.observation != info.observation_size || tp.shape.actions != info.action_size {
         return Err(EvaluationError::Mismatch(format!(
@@ -61,8 +75,6 @@ pub fn check_fits(tp: &TrainedPolicy, info: &EnvInfo) -> Result<(), EvaluationEr
         )));
     }
     info.action_voltage_index()
-        .map_err(EvaluationError::Mismatch)?;
-    tp.check_environment(&info.config, &info.case_digest)
         .map_err(EvaluationError::Mismatch)?;
     Ok(())
 }
@@ -85,13 +97,14 @@ impl LearnedPolicy {
     /// The policy `tp` with `latent`, for the environment described by `info`.
     ///
     /// # Errors
-    /// The policy does not fit the environment, or the latent the policy.
+    /// The policy does not fit the environment, or the latent the policy. Whether it was
+    /// trained for this environment is checked where it is read ([`check_fits`]).
     pub fn new(
         tp: Arc<TrainedPolicy>,
         info: &EnvInfo,
         latent: Vec<f64>,
     ) -> Result<LearnedPolicy, EvaluationError> {
-        check_fits(&tp, info)?;
+        check_shape(&tp, info)?;
         check_latent(&tp, &latent)?;
         let policy = LstmPolicy::new(tp.shape);
         Ok(LearnedPolicy {

@@ -423,6 +423,10 @@ pub struct Checkpoint {
     /// Their control steps.
     #[serde(default)]
     pub control_steps: u64,
+    /// The environment the run trains for (absent in checkpoints written before it was
+    /// recorded, and in runs that never named one).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub environment: Option<EnvIdentity>,
 }
 
 /// A trained policy: what evaluation and deployment need.
@@ -457,36 +461,91 @@ pub struct Provenance {
     pub environment: String,
     /// SHA-256 of the case files the environment was built from (`EnvInfo::case_digest`).
     pub case_digest: String,
+    /// The environment config's settings that shape an episode (`EnvInfo::settings`; absent
+    /// in files written before they were recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub environment_settings: Option<toml::Table>,
     /// The fidvr version that trained it.
     pub fidvr_version: String,
     /// The whole training config.
     pub training: TrainConfig,
 }
 
-impl TrainedPolicy {
-    /// Checks that the policy was trained for this environment: the environment config's name
-    /// and the case files' digest. A policy without provenance (an older file) passes: there
-    /// is nothing to check it against.
+/// The environment a run trains for, as checkpoints record it: resuming under another
+/// environment is refused rather than continued on a grid or settings the run did not start
+/// with.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EnvIdentity {
+    /// The environment config's name (`EnvInfo::config`).
+    pub environment: String,
+    /// SHA-256 of the case files (`EnvInfo::case_digest`).
+    pub case_digest: String,
+    /// The settings that shape an episode (`EnvInfo::settings`); `None`: not recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub settings: Option<toml::Table>,
+}
+
+impl EnvIdentity {
+    /// Checks this identity against an environment's; `what` starts the message ("it was
+    /// trained").
     ///
     /// # Errors
-    /// The first of the two that differs, with both values.
-    pub fn check_environment(&self, environment: &str, case_digest: &str) -> Result<(), String> {
+    /// The first of name, case digest and settings that differs, with both values.
+    pub fn check(
+        &self,
+        what: &str,
+        environment: &str,
+        case_digest: &str,
+        settings: &toml::Table,
+    ) -> Result<(), String> {
+        if self.environment != environment {
+            return Err(format!(
+                "{what} for the environment config '{}', not '{environment}'",
+                self.environment
+            ));
+        }
+        if self.case_digest != case_digest {
+            return Err(format!(
+                "{what} on other case files (digest {}, this environment's is {case_digest})",
+                short(&self.case_digest)
+            ));
+        }
+        if let Some(recorded) = &self.settings {
+            let differ = sim_core::env::config::settings_differences(recorded, settings, 4);
+            if !differ.is_empty() {
+                return Err(format!(
+                    "{what} under other settings of the environment '{environment}' (recorded \
+                     value, then this environment's): {}",
+                    differ.join("; ")
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl TrainedPolicy {
+    /// Checks that the policy was trained for this environment: the environment config's
+    /// name, the case files' digest and the settings that shape an episode. A policy without
+    /// provenance (an older file) passes: there is nothing to check it against.
+    ///
+    /// # Errors
+    /// The first of the three that differs, with both values (the settings by field).
+    pub fn check_environment(
+        &self,
+        environment: &str,
+        case_digest: &str,
+        settings: &toml::Table,
+    ) -> Result<(), String> {
         let Some(p) = &self.provenance else {
             return Ok(());
         };
-        if p.environment != environment {
-            return Err(format!(
-                "it was trained for the environment config '{}', not '{environment}'",
-                p.environment
-            ));
+        EnvIdentity {
+            environment: p.environment.clone(),
+            case_digest: p.case_digest.clone(),
+            settings: p.environment_settings.clone(),
         }
-        if p.case_digest != case_digest {
-            return Err(format!(
-                "it was trained on other case files (digest {}, this environment's is {case_digest})",
-                short(&p.case_digest)
-            ));
-        }
-        Ok(())
+        .check("it was trained", environment, case_digest, settings)
     }
 
     /// Checks that the parts fit the shape (a file edited by hand, or written for another
@@ -632,8 +691,8 @@ pub struct Trainer {
     open_episodes: u64,
     open_steps: u64,
     started: Instant,
-    /// The environment's config name and case digest, recorded in trained policies.
-    environment: Option<(String, String)>,
+    /// The environment trained for, recorded in trained policies.
+    environment: Option<EnvIdentity>,
 }
 
 /// The first 12 hex digits of a digest (enough to tell two apart in a message).
@@ -697,6 +756,7 @@ impl Trainer {
                 latents,
                 episodes: 0,
                 control_steps: 0,
+                environment: None,
             },
             policy,
             scenarios,
@@ -743,10 +803,16 @@ impl Trainer {
         Ok(t)
     }
 
-    /// Records the environment being trained for (its config name and case digest), so that
-    /// trained policies carry it.
-    pub fn set_environment(&mut self, config: &str, case_digest: &str) {
-        self.environment = Some((config.to_string(), case_digest.to_string()));
+    /// Records the environment being trained for (its config name, case digest and episode
+    /// settings), so that trained policies and checkpoints carry it.
+    pub fn set_environment(&mut self, config: &str, case_digest: &str, settings: &toml::Table) {
+        let identity = EnvIdentity {
+            environment: config.to_string(),
+            case_digest: case_digest.to_string(),
+            settings: Some(settings.clone()),
+        };
+        self.checkpoint.environment = Some(identity.clone());
+        self.environment = Some(identity);
     }
 
     /// The policy as trained so far, with its provenance when the environment is known
@@ -759,12 +825,13 @@ impl Trainer {
             normalizer: self.checkpoint.stats.snapshot(),
             mask: config.method.mask(),
             latents: self.checkpoint.latents.clone(),
-            provenance: self.environment.as_ref().map(|(env, digest)| Provenance {
+            provenance: self.environment.as_ref().map(|e| Provenance {
                 method: config.method,
                 seed: config.optimizer.seed,
                 iteration: self.iteration(),
-                environment: env.clone(),
-                case_digest: digest.clone(),
+                environment: e.environment.clone(),
+                case_digest: e.case_digest.clone(),
+                environment_settings: e.settings.clone(),
                 fidvr_version: env!("CARGO_PKG_VERSION").to_string(),
                 training: config.clone(),
             }),

@@ -165,11 +165,15 @@ fn a_checkpoint_resumes_on_the_same_bits() {
 #[test]
 fn a_trained_policy_says_what_it_is_and_refuses_another_environment() {
     let (mut t, _) = train("ars", 1, 2);
+    let rlgc = sim_core::env::EnvConfig::builtin("rlgc").unwrap();
+    let settings = rlgc.episode_settings();
     // Without the environment the provenance is unknown, and nothing is refused.
     let anonymous = t.trained_policy();
     assert!(anonymous.provenance.is_none());
-    assert!(anonymous.check_environment("rlgc", "abc").is_ok());
-    t.set_environment("rlgc", "0123456789abcdef");
+    assert!(anonymous
+        .check_environment("rlgc", "abc", &settings)
+        .is_ok());
+    t.set_environment("rlgc", "0123456789abcdef", &settings);
     let tp = t.trained_policy();
     let p = tp.provenance.as_ref().unwrap();
     assert_eq!(p.method, es_core::train::TrainMethod::Ars);
@@ -177,16 +181,47 @@ fn a_trained_policy_says_what_it_is_and_refuses_another_environment() {
     assert_eq!(p.iteration, 2);
     assert_eq!(p.fidvr_version, env!("CARGO_PKG_VERSION"));
     assert_eq!(p.training.method, es_core::train::TrainMethod::Ars);
-    assert!(tp.check_environment("rlgc", "0123456789abcdef").is_ok());
+    assert!(tp
+        .check_environment("rlgc", "0123456789abcdef", &settings)
+        .is_ok());
     let other_config = tp
-        .check_environment("paper", "0123456789abcdef")
+        .check_environment("paper", "0123456789abcdef", &settings)
         .unwrap_err();
     assert!(
         other_config.contains("'rlgc'") && other_config.contains("'paper'"),
         "{other_config}"
     );
-    let other_case = tp.check_environment("rlgc", "fedcba").unwrap_err();
+    let other_case = tp
+        .check_environment("rlgc", "fedcba", &settings)
+        .unwrap_err();
     assert!(other_case.contains("0123456789ab"), "{other_case}");
+    // The same name on the same grid, but another integration step and reward: refused by
+    // field, with both values.
+    let mut changed = rlgc.clone();
+    changed.steps_per_second = 120;
+    changed.reward.shed_weight *= 2.0;
+    let other_settings = tp
+        .check_environment("rlgc", "0123456789abcdef", &changed.episode_settings())
+        .unwrap_err();
+    assert!(
+        other_settings.contains("steps_per_second: 240 and 120")
+            && other_settings.contains("reward.shed_weight"),
+        "{other_settings}"
+    );
+    // What does not shape an episode may change: the case's file names, the baselines.
+    let mut renamed = rlgc.clone();
+    renamed.raw = Some("elsewhere/case.raw".into());
+    renamed.mpc.candidates += 1;
+    renamed.threshold = Default::default();
+    assert!(tp
+        .check_environment("rlgc", "0123456789abcdef", &renamed.episode_settings())
+        .is_ok());
+    // A policy written before the settings were recorded is checked by name and case only.
+    let mut older = tp.clone();
+    older.provenance.as_mut().unwrap().environment_settings = None;
+    assert!(older
+        .check_environment("rlgc", "0123456789abcdef", &changed.episode_settings())
+        .is_ok());
     // It survives the JSON round trip (policy.json).
     let back: es_core::train::TrainedPolicy =
         serde_json::from_str(&serde_json::to_string(&tp).unwrap()).unwrap();

@@ -299,6 +299,23 @@ impl EnvConfig {
         Ok(c)
     }
 
+    /// The settings that shape an episode, as a table: every field but the name, where the
+    /// case comes from (`raw`, `dyr` and their texts: the case digest stands for the grid)
+    /// and the baselines' own settings (`threshold`, `mpc`). Trained policies and checkpoints
+    /// record it, so that one trained under other settings is refused, by field, where it
+    /// would otherwise run unnoticed on another environment of the same name.
+    pub fn episode_settings(&self) -> toml::Table {
+        let mut shaping = self.clone();
+        (shaping.raw_text, shaping.dyr_text) = (None, None);
+        (shaping.threshold, shaping.mpc) = (ThresholdConfig::default(), MpcConfig::default());
+        let mut table =
+            toml::Table::try_from(&shaping).expect("an environment config is a TOML table");
+        for field in ["name", "raw", "dyr", "threshold", "mpc"] {
+            table.remove(field);
+        }
+        table
+    }
+
     /// The case files the config names without carrying their text, as (field, path): what
     /// building it would open. `raw` before `dyr`.
     pub fn unread_case_files(&self) -> Vec<(&'static str, &Path)> {
@@ -532,6 +549,32 @@ impl EnvConfig {
         }
         Ok(())
     }
+}
+
+/// The settings that differ between two [`EnvConfig::episode_settings`] tables, as
+/// `field: a and b` (dotted paths, in key order, at most `limit`). A field only one
+/// table has is not compared: a policy written by another fidvr version may lack a setting
+/// this one has, or carry one it dropped.
+pub fn settings_differences(a: &toml::Table, b: &toml::Table, limit: usize) -> Vec<String> {
+    fn walk(path: &str, a: &toml::Table, b: &toml::Table, out: &mut Vec<String>) {
+        for (key, va) in a {
+            let Some(vb) = b.get(key) else { continue };
+            let here = if path.is_empty() {
+                key.clone()
+            } else {
+                format!("{path}.{key}")
+            };
+            match (va, vb) {
+                (toml::Value::Table(ta), toml::Value::Table(tb)) => walk(&here, ta, tb, out),
+                _ if va != vb => out.push(format!("{here}: {va} and {vb}")),
+                _ => {}
+            }
+        }
+    }
+    let mut out = Vec::new();
+    walk("", a, b, &mut out);
+    out.truncate(limit);
+    out
 }
 
 #[cfg(test)]

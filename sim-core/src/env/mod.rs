@@ -156,6 +156,9 @@ pub struct EnvInfo {
     /// SHA-256 (hex) of the RAW and DYR texts the environment was built from: processes that
     /// must simulate the same grid (coordinator and workers) compare it.
     pub case_digest: String,
+    /// The config's settings that shape an episode ([`EnvConfig::episode_settings`]), which
+    /// trained policies and checkpoints are checked against.
+    pub settings: toml::Table,
     /// Observation size.
     pub observation_size: usize,
     /// Action size.
@@ -642,6 +645,7 @@ impl FidvrEnv {
         let info = EnvInfo {
             config: config.name.clone(),
             case_digest: case_digest(raw.0, dyr.0),
+            settings: config.episode_settings(),
             observation_size: observed.len() + action_buses.len(),
             action_size: action_buses.len(),
             observation_names,

@@ -262,6 +262,7 @@ mod tests {
         EnvInfo {
             config: "test".into(),
             case_digest: String::new(),
+            settings: toml::Table::new(),
             observation_size: 4,
             action_size: 2,
             observation_names: vec![],
