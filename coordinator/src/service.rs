@@ -183,8 +183,8 @@ impl Jobs for JobsService {
                 .await
                 .map_err(internal)??;
         // A run continues on the environment it started on: same config name, grid and
-        // episode settings (a checkpoint written before they were recorded is checked by
-        // name and grid).
+        // episode settings (a checkpoint written before they were recorded carries none of
+        // them, and is not checked).
         if let Some(e) = &resume_environment {
             e.check(
                 "resume_checkpoint: it was written",

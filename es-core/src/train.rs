@@ -461,10 +461,11 @@ pub struct Provenance {
     pub environment: String,
     /// SHA-256 of the case files the environment was built from (`EnvInfo::case_digest`).
     pub case_digest: String,
-    /// The environment config's settings that shape an episode (`EnvInfo::settings`; absent
-    /// in files written before they were recorded).
+    /// The environment config's settings that shape an episode (`EnvInfo::settings`) as TOML
+    /// text, which keeps integers, infinities and NaN exact where JSON would not; absent in
+    /// files written before they were recorded.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub environment_settings: Option<toml::Table>,
+    pub environment_settings: Option<String>,
     /// The fidvr version that trained it.
     pub fidvr_version: String,
     /// The whole training config.
@@ -480,9 +481,10 @@ pub struct EnvIdentity {
     pub environment: String,
     /// SHA-256 of the case files (`EnvInfo::case_digest`).
     pub case_digest: String,
-    /// The settings that shape an episode (`EnvInfo::settings`); `None`: not recorded.
+    /// The settings that shape an episode (`EnvInfo::settings`) as TOML text; `None`: not
+    /// recorded.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub settings: Option<toml::Table>,
+    pub settings: Option<String>,
 }
 
 impl EnvIdentity {
@@ -510,8 +512,11 @@ impl EnvIdentity {
                 short(&self.case_digest)
             ));
         }
-        if let Some(recorded) = &self.settings {
-            let differ = sim_core::env::config::settings_differences(recorded, settings, 4);
+        if let Some(text) = &self.settings {
+            let recorded: toml::Table = toml::from_str(text).map_err(|e| {
+                format!("{what} under environment settings that no longer read ({e})")
+            })?;
+            let differ = sim_core::env::config::settings_differences(&recorded, settings, 4);
             if !differ.is_empty() {
                 return Err(format!(
                     "{what} under other settings of the environment '{environment}' (recorded \
@@ -809,7 +814,8 @@ impl Trainer {
         let identity = EnvIdentity {
             environment: config.to_string(),
             case_digest: case_digest.to_string(),
-            settings: Some(settings.clone()),
+            // A table of plain values always writes (`None` would leave it unchecked).
+            settings: toml::to_string(settings).ok(),
         };
         self.checkpoint.environment = Some(identity.clone());
         self.environment = Some(identity);

@@ -213,6 +213,9 @@ fn read_trained_policy(path: &std::path::Path, shared: &EnvShared) -> PyResult<T
             tp.shape.criteria
         )));
     }
+    // Trained for this environment: config name, case files and episode settings.
+    tp.check_environment(&info.config, &info.case_digest, &info.settings)
+        .map_err(bad)?;
     Ok(tp)
 }
 

@@ -188,3 +188,32 @@ def test_vector_env_inputs():
         fidvr.FidvrVectorEnv(0)
     with pytest.raises(ValueError, match="unknown scenario set or id"):
         venv.reset(options={"scenario": "train/pf0/bus1"})
+
+
+def test_a_policy_trained_for_another_environment_is_refused(tmp_path, env):
+    # The provenance `fidvr train` writes: the environment's name, case digest and settings.
+    info = env.env_info
+    p = json.loads(make_policy(tmp_path / "p.json").read_text())
+    p["provenance"] = {
+        "method": "ars",
+        "seed": 1,
+        "iteration": 1,
+        "environment": info["config"],
+        "case_digest": info["case_digest"],
+        "fidvr_version": "0.1.0",
+        "training": {"method": "ars", "iterations": 1, "scenarios_per_direction": 1},
+    }
+    ours = tmp_path / "ours.json"
+    ours.write_text(json.dumps(p))
+    fidvr.Policy.load(ours, env)
+    # Recorded settings as TOML text; a key the record lacks is not compared.
+    p["provenance"]["environment_settings"] = "steps_per_second = 120\n"
+    coarse = tmp_path / "coarse.json"
+    coarse.write_text(json.dumps(p))
+    with pytest.raises(ValueError, match=re.escape("steps_per_second: 120 and 240")):
+        fidvr.Policy.load(coarse, env)
+    p["provenance"]["environment"] = "paper"
+    renamed = tmp_path / "renamed.json"
+    renamed.write_text(json.dumps(p))
+    with pytest.raises(ValueError, match="trained for the environment config 'paper'"):
+        fidvr.Policy.load(renamed, env)

@@ -306,13 +306,36 @@ impl EnvConfig {
     /// would otherwise run unnoticed on another environment of the same name.
     pub fn episode_settings(&self) -> toml::Table {
         let mut shaping = self.clone();
+        (shaping.raw, shaping.dyr) = (None, None);
         (shaping.raw_text, shaping.dyr_text) = (None, None);
         (shaping.threshold, shaping.mpc) = (ThresholdConfig::default(), MpcConfig::default());
         let mut table =
             toml::Table::try_from(&shaping).expect("an environment config is a TOML table");
-        for field in ["name", "raw", "dyr", "threshold", "mpc"] {
+        for field in ["name", "threshold", "mpc"] {
             table.remove(field);
         }
+        // An override left unset is written as "record" (the DYR record's value), not left
+        // out: a key missing on one side is skipped as another fidvr version's, and adding
+        // or removing an override must count as a difference.
+        let CompositeOptions {
+            motor_fraction,
+            vstall_pu,
+            tstall_s,
+            load_factor,
+        } = self.composite;
+        let composite: toml::Table = [
+            ("motor_fraction", motor_fraction),
+            ("vstall_pu", vstall_pu),
+            ("tstall_s", tstall_s),
+            ("load_factor", load_factor),
+        ]
+        .into_iter()
+        .map(|(key, v)| {
+            let v = v.map_or_else(|| toml::Value::String("record".into()), toml::Value::Float);
+            (key.to_string(), v)
+        })
+        .collect();
+        table.insert("composite".into(), composite.into());
         table
     }
 
@@ -566,9 +589,19 @@ pub fn settings_differences(a: &toml::Table, b: &toml::Table, limit: usize) -> V
             };
             match (va, vb) {
                 (toml::Value::Table(ta), toml::Value::Table(tb)) => walk(&here, ta, tb, out),
-                _ if va != vb => out.push(format!("{here}: {va} and {vb}")),
+                _ if !same(va, vb) => out.push(format!("{here}: {va} and {vb}")),
                 _ => {}
             }
+        }
+    }
+    /// Equal values, NaN equal to NaN (a setting left NaN is the same setting).
+    fn same(a: &toml::Value, b: &toml::Value) -> bool {
+        match (a, b) {
+            (toml::Value::Float(x), toml::Value::Float(y)) => x == y || (x.is_nan() && y.is_nan()),
+            (toml::Value::Array(x), toml::Value::Array(y)) => {
+                x.len() == y.len() && x.iter().zip(y).all(|(p, q)| same(p, q))
+            }
+            _ => a == b,
         }
     }
     let mut out = Vec::new();
@@ -580,6 +613,43 @@ pub fn settings_differences(a: &toml::Table, b: &toml::Table, limit: usize) -> V
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn episode_settings_name_what_differs_and_ignore_what_does_not_shape_an_episode() {
+        let rlgc = EnvConfig::builtin("rlgc").unwrap();
+        let paper = EnvConfig::builtin("paper").unwrap();
+        let base = rlgc.episode_settings();
+        // The built-in pair differs in the composite overrides, including ones rlgc leaves
+        // to the record: an unset override is compared as "record", not skipped.
+        let d = settings_differences(&base, &paper.episode_settings(), 10);
+        assert!(
+            d.iter()
+                .any(|l| l.starts_with("composite.vstall_pu: \"record\" and")),
+            "{d:?}"
+        );
+        // Names, case files and the baselines' settings do not count.
+        let mut same = rlgc.clone();
+        same.name = "mine".into();
+        same.raw = Some("elsewhere.raw".into());
+        same.dyr_text = Some("text".into());
+        same.mpc.candidates += 1;
+        assert!(settings_differences(&base, &same.episode_settings(), 10).is_empty());
+        // A NaN setting is the same setting; an infinite one survives the TOML text the
+        // records keep.
+        let mut odd = rlgc.clone();
+        odd.reward.stop_level_pu = f64::NAN;
+        odd.reward.failure_delay_s = f64::INFINITY;
+        let t = odd.episode_settings();
+        let back: toml::Table = toml::from_str(&toml::to_string(&t).unwrap()).unwrap();
+        assert!(settings_differences(&t, &back, 10).is_empty());
+        let d = settings_differences(&base, &t, 10);
+        assert_eq!(d.len(), 2, "{d:?}");
+        assert!(d[0].starts_with("reward.failure_delay_s: ") && d[0].ends_with(" and inf"));
+        // Keys that only one side has (another fidvr version's) are skipped.
+        let mut older = base.clone();
+        older.remove("initial_limits");
+        assert!(settings_differences(&older, &base, 10).is_empty());
+    }
 
     #[test]
     fn builtin_configs_parse_and_differ_in_the_load_model() {
