@@ -20,7 +20,7 @@ use es_core::experiment::{
     method_name, summarize, ExperimentConfig, ScenarioResult, TableRow, Verdict, PAPER_TABLE_II,
     PAPER_TABLE_III,
 };
-use es_core::train::{TrainMethod, TrainedPolicy};
+use es_core::train::{EnvIdentity, TrainMethod, TrainedPolicy};
 use sim_core::env::episode::{record_episode, run_episode, Controller};
 use sim_core::env::{EnvConfig, EnvInfo, FidvrEnv, Policy};
 use sim_core::scenario::{FaultScenario, ScenarioSet};
@@ -63,7 +63,8 @@ pub struct Args {
 /// What an experiment writes into its output directory (removed by `--force`; nothing else
 /// there is touched).
 const OUTPUT_DIRS: [&str; 4] = ["runs", "eval", "trajectories", "figures"];
-const OUTPUT_FILES: [&str; 6] = [
+const OUTPUT_FILES: [&str; 7] = [
+    "environment.json",
     "report.md",
     "ranking.csv",
     "table2.csv",
@@ -186,6 +187,42 @@ fn claim(
     Ok(())
 }
 
+/// Binds an experiment directory to its environment: `environment.json` records the config's
+/// name, case digest and episode settings, and a resumption on another environment is refused
+/// before anything runs (its runs and evaluations belong to the recorded one). A directory
+/// started before the file existed is bound at its next resumption.
+fn claim_environment(out: &Path, info: &EnvInfo) -> Result<(), Failure> {
+    let path = out.join("environment.json");
+    match std::fs::read(&path) {
+        Ok(bytes) => {
+            let recorded: EnvIdentity = serde_json::from_slice(&bytes).map_err(|e| {
+                Failure::Input(anyhow!(
+                    "{} cannot be read ({e}); --force starts the experiment afresh",
+                    path.display()
+                ))
+            })?;
+            recorded
+                .check(
+                    "it was started",
+                    &info.config,
+                    &info.case_digest,
+                    &info.settings,
+                )
+                .map_err(|e| {
+                    Failure::Input(anyhow!("{}: {e}; --force starts it afresh", out.display()))
+                })
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            let here = EnvIdentity::new(&info.config, &info.case_digest, &info.settings);
+            let text = serde_json::to_string_pretty(&here).context("environment.json")?;
+            std::fs::write(&path, text + "\n")
+                .with_context(|| format!("cannot write {}", path.display()))?;
+            Ok(())
+        }
+        Err(e) => Err(anyhow!("cannot read {}: {e}", path.display()).into()),
+    }
+}
+
 /// Whether two experiment configs ask for the same runs and evaluations: their values agree
 /// except for `description` (comments, layout and the report's prose may change between a run
 /// and its resumption; a setting may not). `name` counts as a setting: it titles the report
@@ -217,6 +254,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
         ))
     })?;
     claim(&args.out, &text, &cfg, args.resume, args.force)?;
+    claim_environment(&args.out, &env_info)?;
     let threads = args.local.threads();
     let remote = match &args.coordinator {
         None => None,
@@ -1358,6 +1396,33 @@ mod tests {
         assert_eq!(training_wall(&dir), Some(4.0));
         std::fs::remove_file(dir.join("metrics.jsonl")).unwrap();
         assert_eq!(training_wall(&dir), None);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn an_experiment_directory_is_bound_to_its_environment() {
+        let dir = std::env::temp_dir().join(format!("fidvr-exp-env-{}", std::process::id()));
+        std::fs::remove_dir_all(&dir).ok();
+        std::fs::create_dir_all(&dir).unwrap();
+        let rlgc = load_config(Some("rlgc")).unwrap();
+        let info = FidvrEnv::new(&rlgc).unwrap().info().clone();
+        // The first claim records it, a second on the same environment passes.
+        claim_environment(&dir, &info).unwrap();
+        assert!(dir.join("environment.json").is_file());
+        claim_environment(&dir, &info).unwrap();
+        // Another integration step under the same name is refused, by field.
+        let mut coarse = rlgc.clone();
+        coarse.steps_per_second = 120;
+        let mut other = info.clone();
+        other.settings = coarse.episode_settings();
+        let Err(Failure::Input(e)) = claim_environment(&dir, &other) else {
+            panic!("another environment must be refused as bad input");
+        };
+        let shown = format!("{e:#}");
+        assert!(
+            shown.contains("steps_per_second: 240 and 120") && shown.contains("--force"),
+            "{shown}"
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

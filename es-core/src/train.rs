@@ -488,6 +488,16 @@ pub struct EnvIdentity {
 }
 
 impl EnvIdentity {
+    /// The identity of a config name, case digest and episode settings table.
+    pub fn new(environment: &str, case_digest: &str, settings: &toml::Table) -> EnvIdentity {
+        EnvIdentity {
+            environment: environment.to_string(),
+            case_digest: case_digest.to_string(),
+            // A table of plain values always writes (`None` would leave it unchecked).
+            settings: toml::to_string(settings).ok(),
+        }
+    }
+
     /// Checks this identity against an environment's; `what` starts the message ("it was
     /// trained").
     ///
@@ -811,12 +821,7 @@ impl Trainer {
     /// Records the environment being trained for (its config name, case digest and episode
     /// settings), so that trained policies and checkpoints carry it.
     pub fn set_environment(&mut self, config: &str, case_digest: &str, settings: &toml::Table) {
-        let identity = EnvIdentity {
-            environment: config.to_string(),
-            case_digest: case_digest.to_string(),
-            // A table of plain values always writes (`None` would leave it unchecked).
-            settings: toml::to_string(settings).ok(),
-        };
+        let identity = EnvIdentity::new(config, case_digest, settings);
         self.checkpoint.environment = Some(identity.clone());
         self.environment = Some(identity);
     }
