@@ -241,6 +241,8 @@ impl Pool {
         // the lookup may read the job's record, and a lease must not cost a lookup per worker.
         struct Open {
             id: u64,
+            job: String,
+            pending: usize,
             expected: Option<String>,
             /// Whether this worker declared the job, and with the expected digest.
             declared: bool,
@@ -256,6 +258,8 @@ impl Pool {
                 let declared = mine.get(&b.job_id);
                 Open {
                     id,
+                    job: b.job_id.clone(),
+                    pending: b.pending.len(),
                     ready: declared.is_some_and(|d| expected.as_deref() == Some(d.as_str())),
                     declared: declared.is_some(),
                     expected,
@@ -272,15 +276,14 @@ impl Pool {
             .values()
             .filter(|w| {
                 open.iter().any(|o| {
-                    let job = &g.batches[&o.id].job_id;
                     w.digests
-                        .get(job)
+                        .get(&o.job)
                         .is_some_and(|d| o.expected.as_deref() == Some(d.as_str()))
                 })
             })
             .map(|w| w.cores as usize)
             .sum();
-        let pending: usize = open.iter().map(|o| g.batches[&o.id].pending.len()).sum();
+        let pending: usize = open.iter().map(|o| o.pending).sum();
         let max = if pending > all_cores {
             max
         } else {
@@ -294,16 +297,16 @@ impl Pool {
         };
         let mut join = None;
         for o in &open {
-            let b = g
-                .batches
-                .get_mut(&o.id)
-                .expect("open batches are in the map");
             if !o.ready {
                 if !o.declared {
-                    join.get_or_insert_with(|| b.job_id.clone());
+                    join.get_or_insert_with(|| o.job.clone());
                 }
                 continue;
             }
+            // (Present: the map has not changed since `open` was taken from it.)
+            let Some(b) = g.batches.get_mut(&o.id) else {
+                continue;
+            };
             let mut out = Vec::with_capacity(max.min(b.pending.len()));
             let mut passed = Vec::new();
             while out.len() < max {
