@@ -279,3 +279,48 @@ pub fn outcome_from_wire(
         evaluation,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The message a result with these statistics gets (`None`: accepted).
+    fn verdict(mean: Vec<f64>, m2: Vec<f64>) -> Option<String> {
+        let task = v1::Task {
+            record_stats: true,
+            ..Default::default()
+        };
+        let r = v1::TaskResult {
+            reward: -1.0,
+            steps: 4,
+            stats: Some(v1::RunningStat { n: 4, mean, m2 }),
+            ..Default::default()
+        };
+        match outcome_from_wire(r, &task, 2) {
+            Ok(_) => None,
+            Err(ResultError::Invalid(m) | ResultError::Task(m)) => Some(m),
+        }
+    }
+
+    #[test]
+    fn observation_statistics_are_checked_value_by_value() {
+        assert_eq!(verdict(vec![1.0, -0.5], vec![0.0, 2.0]), None);
+        let out_of_range = Some("non-finite or out-of-range observation statistics".to_string());
+        let negative = Some("negative squared deviations (m2) in the statistics".to_string());
+        assert_eq!(verdict(vec![f64::NAN, 0.0], vec![0.0, 0.0]), out_of_range);
+        assert_eq!(
+            verdict(vec![f64::INFINITY, 0.0], vec![0.0, 0.0]),
+            out_of_range
+        );
+        assert_eq!(verdict(vec![2e9, 0.0], vec![0.0, 0.0]), out_of_range);
+        assert_eq!(verdict(vec![0.0, 0.0], vec![0.0, f64::NAN]), out_of_range);
+        assert_eq!(
+            verdict(vec![0.0, 0.0], vec![f64::NEG_INFINITY, 0.0]),
+            out_of_range
+        );
+        assert_eq!(verdict(vec![0.0, 0.0], vec![0.0, 1e30]), out_of_range);
+        assert_eq!(verdict(vec![0.0, 0.0], vec![-1.0, 0.0]), negative);
+        // A negative m2 beside an out-of-range mean reports the range.
+        assert_eq!(verdict(vec![f64::NAN, 0.0], vec![-1.0, 0.0]), out_of_range);
+    }
+}
