@@ -706,8 +706,6 @@ pub struct Trainer {
     open_episodes: u64,
     open_steps: u64,
     started: Instant,
-    /// The environment trained for, recorded in trained policies.
-    environment: Option<EnvIdentity>,
 }
 
 /// The first 12 hex digits of a digest (enough to tell two apart in a message).
@@ -781,7 +779,6 @@ impl Trainer {
             open_episodes: 0,
             open_steps: 0,
             started: Instant::now(),
-            environment: None,
         })
     }
 
@@ -821,13 +818,11 @@ impl Trainer {
     /// Records the environment being trained for (its config name, case digest and episode
     /// settings), so that trained policies and checkpoints carry it.
     pub fn set_environment(&mut self, config: &str, case_digest: &str, settings: &toml::Table) {
-        let identity = EnvIdentity::new(config, case_digest, settings);
-        self.checkpoint.environment = Some(identity.clone());
-        self.environment = Some(identity);
+        self.checkpoint.environment = Some(EnvIdentity::new(config, case_digest, settings));
     }
 
     /// The policy as trained so far, with its provenance when the environment is known
-    /// ([`Trainer::set_environment`]).
+    /// ([`Trainer::set_environment`], or the checkpoint it resumed from).
     pub fn trained_policy(&self) -> TrainedPolicy {
         let config = &self.checkpoint.config;
         TrainedPolicy {
@@ -836,7 +831,7 @@ impl Trainer {
             normalizer: self.checkpoint.stats.snapshot(),
             mask: config.method.mask(),
             latents: self.checkpoint.latents.clone(),
-            provenance: self.environment.as_ref().map(|e| Provenance {
+            provenance: self.checkpoint.environment.as_ref().map(|e| Provenance {
                 method: config.method,
                 seed: config.optimizer.seed,
                 iteration: self.iteration(),
