@@ -831,8 +831,12 @@ fn record(
         for (k, step) in rec.steps.iter().enumerate() {
             let obs = if k == 0 { &obs0 } else { &step_obs[k - 1] };
             l.act_at(step.start_s, obs, &mut action);
-            t.tam_threshold[k] =
-                es_core::mask::threshold(l.criteria(), step.start_s - t_clear).unwrap_or(f64::NAN);
+            t.tam_threshold[k] = es_core::mask::level(
+                es_core::mask::MaskKind::Trainable,
+                l.criteria(),
+                step.start_s - t_clear,
+            )
+            .unwrap_or(f64::NAN);
         }
     }
     Ok(t)
@@ -1328,7 +1332,7 @@ impl Report<'_> {
             .map(|t| {
                 (
                     t,
-                    es_core::mask::threshold(&es_core::mask::FIXED_CRITERION, t - t_clear)
+                    es_core::mask::level(es_core::mask::MaskKind::Fixed, &[], t - t_clear)
                         .unwrap_or(f64::NAN),
                 )
             })

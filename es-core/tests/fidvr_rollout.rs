@@ -1,5 +1,6 @@
 //! A learned policy on the FIDVR environment: the trainable mask never lets a bus shed while
-//! its voltage meets the policy's own criterion, and rollouts repeat bit for bit.
+//! its voltage meets the policy's own criterion, nor on the faulted snapshot at the clearing
+//! time, and rollouts repeat bit for bit.
 
 use es_core::mask::{threshold, MaskKind};
 use es_core::noise::{fill_normal, Domain};
@@ -43,6 +44,7 @@ fn the_trainable_mask_never_sheds_above_the_criterion() {
     let mut violations = 0;
     let mut shed_total = 0.0;
     let mut masked_requests = 0;
+    let mut at_clearing = 0;
     let mut stats = RunningStat::new(154);
     let result = rollout(
         &mut env,
@@ -69,6 +71,13 @@ fn the_trainable_mask_never_sheds_above_the_criterion() {
                 assert!(view.actions.iter().all(|a| *a == 1.0));
                 assert_eq!(view.reward, 0.0);
             }
+            // At the clearing time (1.1 s, a control step's start) the observation is the
+            // faulted grid, which every bus is below any criterion of: still nothing sheds.
+            if view.dt_after_clearing.abs() < 1e-9 {
+                at_clearing += 1;
+                assert!(view.actions.iter().all(|a| *a == 1.0));
+                assert!(view.info.shed_mw.iter().all(|s| *s == 0.0));
+            }
             // The criteria stay inside the paper's bounds.
             for (c, (lo, hi)) in view.criteria.iter().zip(es_core::policy::CRITERION_BOUNDS) {
                 assert!(*c >= lo && *c <= hi);
@@ -82,6 +91,10 @@ fn the_trainable_mask_never_sheds_above_the_criterion() {
         "the policy shed somewhere (the test is not vacuous)"
     );
     assert!(masked_requests > 0);
+    assert_eq!(
+        at_clearing, 1,
+        "the fault clears on a control step's boundary"
+    );
     assert_eq!(stats.n as usize, result.steps, "one observation per step");
     // The same rollout again: the same bits.
     let mut buffers2 = RolloutBuffers::new(&policy);

@@ -266,7 +266,7 @@ fn fidvr_episodes_under_uvls_and_threshold() {
         }
     }
     println!("FIDVR: {:#018x}", d.0);
-    assert_eq!(d.0, 0x077d8fae68c2faf4, "digest changed");
+    assert_eq!(d.0, 0x7a821d81f9d93beb, "digest changed");
 }
 
 /// The digest sees a one-ulp change (so the pins above are not vacuous).

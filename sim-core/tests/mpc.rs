@@ -47,7 +47,7 @@ fn mpc_episode(
 #[test]
 fn mpc_decides_the_same_on_any_environment_and_beats_the_threshold_rule_where_it_fails() {
     let config = config();
-    let sc = FaultScenario::by_id("train/pf3/bus15").unwrap();
+    let sc = FaultScenario::by_id("train/pf3/bus5").unwrap();
     let mut fresh = FidvrEnv::new(&config).unwrap();
     let (rewards, actions) = mpc_episode(&mut fresh, &config, &sc);
     // Another environment with another history (a different scenario run first), as a
@@ -61,7 +61,7 @@ fn mpc_decides_the_same_on_any_environment_and_beats_the_threshold_rule_where_it
         .iter()
         .zip(&rewards2)
         .all(|(a, b)| a.to_bits() == b.to_bits()));
-    // The threshold rule fails this scenario (the failure rule fires at 6.2 s); MPC recovers
+    // The threshold rule fails this scenario (reward -26,334: the failure rule fires); MPC recovers
     // it and scores higher.
     let info = fresh.info().clone();
     let mut rule = Threshold::new(&info, config.threshold).unwrap();

@@ -6,6 +6,11 @@ use num_complex::Complex64 as C64;
 use super::{ids_match, DynamicError, Event, EventKind, Simulator};
 use crate::network::BranchKind;
 
+/// Two times closer than this are the same instant: an event falls due at a step that starts
+/// within it of the event's time. So an event is applied at the start of the step after the one
+/// that ends at its time, and a state observed at an event's time is still the state before it.
+pub const EVENT_TIME_TOLERANCE_S: f64 = 1e-9;
+
 /// The scheduled events, in time order, and the first one not yet applied.
 #[derive(Debug, Clone, Default)]
 pub(super) struct EventQueue {
@@ -91,7 +96,11 @@ impl Simulator {
         let now = self.time();
         let mut matrix_changed = false;
         let mut any = false;
-        while let Some(e) = self.queue.peek().filter(|e| e.t <= now + 1e-9) {
+        while let Some(e) = self
+            .queue
+            .peek()
+            .filter(|e| e.t <= now + EVENT_TIME_TOLERANCE_S)
+        {
             let e = e.clone();
             self.queue.next += 1;
             any = true;

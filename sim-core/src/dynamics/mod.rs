@@ -36,6 +36,7 @@ mod setup;
 mod snapshot;
 mod units;
 
+pub use events::EVENT_TIME_TOLERANCE_S;
 pub use frequency::BUS_FREQUENCY_FILTER_S;
 pub use recorder::{LowestVoltage, Recorder};
 pub use setup::{acmtblu1_motors, MotorSpec};

@@ -232,9 +232,11 @@ pub struct RewardConfig {
 }
 
 impl RewardConfig {
-    /// The envelope level `dt` seconds after clearing (`None` before clearing).
+    /// The envelope level `dt` seconds after clearing (`None` before clearing, and at the
+    /// clearing time itself, whose observation is still the faulted grid: see
+    /// [`super::observed_after_clearing`]).
     pub fn level(&self, dt: f64) -> Option<f64> {
-        if dt <= 0.0 {
+        if !super::observed_after_clearing(dt) {
             return None;
         }
         Some(

@@ -18,6 +18,7 @@ pub mod policy;
 
 use serde::Serialize;
 
+pub use crate::dynamics::EVENT_TIME_TOLERANCE_S;
 pub use config::{
     ActionScope, ConfigError, EnvConfig, InitialLimits, MpcConfig, ObservationScope, RewardConfig,
     ThresholdConfig, MAX_CASE_TEXT_BYTES,
@@ -478,6 +479,17 @@ impl std::fmt::Debug for FidvrEnv {
             .field("action_size", &self.info.action_size)
             .finish()
     }
+}
+
+/// Whether a state observed `dt` seconds after the fault's clearing time shows the cleared
+/// network. At `dt = 0` it does not: the simulator applies the clearing at the start of the
+/// next step ([`crate::dynamics::EVENT_TIME_TOLERANCE_S`]), so the observation at the clearing
+/// time is the faulted grid. The reward counts voltages only after clearing in this sense (the
+/// reference's `t > T_c`), and the controllers that act only after clearing (the masks, the
+/// threshold rule, MPC's rules) use the same test, so none of them sheds on the faulted
+/// snapshot when a fault clears on a control step's boundary, as the training faults do.
+pub fn observed_after_clearing(dt: f64) -> bool {
+    dt > crate::dynamics::EVENT_TIME_TOLERANCE_S
 }
 
 /// SHA-256 (hex) of a RAW and a DYR text, length-prefixed so that no two pairs collide by

@@ -285,7 +285,7 @@ impl ActionBuses {
             let amount = match plan {
                 Plan::Targets(target) => (target[j] - shed).min(remaining),
                 Plan::Rule { level, cap } => {
-                    if t >= self.t_clear - 1e-9 && obs[i] < *level {
+                    if super::observed_after_clearing(t - self.t_clear) && obs[i] < *level {
                         (cap - shed).min(remaining)
                     } else {
                         0.0

@@ -240,7 +240,7 @@ impl Policy for Threshold {
     fn act(&mut self, obs: &[f64], action: &mut [f64]) {
         let t = self.steps as f64 * self.control_step_s;
         self.steps += 1;
-        let cleared = t >= self.t_clear - 1e-9;
+        let cleared = super::observed_after_clearing(t - self.t_clear);
         for (j, (&i, &r)) in self.obs_index.iter().zip(&self.remaining_index).enumerate() {
             action[j] = 1.0;
             let remaining = obs[r];
@@ -338,12 +338,15 @@ mod tests {
         let mut p = Threshold::new(&info(), settings).unwrap();
         p.reset(&scenario());
         let mut a = [0.0; 2];
-        // Before clearing (1.1 s) nothing, even during the fault.
+        // Before clearing (1.1 s) nothing, even during the fault (0 to 1.0 s).
         for _ in 0..11 {
             p.act(&[0.3, 0.3, 1.0, 1.0], &mut a);
             assert_eq!(a, [1.0, 1.0]);
         }
-        // At 1.1 s: bus 1 below 0.92 sheds at the full rate (-1: 20 %), bus 2 at 0.95 nothing.
+        // At 1.1 s, the clearing time, the observation is still the faulted grid: nothing.
+        p.act(&[0.3, 0.3, 1.0, 1.0], &mut a);
+        assert_eq!(a, [1.0, 1.0]);
+        // At 1.2 s: bus 1 below 0.92 sheds at the full rate (-1: 20 %), bus 2 at 0.95 nothing.
         p.act(&[0.80, 0.95, 1.0, 1.0], &mut a);
         assert_eq!(a, [-1.0, 1.0]);
         // With 40 % gone only the last 10 % up to the 50 % cap.
