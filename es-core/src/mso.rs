@@ -39,6 +39,28 @@ impl Default for MsoConfig {
     }
 }
 
+impl MsoConfig {
+    /// Checks what a latent search needs of its floats: a finite `sigma > 0` and finite
+    /// `bounds` with `lo < hi` (a zero or NaN step gives NaN latents, reversed bounds a panic
+    /// in the clamp). The integer fields are [`crate::train::TrainConfig::validate`]'s.
+    ///
+    /// # Errors
+    /// The field (`sigma` or `bounds`) and what was expected.
+    pub fn check_search(&self) -> Result<(), (&'static str, String)> {
+        if !(self.sigma > 0.0 && self.sigma.is_finite()) {
+            return Err(("sigma", format!("finite and positive, got {}", self.sigma)));
+        }
+        let (lo, hi) = self.bounds;
+        if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+            return Err((
+                "bounds",
+                format!("finite [lo, hi] with lo < hi, got [{lo}, {hi}]"),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// The latent of every training scenario, by scenario id (zeros until optimized).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LatentTable {

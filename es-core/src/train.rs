@@ -216,6 +216,9 @@ impl TrainConfig {
         if self.mso.evaluations == 0 {
             return bad("mso.evaluations", "at least 1".into());
         }
+        if let Err((field, message)) = self.mso.check_search() {
+            return bad(&format!("mso.{field}"), message);
+        }
         // Upper bounds: far beyond the paper's settings, low enough that no accepted config
         // makes a coordinator or worker allocate without limit.
         let o = &self.optimizer;
