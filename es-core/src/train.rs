@@ -805,17 +805,83 @@ impl Trainer {
             scenarios,
             threads,
         )?;
-        if checkpoint.optimizer.params().len() != t.policy.shape.n_params()
-            || checkpoint.stats.mean.len() != observation
-        {
-            return Err(TrainConfigError {
-                field: "checkpoint".into(),
-                message: "the checkpoint's policy does not fit this environment".into(),
-            });
-        }
+        Trainer::check_checkpoint(&checkpoint, observation, actions)?;
         t.checkpoint = checkpoint;
         t.phase = Phase::Idle;
         Ok(t)
+    }
+
+    /// Whether a checkpoint is one this trainer could have written for its own config and
+    /// this environment: the optimizer's embedded config is the checkpoint's config (the one
+    /// whose bounds were checked), and every vector has the length its config gives it.
+    ///
+    /// # Errors
+    /// The first part that does not fit, by field (`checkpoint.optimizer.config`,
+    /// `checkpoint.stats.m2`, ...).
+    pub fn check_checkpoint(
+        checkpoint: &Checkpoint,
+        observation: usize,
+        actions: usize,
+    ) -> Result<(), TrainConfigError> {
+        let bad = |field: &str, message: String| {
+            Err(TrainConfigError {
+                field: format!("checkpoint.{field}"),
+                message,
+            })
+        };
+        let config = &checkpoint.config;
+        let optimizer = &checkpoint.optimizer;
+        if *optimizer.config() != config.optimizer {
+            return bad(
+                "optimizer.config",
+                "differs from the checkpoint's training config (optimizer)".into(),
+            );
+        }
+        let n = config.policy_shape(observation, actions).n_params();
+        let stats = &checkpoint.stats;
+        let lengths = [
+            ("optimizer.params", optimizer.params().len(), n),
+            ("stats.mean", stats.mean.len(), observation),
+            ("stats.m2", stats.m2.len(), observation),
+            ("latents.dim", checkpoint.latents.dim, config.latent_dim()),
+        ];
+        for (field, got, want) in lengths {
+            if got != want {
+                return bad(
+                    field,
+                    format!("{got} values, this config and environment have {want}"),
+                );
+            }
+        }
+        let dim = config.latent_dim();
+        if let Some((id, l)) = checkpoint
+            .latents
+            .latents
+            .iter()
+            .find(|(_, l)| l.len() != dim)
+        {
+            return bad(
+                "latents",
+                format!("the latent of '{id}' has {} values, not {dim}", l.len()),
+            );
+        }
+        let subspace = optimizer.subspace();
+        let k_max = match config.optimizer.method {
+            Method::GuidedEs | Method::GuidedMetaEs => config.optimizer.subspace,
+            Method::Es | Method::Ars => 0,
+        };
+        if subspace.k() > k_max || Some(subspace.basis().len()) != n.checked_mul(subspace.k()) {
+            return bad(
+                "optimizer.subspace",
+                format!(
+                    "a basis of {} values and {} vectors, for {n} parameters and at most \
+                     {k_max} vectors",
+                    subspace.basis().len(),
+                    subspace.k()
+                ),
+            );
+        }
+        Ok(())
     }
 
     /// Records the environment being trained for (its config name, case digest and episode
