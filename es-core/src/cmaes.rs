@@ -8,7 +8,7 @@
 use faer::{Mat, Side};
 use serde::{Deserialize, Serialize};
 
-use crate::noise::{fill_normal, Domain};
+use crate::noise::{fill_normal_wide, Domain};
 
 /// A CMA-ES search (maximizing).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -36,15 +36,16 @@ pub struct Cmaes {
     ps: Vec<f64>,
     generation: u64,
     seed: u64,
-    stream: u32,
+    stream: u64,
     bounds: (f64, f64),
     best: Option<(Vec<f64>, f64)>,
 }
 
 impl Cmaes {
     /// A search from `mean` with step `sigma`, default population `4 + floor(3 ln n)`; draws
-    /// come from `(seed, Domain::Latent, generation, stream)`.
-    pub fn new(mean: Vec<f64>, sigma: f64, bounds: (f64, f64), seed: u64, stream: u32) -> Cmaes {
+    /// come from `(seed, Domain::Latent, generation, stream)` (`noise::stream_wide`: a stream
+    /// below 2^24 draws what `noise::stream` does).
+    pub fn new(mean: Vec<f64>, sigma: f64, bounds: (f64, f64), seed: u64, stream: u64) -> Cmaes {
         let n = mean.len();
         let nf = n as f64;
         let lambda = 4 + (3.0 * nf.ln()).floor() as usize;
@@ -115,7 +116,7 @@ impl Cmaes {
     pub fn ask(&self) -> Vec<Vec<f64>> {
         let n = self.dim;
         let mut z = vec![0.0; n * self.lambda];
-        fill_normal(
+        fill_normal_wide(
             self.seed,
             Domain::Latent,
             self.generation,
@@ -242,7 +243,7 @@ pub fn maximize(
     bounds: (f64, f64),
     budget: usize,
     seed: u64,
-    stream: u32,
+    stream: u64,
 ) -> (Vec<f64>, f64) {
     let mut es = Cmaes::new(start, sigma, bounds, seed, stream);
     let mut used = 0;

@@ -103,19 +103,30 @@ impl LatentTable {
     }
 }
 
+/// The CMA-ES stream of training scenario `scenario`'s latent search in MSO round `round`
+/// (iteration / `inner_iterations`): `(round << 12) | scenario` while both are below 4096 (the
+/// ids every run so far used), with the bits above 12 of the round in bits 24..44 and those of
+/// the scenario in bits 44..64 (`noise::stream_wide` keys on them). Distinct for every round
+/// and scenario below 2^32: a run has at most `limits::ITERATIONS` rounds, and 2^32 scenarios
+/// would not fit in memory.
+pub fn search_stream(round: u64, scenario: u64) -> u64 {
+    const LOW: u64 = (1 << 12) - 1;
+    ((round & LOW) << 12) | (scenario & LOW) | ((round >> 12) << 24) | ((scenario >> 12) << 44)
+}
+
 /// Searches the latent that maximizes `evaluate` (a batch of latents in, their rewards out),
 /// starting from `start`, with exactly `config.evaluations` calls' worth of candidates (at
 /// least one): whole CMA-ES generations, then, when the budget is not a multiple of the
 /// population, the first candidates of one more generation, evaluated but not told (a
 /// generation cannot be told in part). Returns the best latent and its reward (`start` and
 /// minus infinity when no reward was finite). `stream` separates the searches of different
-/// scenarios and rounds.
+/// scenarios and rounds ([`search_stream`]).
 pub fn search_latent(
     mut evaluate: impl FnMut(&[Vec<f64>]) -> Vec<f64>,
     start: Vec<f64>,
     config: &MsoConfig,
     seed: u64,
-    stream: u32,
+    stream: u64,
 ) -> (Vec<f64>, f64) {
     let start: Vec<f64> = start
         .iter()
@@ -178,7 +189,7 @@ mod tests {
                 table.get(id),
                 &config,
                 9,
-                k as u32,
+                k as u64,
             );
             assert!(value > -1e-3, "task {id}: {value}");
             table.latents.insert(id.to_string(), best);
@@ -190,6 +201,40 @@ mod tests {
             assert!(reward(t, &[0.0; 4]) < -0.2);
         }
         assert!(reward(&targets[0], &table.get("b")) < -0.2);
+    }
+
+    #[test]
+    fn search_streams_keep_the_old_ids_and_never_collide() {
+        // The ids of every run so far, `((round as u32) << 12) | s as u32`, stay.
+        for round in [0u64, 1, 7, 4095] {
+            for s in [0u64, 1, 35, 4095] {
+                assert_eq!(
+                    search_stream(round, s),
+                    u64::from(((round as u32) << 12) | s as u32)
+                );
+            }
+        }
+        // Past 4096 rounds or scenarios the old ids overflowed 2^24 (a panic in `noise`) or
+        // collided (scenario 4096 of round 0 was scenario 0 of round 1).
+        let mut ids = Vec::new();
+        for round in [
+            0u64,
+            1,
+            4095,
+            4096,
+            4097,
+            1 << 20,
+            1_000_000,
+            u64::from(u32::MAX),
+        ] {
+            for s in [0u64, 1, 4095, 4096, 4097, 1 << 20, u64::from(u32::MAX)] {
+                ids.push((search_stream(round, s), round, s));
+            }
+        }
+        ids.sort_unstable();
+        for w in ids.windows(2) {
+            assert_ne!(w[0].0, w[1].0, "{:?} and {:?}", w[0], w[1]);
+        }
     }
 
     #[test]

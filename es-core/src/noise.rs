@@ -3,10 +3,11 @@
 //! noise vector ever travels.
 //!
 //! The generator is ChaCha8 (a counter-based stream cipher): the key comes from the job seed,
-//! the 64-bit stream id is `(t << 24) | d` (up to 2^24 directions per iteration), and the
-//! Gaussians are `rand_distr`'s ziggurat `StandardNormal`, portable and deterministic across
-//! platforms. Other uses of randomness get their own domain (`Domain`) in the key, so a
-//! scenario sample can never repeat a perturbation's stream.
+//! the 64-bit stream id is `(t << 24) | d` (up to 2^24 directions per iteration; a wider index
+//! puts its bits above 24 into the key, [`stream_wide`]), and the Gaussians are `rand_distr`'s
+//! ziggurat `StandardNormal`, portable and deterministic across platforms. Other uses of
+//! randomness get their own domain (`Domain`) in the key, so a scenario sample can never repeat
+//! a perturbation's stream.
 
 use rand_chacha::ChaCha8Rng;
 use rand_core::{RngCore, SeedableRng};
@@ -33,19 +34,36 @@ pub const MAX_DIRECTIONS: u32 = 1 << 24;
 /// A generator for `(seed, domain, iteration, index)`.
 pub fn stream(seed: u64, domain: Domain, iteration: u64, index: u32) -> ChaCha8Rng {
     assert!(index < MAX_DIRECTIONS, "direction index out of range");
+    stream_wide(seed, domain, iteration, u64::from(index))
+}
+
+/// A generator for `(seed, domain, iteration, index)` with any 64-bit `index`: its low 24 bits
+/// go into the stream id as [`stream`]'s index does, the rest into the key's last 8 bytes
+/// (zero for an index below 2^24, so there it is [`stream`], bit for bit).
+pub fn stream_wide(seed: u64, domain: Domain, iteration: u64, index: u64) -> ChaCha8Rng {
     let mut key = [0u8; 32];
     key[..8].copy_from_slice(&seed.to_le_bytes());
     key[8..16].copy_from_slice(&(domain as u64).to_le_bytes());
     // A fixed tag makes the key recognizably ours.
     key[16..24].copy_from_slice(b"fidvr-es");
+    key[24..].copy_from_slice(&(index >> 24).to_le_bytes());
     let mut rng = ChaCha8Rng::from_seed(key);
-    rng.set_stream((iteration << 24) | u64::from(index));
+    rng.set_stream((iteration << 24) | (index & u64::from(MAX_DIRECTIONS - 1)));
     rng
 }
 
 /// Fills `out` with independent standard normal values of `(seed, domain, iteration, index)`.
 pub fn fill_normal(seed: u64, domain: Domain, iteration: u64, index: u32, out: &mut [f64]) {
     let mut rng = stream(seed, domain, iteration, index);
+    for x in out.iter_mut() {
+        *x = StandardNormal.sample(&mut rng);
+    }
+}
+
+/// [`fill_normal`] with a 64-bit index ([`stream_wide`]): the same values for an index below
+/// 2^24.
+pub fn fill_normal_wide(seed: u64, domain: Domain, iteration: u64, index: u64, out: &mut [f64]) {
+    let mut rng = stream_wide(seed, domain, iteration, index);
     for x in out.iter_mut() {
         *x = StandardNormal.sample(&mut rng);
     }
@@ -127,6 +145,32 @@ mod tests {
         let mut c = vec![0.0; 10];
         fill_normal(7, Domain::Perturbation, 3, 5, &mut c);
         assert_eq!(c[..], a[..10]);
+    }
+
+    #[test]
+    fn a_wide_index_below_2_24_is_the_narrow_one_and_above_it_is_another_stream() {
+        let mut a = vec![0.0; 64];
+        let mut b = vec![0.0; 64];
+        for (t, i) in [(0, 0), (3, 5), (1023, (1 << 24) - 1), (7, 4095)] {
+            fill_normal(9, Domain::Latent, t, i, &mut a);
+            fill_normal_wide(9, Domain::Latent, t, u64::from(i), &mut b);
+            assert_eq!(a, b, "{t} {i}");
+        }
+        // Indices that agree in their low 24 bits, or whose stream ids would collide with
+        // another iteration's, are different streams.
+        let mut seen: Vec<Vec<f64>> = Vec::new();
+        for (t, i) in [
+            (0, 0),
+            (0, 1 << 24),
+            (1, 0),
+            (0, 1 << 40),
+            (0, u64::MAX),
+            (0, (1 << 24) - 1 + (1 << 24)),
+        ] {
+            fill_normal_wide(9, Domain::Latent, t, i, &mut b);
+            assert!(!seen.contains(&b), "{t} {i}");
+            seen.push(b.clone());
+        }
     }
 
     #[test]

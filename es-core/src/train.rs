@@ -25,7 +25,7 @@ use sim_core::scenario::FaultScenario;
 
 use crate::cmaes::Cmaes;
 use crate::mask::MaskKind;
-use crate::mso::{LatentTable, MsoConfig};
+use crate::mso::{search_stream, LatentTable, MsoConfig};
 use crate::noise::{self, Domain};
 use crate::normalizer::{Normalizer, RunningStat};
 use crate::optimizer::{Method, Optimizer, OptimizerConfig, TellReport};
@@ -1045,7 +1045,7 @@ impl Trainer {
                         .iter()
                         .map(|x| x.clamp(mso.bounds.0, mso.bounds.1))
                         .collect();
-                    let stream = ((round as u32) << 12) | s as u32;
+                    let stream = search_stream(round, s as u64);
                     Cmaes::new(start, mso.sigma, mso.bounds, cfg.optimizer.seed, stream)
                 })
                 .collect();

@@ -283,3 +283,28 @@ fn metrics_report_the_environments_rewards_not_the_ranks_the_update_uses() {
     assert!(m.update.mean_reward.abs() < 1e-12, "{:?}", m.update);
     assert!(m.update.max_reward <= 0.5 && m.update.min_reward >= -0.5);
 }
+
+#[test]
+fn mso_rounds_past_4096_run_on_streams_of_their_own() {
+    // The round is iteration / inner_iterations. Its latent searches' streams were
+    // `((round as u32) << 12) | s`: round 4096 (iteration 81,920 at inner_iterations 20, well
+    // within the iteration limit) made it 2^24, which `noise` refuses with a panic; masking it
+    // back to 24 bits would repeat round 0's draws.
+    let mut c = config("guided-meta-es");
+    c.iterations = 100_000;
+    c.mso.inner_iterations = 20;
+    let mut envs = vec![Toy::new()];
+    let mut fresh = Trainer::new(c.clone(), 4, 3, vec![0, 1, 2], scenarios(), 1).unwrap();
+    fresh.step(&mut envs).unwrap();
+    let start = Trainer::new(c, 4, 3, vec![0, 1, 2], scenarios(), 1).unwrap();
+    let mut json = serde_json::to_value(&start.checkpoint).unwrap();
+    json["optimizer"]["iteration"] = 81_920.into();
+    let cp: Checkpoint = serde_json::from_value(json).unwrap();
+    let mut late = Trainer::resume(cp, 4, 3, vec![0, 1, 2], scenarios(), 1).unwrap();
+    let m = late.step(&mut envs).unwrap();
+    assert_eq!(m.iteration, 81_921);
+    let (a, b) = (&fresh.checkpoint.latents, &late.checkpoint.latents);
+    assert!(b.latents.values().flatten().all(|x| x.is_finite()));
+    // The same policy and start latents: only the streams tell the two rounds apart.
+    assert_ne!(a, b, "round 4096 drew round 0's candidates");
+}
