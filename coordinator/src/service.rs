@@ -4,7 +4,7 @@ use std::pin::Pin;
 use std::sync::Arc;
 
 use es_core::evaluation::{latent_plan, MAX_ADAPTATION_BUDGET};
-use es_core::train::{Checkpoint, TrainedPolicy};
+use es_core::train::{Checkpoint, TrainedPolicy, Trainer};
 use proto::job::JobSpec;
 use proto::v1;
 use proto::v1::jobs_server::Jobs;
@@ -165,7 +165,7 @@ impl Jobs for JobsService {
             }
             cp.config.iterations = spec.train.iterations;
             resume_environment = cp.environment.clone();
-            Some(crate::store::seal_checkpoint(&cp))
+            Some(cp)
         };
         if self.0.data_dir.is_none() {
             if let Some((field, path)) = spec.env.unread_case_files().first() {
@@ -194,6 +194,17 @@ impl Jobs for JobsService {
             )
             .map_err(Status::invalid_argument)?;
         }
+        // Everything in it has the size the spec's (checked) config gives it: its optimizer
+        // runs on its own embedded config, and a vector of the wrong length would fail the
+        // job later, or abort the coordinator.
+        let checkpoint = match checkpoint {
+            None => None,
+            Some(cp) => {
+                Trainer::check_checkpoint(&cp, info.observation_size, info.action_size)
+                    .map_err(|e| Status::invalid_argument(format!("resume_checkpoint: {e}")))?;
+                Some(crate::store::seal_checkpoint(&cp))
+            }
+        };
         // Before anything is allocated for it: a job the coordinator cannot hold is refused,
         // never accepted to abort the process (then and at every restart).
         let need = spec.train.memory_estimate(

@@ -333,9 +333,93 @@ pub fn open_checkpoint(bytes: &[u8]) -> Result<es_core::train::Checkpoint, Strin
                     .into(),
             );
         }
-        return serde_json::from_slice(body).map_err(|e| e.to_string());
+        return parse_checkpoint(body);
     }
-    serde_json::from_slice(bytes).map_err(|e| e.to_string())
+    parse_checkpoint(bytes)
+}
+
+/// A checkpoint's JSON, with its guided subspace's shape checked: its fields are private to
+/// `es_core` (which indexes by them without checking), so they are read from the JSON.
+fn parse_checkpoint(body: &[u8]) -> Result<es_core::train::Checkpoint, String> {
+    let cp: es_core::train::Checkpoint = serde_json::from_slice(body).map_err(|e| e.to_string())?;
+    let shape: CheckpointShape = serde_json::from_slice(body).map_err(|e| e.to_string())?;
+    let s = shape.optimizer.subspace;
+    let n = cp.optimizer.params().len();
+    let config = cp.optimizer.config();
+    let k_max = match config.method {
+        es_core::optimizer::Method::GuidedEs | es_core::optimizer::Method::GuidedMetaEs => {
+            config.subspace
+        }
+        es_core::optimizer::Method::Es | es_core::optimizer::Method::Ars => 0,
+    };
+    let problem = if s.n != n {
+        Some(format!("its dimension is {}, the parameters {n}", s.n))
+    } else if s.k_max != k_max {
+        Some(format!("it keeps {} vectors, its config {k_max}", s.k_max))
+    } else if s.gradients.len() > k_max {
+        Some(format!("{} gradients, at most {k_max}", s.gradients.len()))
+    } else if let Some(g) = s.gradients.iter().find(|g| g.0 != n) {
+        Some(format!("a gradient of {} values, not {n}", g.0))
+    } else if s.basis_k > s.gradients.len() || Some(s.basis.0) != n.checked_mul(s.basis_k) {
+        Some(format!(
+            "a basis of {} values and {} vectors from {} gradients of {n}",
+            s.basis.0,
+            s.basis_k,
+            s.gradients.len()
+        ))
+    } else {
+        None
+    };
+    match problem {
+        Some(p) => Err(format!("field `checkpoint.optimizer.subspace`: {p}")),
+        None => Ok(cp),
+    }
+}
+
+/// What [`parse_checkpoint`] reads of a checkpoint beyond its typed form.
+#[derive(Deserialize)]
+struct CheckpointShape {
+    optimizer: OptimizerShape,
+}
+
+#[derive(Deserialize)]
+struct OptimizerShape {
+    subspace: SubspaceShape,
+}
+
+#[derive(Deserialize)]
+struct SubspaceShape {
+    n: usize,
+    k_max: usize,
+    gradients: Vec<Counted>,
+    basis: Counted,
+    basis_k: usize,
+}
+
+/// The length of a JSON array, its elements skipped.
+struct Counted(usize);
+
+impl<'de> Deserialize<'de> for Counted {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Counted, D::Error> {
+        struct Count;
+        impl<'de> serde::de::Visitor<'de> for Count {
+            type Value = Counted;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("an array")
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut a: A,
+            ) -> Result<Counted, A::Error> {
+                let mut n = 0;
+                while a.next_element::<serde::de::IgnoredAny>()?.is_some() {
+                    n += 1;
+                }
+                Ok(Counted(n))
+            }
+        }
+        d.deserialize_seq(Count)
+    }
 }
 
 /// Locks, taking over a poisoned lock (every update leaves consistent data).

@@ -1,0 +1,129 @@
+//! The `Jobs` service of an in-process coordinator, without workers: what `Submit` refuses,
+//! what a job keeps once it ends, how a `Watch` ends on shutdown.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use coordinator::{CoordinatorConfig, Running};
+use es_core::train::Trainer;
+use proto::job::JobSpec;
+use proto::v1;
+use proto::v1::jobs_server::Jobs;
+use tonic::{Code, Request};
+
+const SMOKE: &str = include_str!("../../configs/smoke.toml");
+
+fn state_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("fidvr-coord-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+async fn start(dir: &std::path::Path) -> Running {
+    coordinator::start(CoordinatorConfig::local(dir.to_path_buf()))
+        .await
+        .expect("the coordinator starts")
+}
+
+fn jobs(r: &Running) -> coordinator::service::JobsService {
+    coordinator::service::JobsService(r.shared.clone())
+}
+
+async fn submit(r: &Running, checkpoint: Vec<u8>) -> Result<String, tonic::Status> {
+    jobs(r)
+        .submit(Request::new(v1::SubmitRequest {
+            spec_toml: SMOKE.into(),
+            name: String::new(),
+            resume_checkpoint: checkpoint,
+        }))
+        .await
+        .map(|r| r.into_inner().job_id)
+}
+
+/// A fresh checkpoint of the smoke job, as JSON.
+fn smoke_checkpoint() -> serde_json::Value {
+    let spec = JobSpec::from_toml(SMOKE, None).unwrap();
+    let (info, index) = coordinator::runner::environment_info(&spec).unwrap();
+    let t = Trainer::new(
+        spec.train.clone(),
+        info.observation_size,
+        info.action_size,
+        index,
+        spec.scenario_list(),
+        1,
+    )
+    .unwrap();
+    serde_json::to_value(&t.checkpoint).unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_resume_checkpoint_out_of_the_specs_bounds_is_refused_by_field() {
+    let dir = state_dir("resume");
+    let r = start(&dir).await;
+    let good = smoke_checkpoint();
+    let refused = |edit: fn(&mut serde_json::Value), field: &'static str| {
+        let mut cp = good.clone();
+        edit(&mut cp);
+        let bytes = serde_json::to_vec(&cp).unwrap();
+        let r = &r;
+        async move {
+            let e = submit(r, bytes).await.expect_err(field);
+            assert_eq!(e.code(), Code::InvalidArgument, "{field}: {e}");
+            assert!(
+                e.message().starts_with("resume_checkpoint: ") && e.message().contains(field),
+                "{field}: {}",
+                e.message()
+            );
+        }
+    };
+    // The optimizer runs on its embedded config: 400000 directions there ballooned the
+    // coordinator while the spec's (checked) config said 4.
+    refused(
+        |cp| cp["optimizer"]["config"]["directions"] = 400_000.into(),
+        "checkpoint.optimizer.config",
+    )
+    .await;
+    refused(
+        |cp| {
+            cp["stats"]["m2"].as_array_mut().unwrap().pop();
+        },
+        "checkpoint.stats.m2",
+    )
+    .await;
+    refused(
+        |cp| {
+            let latents = cp["latents"]["latents"].as_object_mut().unwrap();
+            let first = latents.values_mut().next().unwrap();
+            *first = serde_json::json!([0.0, 0.0, 0.0]);
+        },
+        "checkpoint.latents",
+    )
+    .await;
+    refused(
+        |cp| cp["optimizer"]["subspace"]["n"] = 5.into(),
+        "checkpoint.optimizer.subspace",
+    )
+    .await;
+    refused(
+        |cp| cp["optimizer"]["subspace"]["gradients"] = serde_json::json!([[1.0, 2.0]]),
+        "checkpoint.optimizer.subspace",
+    )
+    .await;
+    refused(
+        |cp| {
+            cp["optimizer"]["subspace"]["basis"] = serde_json::json!([1.0, 2.0]);
+            cp["optimizer"]["subspace"]["basis_k"] = 1.into();
+        },
+        "checkpoint.optimizer.subspace",
+    )
+    .await;
+    // The checkpoint as written is taken.
+    let id = submit(&r, serde_json::to_vec(&good).unwrap())
+        .await
+        .expect("a consistent checkpoint is accepted");
+    assert!(dir.join("jobs").join(&id).join("checkpoint.json").exists());
+    tokio::time::timeout(Duration::from_secs(60), r.shutdown())
+        .await
+        .expect("the coordinator stops");
+    let _ = std::fs::remove_dir_all(&dir);
+}
