@@ -8,9 +8,11 @@
 //! positive, the latent that a CMA-ES search (weights frozen) finds within exactly `budget`
 //! rollouts, starting from the mean training latent, with the seed
 //! [`adaptation_seed`]`(scenario id)` and stream 0 (so the result does not depend on the
-//! scenario set, its order or the thread); otherwise the mean training latent. Never a zero
-//! latent (unless the policy has no training latents at all). The search scores each
-//! candidate by the reward of its reference episode (early end, the reward training uses).
+//! scenario set, its order or the thread) and the CMA-ES step and box the policy was trained
+//! with (its provenance's `[mso] sigma` and `bounds`; the defaults without provenance);
+//! otherwise the mean training latent. Never a zero latent (unless the policy has no training
+//! latents at all). The search scores each candidate by the reward of its reference episode
+//! (early end, the reward training uses).
 //!
 //! **The judged run**: the chosen latent, one full-length episode
 //! (`Environment::set_full_length`), judged by `sim_core::env::EpisodeJudge` as every
@@ -76,7 +78,37 @@ pub fn check_shape(tp: &TrainedPolicy, info: &EnvInfo) -> Result<(), EvaluationE
     }
     info.action_voltage_index()
         .map_err(EvaluationError::Mismatch)?;
+    if tp.shape.latent > 0 {
+        search_config(tp, 1)?;
+    }
     Ok(())
+}
+
+/// The settings of a test-time latent search of `tp` with `evaluations` rollouts: the CMA-ES
+/// step and box it was trained with (its provenance's `[mso] sigma` and `bounds`), the
+/// defaults for a policy without provenance (an older file).
+///
+/// # Errors
+/// A recorded step or box a search cannot use (a file edited by hand).
+fn search_config(tp: &TrainedPolicy, evaluations: usize) -> Result<MsoConfig, EvaluationError> {
+    let default = MsoConfig::default();
+    let (sigma, bounds) = match &tp.provenance {
+        Some(p) => (p.training.mso.sigma, p.training.mso.bounds),
+        None => (default.sigma, default.bounds),
+    };
+    let config = MsoConfig {
+        latent_dim: tp.shape.latent,
+        evaluations,
+        sigma,
+        bounds,
+        ..default
+    };
+    config.check_search().map_err(|(field, message)| {
+        EvaluationError::Mismatch(format!(
+            "its provenance's training config mso.{field}: {message}"
+        ))
+    })?;
+    Ok(config)
 }
 
 /// A trained policy behind the baselines' interface: normalization, LSTM with the latent,
@@ -311,11 +343,7 @@ fn adapt<E: Environment + ?Sized>(
     if plan.search_budget == 0 {
         return Ok((plan.latent.clone(), 0));
     }
-    let config = MsoConfig {
-        latent_dim: plan.latent.len(),
-        evaluations: plan.search_budget,
-        ..MsoConfig::default()
-    };
+    let config = search_config(learned.tp.as_ref(), plan.search_budget)?;
     env.set_full_length(false);
     let mut rollouts = 0;
     let mut error = None;
@@ -557,6 +585,58 @@ mod tests {
         assert!(e.to_string().contains("trainable mask"), "{e}");
         let e = LearnedPolicy::new(Arc::clone(&good), &info, vec![0.0; 3]).unwrap_err();
         assert!(e.to_string().contains("latent of 3 values"), "{e}");
+    }
+
+    /// `tp` with a provenance whose training config has these `[mso] sigma` and `bounds`.
+    fn trained_with(tp: &TrainedPolicy, sigma: f64, bounds: (f64, f64)) -> Arc<TrainedPolicy> {
+        let mut training = crate::train::TrainConfig::from_toml(
+            "method = \"guided-meta-es-tam\"\niterations = 1\nscenarios_per_direction = 1\n\
+             [mso]\nlatent_dim = 2\n",
+        )
+        .unwrap();
+        training.mso.sigma = sigma;
+        training.mso.bounds = bounds;
+        let mut tp = tp.clone();
+        tp.provenance = Some(crate::train::Provenance {
+            method: training.method,
+            seed: 0,
+            iteration: 1,
+            environment: "rlgc".into(),
+            case_digest: String::new(),
+            environment_settings: None,
+            fidvr_version: String::new(),
+            training,
+        });
+        Arc::new(tp)
+    }
+
+    #[test]
+    fn the_search_uses_the_step_and_box_the_policy_was_trained_with() {
+        let (mut env, info) = environment();
+        let plain = policy(&info, 2);
+        let s = scenario("test/pf2/bus3");
+        let (a, _) = latent_for(&mut env, &info, &plain, &s, 7).unwrap();
+        // Trained with the defaults: the same bits as a policy without provenance.
+        let defaults = MsoConfig::default();
+        let same = trained_with(&plain, defaults.sigma, defaults.bounds);
+        assert_eq!(latent_for(&mut env, &info, &same, &s, 7).unwrap().0, a);
+        // Trained in a smaller box with a smaller step: the search stays in that box.
+        let narrow = trained_with(&plain, 0.05, (-0.1, 0.3));
+        let (b, rollouts) = latent_for(&mut env, &info, &narrow, &s, 7).unwrap();
+        assert_eq!(rollouts, 7);
+        assert_ne!(b, a);
+        assert!(b.iter().all(|x| (-0.1..=0.3).contains(x)), "{b:?}");
+        // A provenance edited to a box a search cannot use is refused, not a panic.
+        for (sigma, bounds) in [
+            (0.3, (1.0, -1.0)),
+            (f64::NAN, (-1.0, 1.0)),
+            (0.0, (-1.0, 1.0)),
+        ] {
+            let bad = trained_with(&plain, sigma, bounds);
+            let e = latent_for(&mut env, &info, &bad, &s, 7).unwrap_err();
+            assert!(e.to_string().contains("mso."), "{e}");
+            assert!(check_shape(&bad, &info).is_err());
+        }
     }
 
     #[test]
