@@ -444,6 +444,7 @@ impl Pool {
                             }
                             g.counters.dropped_workers += 1;
                             out.dropped = true;
+                            fail_stalled(&mut g);
                         }
                     }
                 }
@@ -460,6 +461,7 @@ impl Pool {
         let mut g = self.lock();
         g.workers.remove(worker);
         let n = requeue(&mut g, |owner, _| owner == worker);
+        fail_stalled(&mut g);
         n as u32
     }
 
@@ -482,6 +484,9 @@ impl Pool {
             deadline <= now || lost.iter().any(|l| l == owner)
         });
         g.counters.reissued += n as u64;
+        if !lost.is_empty() {
+            fail_stalled(&mut g);
+        }
         n
     }
 
@@ -608,6 +613,57 @@ fn requeue_one(b: &mut OpenBatch, index: u32, reporter: &str) {
     }
     if !b.pending.contains(&index) {
         b.pending.push_front(index);
+    }
+}
+
+/// Fails every batch with a task that no registered worker is left to try: every worker
+/// that declared its job has reported the task impossible. A report checks its own task
+/// (`TASK_ERROR_WORKERS`, or every worker there is); this is the same check once workers have
+/// left, been lost or been dropped, which a batch would otherwise wait on forever. With no
+/// worker of the job registered at all, the batch waits for one.
+fn fail_stalled(g: &mut Inner) {
+    let mut stalled = Vec::new();
+    for (&id, b) in &g.batches {
+        let eligible: Vec<&String> = g
+            .workers
+            .iter()
+            .filter(|(_, w)| w.digests.contains_key(&b.job_id))
+            .map(|(w, _)| w)
+            .collect();
+        if eligible.is_empty() {
+            continue;
+        }
+        let mut errors: Vec<_> = b.task_errors.iter().collect();
+        errors.sort_by_key(|(i, _)| **i);
+        for (&index, errs) in errors {
+            if b.results[index as usize].is_some() {
+                continue;
+            }
+            if eligible
+                .iter()
+                .all(|w| errs.iter().any(|(reporter, _)| reporter == *w))
+            {
+                let message = errs.first().map(|e| e.1.clone()).unwrap_or_default();
+                stalled.push((id, index, message));
+                break;
+            }
+        }
+    }
+    for (batch, index, message) in stalled {
+        tracing::warn!(
+            batch,
+            index,
+            "every worker left for a task reported it impossible: its batch fails"
+        );
+        if let Some(b) = g.batches.remove(&batch) {
+            if let Some(tx) = b.done {
+                let _ = tx.send(Err(BatchFailure::Task {
+                    batch,
+                    index,
+                    message,
+                }));
+            }
+        }
     }
 }
 
@@ -925,6 +981,38 @@ mod tests {
         r.batch = tb[0].batch;
         assert_eq!(pool.report(&b, vec![r]), rep(1, 0));
         assert!(matches!(rx.await.unwrap(), Err(BatchFailure::Task { .. })));
+    }
+
+    #[tokio::test]
+    async fn a_task_error_fails_the_batch_when_the_other_worker_leaves_or_is_lost() {
+        for lost in [false, true] {
+            let pool = Pool::new(1, Duration::from_secs(60), Duration::from_millis(50));
+            let a = ready(&pool, "a");
+            let b = ready(&pool, "b");
+            let (_, mut rx) = pool.open("j", vec![task()], 0);
+            let ta = leased(&pool, &a, 1);
+            let mut r = result(&ta[0], 0.0);
+            r.error = "cannot build the scenario".into();
+            assert_eq!(pool.report(&a, vec![r]), rep(1, 0));
+            // b could still run it: the batch waits.
+            assert_eq!(pool.reap(), 0);
+            assert!(rx.try_recv().is_err(), "b is still there");
+            if lost {
+                std::thread::sleep(Duration::from_millis(80));
+                assert!(pool.heartbeat(&a));
+                pool.reap();
+            } else {
+                pool.leave(&b);
+            }
+            // a is the only worker left, and it cannot run the task: the job fails, where it
+            // waited forever.
+            match rx.try_recv() {
+                Ok(Err(BatchFailure::Task { index, message, .. })) => {
+                    assert_eq!((index, message.as_str()), (0, "cannot build the scenario"));
+                }
+                other => panic!("lost {lost}: {other:?}"),
+            }
+        }
     }
 
     #[tokio::test]
