@@ -490,8 +490,33 @@ impl Store {
         for entry in entries {
             let entry = entry.map_err(|e| e.to_string())?;
             let jdir = entry.path();
+            // Every job directory's number stays taken, whatever it holds: a new job must
+            // never get another's directory (and resume from its checkpoint).
+            let name = entry.file_name().to_string_lossy().into_owned();
+            let number = name.strip_prefix("job-").and_then(|n| {
+                let digits = n.split('.').next().unwrap_or_default();
+                digits.parse::<u64>().ok()
+            });
+            if let Some(seq) = number {
+                next_seq = next_seq.max(seq + 1);
+            }
             let path = jdir.join("job.json");
             if !path.exists() {
+                let plain = number.is_some() && !name.contains('.');
+                if plain && jdir.is_dir() && !jdir.join("job.json.damaged").exists() {
+                    // A crash while the job was created (its checkpoint written, its record
+                    // not yet): no client was told of it. Moved aside for an operator.
+                    let aside = jdir.with_file_name(format!("{name}.incomplete"));
+                    tracing::warn!(
+                        "{} has no job.json (a submission interrupted by a crash); moved aside \
+                         as {} and skipped",
+                        jdir.display(),
+                        aside.display()
+                    );
+                    if let Err(e) = std::fs::rename(&jdir, &aside) {
+                        tracing::warn!("cannot move {} aside: {e}", jdir.display());
+                    }
+                }
                 continue;
             }
             let rec: JobRecord = match std::fs::read_to_string(&path)
@@ -503,14 +528,6 @@ impl Store {
                     // One damaged record must not keep the coordinator (and every other job)
                     // down: it is set aside for an operator to look at. Its id stays taken, so
                     // that no new job gets its directory (and its checkpoint).
-                    if let Some(seq) = jdir
-                        .file_name()
-                        .and_then(|n| n.to_str())
-                        .and_then(|n| n.strip_prefix("job-"))
-                        .and_then(|n| n.parse::<u64>().ok())
-                    {
-                        next_seq = next_seq.max(seq + 1);
-                    }
                     let aside = jdir.join("job.json.damaged");
                     tracing::warn!(
                         "{} is damaged ({e}); set aside as {} and skipped",
@@ -554,22 +571,29 @@ impl Store {
         iterations: u64,
         checkpoint: Option<&[u8]>,
     ) -> std::io::Result<Arc<Job>> {
-        let seq = {
-            let mut s = lock(&self.next_seq);
-            let v = *s;
-            *s += 1;
-            v
+        std::fs::create_dir_all(self.dir.join("jobs"))?;
+        // A directory with anything in it is never reused (another job's files, or what an
+        // operator put there): its number is skipped.
+        let (seq, id, dir) = loop {
+            let seq = {
+                let mut s = lock(&self.next_seq);
+                let v = *s;
+                *s += 1;
+                v
+            };
+            let id = format!("job-{seq:04}");
+            let dir = self.dir.join("jobs").join(&id);
+            match std::fs::create_dir(&dir) {
+                Ok(()) => break (seq, id, dir),
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                    if std::fs::read_dir(&dir)?.next().is_none() {
+                        break (seq, id, dir);
+                    }
+                    tracing::warn!("{} is not empty: skipping its number", dir.display());
+                }
+                Err(e) => return Err(e),
+            }
         };
-        let id = format!("job-{seq:04}");
-        let dir = self.dir.join("jobs").join(&id);
-        if dir.join("job.json.damaged").exists() || dir.join("job.json").exists() {
-            // Never reuse a directory that holds another job's files.
-            return Err(std::io::Error::new(
-                std::io::ErrorKind::AlreadyExists,
-                format!("{} already holds a job", dir.display()),
-            ));
-        }
-        std::fs::create_dir_all(&dir)?;
         if let Some(cp) = checkpoint {
             write_atomic(&dir.join("checkpoint.json"), cp)?;
         }
@@ -671,6 +695,44 @@ mod tests {
             &job.snapshot().spec_toml
         ));
         assert_eq!(job.case_digest(), "digest");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_job_directory_without_its_record_is_moved_aside_and_its_number_stays_taken() {
+        let dir = std::env::temp_dir().join(format!("fidvr-store-crash-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        // A crash between the checkpoint and the record of a submission.
+        let stranger = dir.join("jobs/job-0001");
+        std::fs::create_dir_all(&stranger).unwrap();
+        std::fs::write(stranger.join("checkpoint.json"), b"theirs").unwrap();
+        let store = Store::open(&dir).unwrap();
+        assert!(!stranger.exists());
+        let aside = dir.join("jobs/job-0001.incomplete/checkpoint.json");
+        assert_eq!(std::fs::read(&aside).unwrap(), b"theirs");
+        // A directory with something in it, made after the store opened, is skipped too.
+        std::fs::create_dir_all(dir.join("jobs/job-0002")).unwrap();
+        std::fs::write(dir.join("jobs/job-0002/stray"), b"x").unwrap();
+        let create = |store: &Store| {
+            store
+                .create(
+                    "n".into(),
+                    "spec".into(),
+                    "digest".into(),
+                    "es".into(),
+                    3,
+                    None,
+                )
+                .unwrap()
+        };
+        let job = create(&store);
+        assert_eq!(job.snapshot().id, "job-0003");
+        assert!(!job.dir.join("checkpoint.json").exists());
+        drop(store);
+        // After a restart the set-aside number stays taken.
+        let store = Store::open(&dir).unwrap();
+        assert!(dir.join("jobs/job-0001.incomplete").exists());
+        assert_eq!(create(&store).snapshot().id, "job-0004");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
