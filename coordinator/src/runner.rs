@@ -58,6 +58,12 @@ pub async fn scheduler(shared: Arc<Shared>, mut shutdown: watch::Receiver<bool>)
                 .unwrap_or_else(|e| Err(format!("internal error: {}", panic_message(e))))
         };
         shared.pool.withdraw(&id);
+        // Its parameter versions are no longer leased (hundreds of MB for a large policy,
+        // kept until a restart otherwise); a succeeded job's policy is its file.
+        job.release_versions();
+        if job.snapshot().state == State::Succeeded {
+            *lock(&job.policy) = None;
+        }
         match result {
             Ok(Ended::Finished) => tracing::info!(job = %id, "job succeeded"),
             Ok(Ended::Cancelled) => tracing::info!(job = %id, "job cancelled"),

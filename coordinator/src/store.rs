@@ -243,6 +243,12 @@ impl Job {
         }
     }
 
+    /// Drops the training versions (megabytes each with a guided subspace): a job that ended
+    /// publishes none again, and an evaluation of it publishes its own.
+    pub fn release_versions(&self) {
+        *lock(&self.versions) = Vec::new();
+    }
+
     /// A published version, encoded (a `VersionData`).
     pub fn version(&self, version: u64) -> Option<Bytes> {
         let training = lock(&self.versions)

@@ -127,3 +127,40 @@ async fn a_resume_checkpoint_out_of_the_specs_bounds_is_refused_by_field() {
         .expect("the coordinator stops");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Waits until `f` holds, for at most a minute.
+async fn eventually(what: &str, f: impl Fn() -> bool) {
+    for _ in 0..600 {
+        if f() {
+            return;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    panic!("{what}: not within a minute");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_ended_job_keeps_no_parameter_versions() {
+    let dir = state_dir("versions");
+    let r = start(&dir).await;
+    let id = submit(&r, Vec::new()).await.unwrap();
+    let job = r.shared.store.get(&id).unwrap();
+    let published = || !coordinator::store::lock(&job.versions).is_empty();
+    // Running, its first version published for workers (there are none).
+    eventually("the first version is published", published).await;
+    jobs(&r)
+        .cancel(Request::new(v1::JobRef { job_id: id.clone() }))
+        .await
+        .unwrap();
+    eventually("the job is cancelled", || {
+        job.snapshot().state == coordinator::store::State::Cancelled
+    })
+    .await;
+    // Freed with the job, where they stayed until a restart (119 MB a job at 5.9M
+    // parameters).
+    eventually("the versions are freed", || !published()).await;
+    tokio::time::timeout(Duration::from_secs(60), r.shutdown())
+        .await
+        .expect("the coordinator stops");
+    let _ = std::fs::remove_dir_all(&dir);
+}
