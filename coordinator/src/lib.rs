@@ -108,12 +108,18 @@ pub struct Shared {
     /// The data directory, canonical.
     pub data_dir: Option<data::DataDir>,
     eval_versions: AtomicU64,
+    stopping: watch::Receiver<bool>,
 }
 
 impl Shared {
     /// A fresh id for an evaluation's parameter version.
     pub fn next_eval_version(&self) -> u64 {
         self.eval_versions.fetch_add(1, Ordering::Relaxed)
+    }
+
+    /// Turns true when the coordinator starts shutting down.
+    pub fn stopping(&self) -> watch::Receiver<bool> {
+        self.stopping.clone()
     }
 }
 
@@ -288,6 +294,7 @@ pub async fn start(config: CoordinatorConfig) -> Result<Running, StartError> {
         .map_err(|e| StartError::State(e.to_string()))?;
     let store = store::Store::open(&config.state_dir).map_err(StartError::State)?;
     let pool = pool::Pool::new(incarnation, config.lease_timeout, config.worker_timeout);
+    let (shutdown, shutdown_rx) = watch::channel(false);
     let shared = Arc::new(Shared {
         store,
         pool,
@@ -297,9 +304,9 @@ pub async fn start(config: CoordinatorConfig) -> Result<Running, StartError> {
         evaluations: tokio::sync::Semaphore::new(service::MAX_EVALUATIONS),
         data_dir,
         eval_versions: AtomicU64::new(0),
+        stopping: shutdown_rx.clone(),
         config: config.clone(),
     });
-    let (shutdown, shutdown_rx) = watch::channel(false);
     let listener = tokio::net::TcpListener::bind(config.listen)
         .await
         .map_err(|e| StartError::Listen {

@@ -311,6 +311,7 @@ impl Jobs for JobsService {
         let j = job(&self.0, &request.into_inner().job_id)?;
         let (tx, rx) = tokio::sync::mpsc::channel(64);
         let mut changed = j.changed.subscribe();
+        let mut stopping = self.0.stopping();
         tokio::spawn(async move {
             let mut sent = 0;
             loop {
@@ -343,8 +344,21 @@ impl Jobs for JobsService {
                         .await;
                     return;
                 }
-                if changed.changed().await.is_err() {
-                    return;
+                // A shutdown ends the stream: the job stays running (a restart resumes it), and
+                // the server's graceful stop waits for every open stream.
+                tokio::select! {
+                    r = changed.changed() => if r.is_err() {
+                        return;
+                    },
+                    () = async { drop(stopping.wait_for(|s| *s).await) } => {
+                        let _ = tx
+                            .send(Err(Status::unavailable(
+                                "the coordinator is shutting down (the job goes on when it \
+                                 restarts: watch it again then)",
+                            )))
+                            .await;
+                        return;
+                    }
                 }
             }
         });

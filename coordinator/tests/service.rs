@@ -164,3 +164,38 @@ async fn an_ended_job_keeps_no_parameter_versions() {
         .expect("the coordinator stops");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_watch_ends_when_the_coordinator_shuts_down() {
+    let dir = state_dir("watch");
+    let r = start(&dir).await;
+    let id = submit(&r, Vec::new()).await.unwrap();
+    let job = r.shared.store.get(&id).unwrap();
+    eventually("the job runs", || {
+        job.snapshot().state == coordinator::store::State::Running
+    })
+    .await;
+    let mut client = proto::v1::jobs_client::JobsClient::connect(format!("http://{}", r.grpc_addr))
+        .await
+        .unwrap();
+    let mut stream = client
+        .watch(v1::JobRef { job_id: id.clone() })
+        .await
+        .unwrap()
+        .into_inner();
+    // The job stays running after its shutdown checkpoint; the stream waited on it, and the
+    // server's graceful stop on the stream.
+    tokio::time::timeout(Duration::from_secs(60), r.shutdown())
+        .await
+        .expect("the coordinator stops with a watch open");
+    let end = loop {
+        match stream.message().await {
+            Ok(Some(_)) => continue,
+            Ok(None) => panic!("the stream ended without saying why"),
+            Err(e) => break e,
+        }
+    };
+    assert_eq!(end.code(), Code::Unavailable, "{end}");
+    assert!(end.message().contains("shutting down"), "{end}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
