@@ -125,13 +125,45 @@ fn self_contained(
     let text = spec.to_toml();
     match JobSpec::from_toml(&text, None) {
         Ok(back) if back == spec => Ok((spec, info, text)),
-        Ok(_) => Err(Status::internal(
-            "the stored spec does not parse back to the submitted one",
-        )),
+        // NaN never equals itself: a NaN that no check refused is named, not an internal error.
+        Ok(_) => Err(match nan_field(&text) {
+            Some(field) => Status::invalid_argument(format!(
+                "job spec field `{field}`: NaN is not a value a job can use"
+            )),
+            None => Status::internal("the stored spec does not parse back to the submitted one"),
+        }),
         Err(e) => Err(Status::invalid_argument(format!(
             "with its case files inline, {e}"
         ))),
     }
+}
+
+/// The dotted name of the first NaN in a spec's TOML (as `JobSpec::to_toml` writes it: one
+/// key per line under its `[table]` header), if any.
+fn nan_field(text: &str) -> Option<String> {
+    let mut table = String::new();
+    for line in text.lines() {
+        let line = line.trim();
+        if line.starts_with('[') && line.ends_with(']') {
+            table = line.trim_matches(['[', ']']).trim().to_string();
+            continue;
+        }
+        let Some((key, value)) = line.split_once('=') else {
+            continue;
+        };
+        let nan = value
+            .split([',', '[', ']', '{', '}', ' ', '='])
+            .any(|t| matches!(t, "nan" | "+nan" | "-nan"));
+        if nan {
+            let key = key.trim().trim_matches('"');
+            return Some(if table.is_empty() {
+                key.to_string()
+            } else {
+                format!("{table}.{key}")
+            });
+        }
+    }
+    None
 }
 
 #[tonic::async_trait]
@@ -682,5 +714,26 @@ impl Workers for WorkersService {
         let returned = self.0.pool.leave(&id);
         tracing::info!(worker = %id, returned, "worker left");
         Ok(Response::new(v1::LeaveReply { returned }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_nan_in_a_spec_is_named_by_its_field() {
+        // What `JobSpec::to_toml` writes for a NaN the checks let through: the spec does not
+        // read back equal to itself, which was an INTERNAL error.
+        let mut spec = JobSpec::from_toml(include_str!("../../configs/smoke.toml"), None).unwrap();
+        spec.train.optimizer.alpha = f64::NAN;
+        let text = spec.to_toml();
+        assert!(JobSpec::from_toml(&text, None).ok() != Some(spec));
+        assert_eq!(nan_field(&text).as_deref(), Some("optimizer.alpha"));
+        let top = "iterations = 4\nrollout_length = -nan\n[policy]\nlstm = 8\n";
+        assert_eq!(nan_field(top).as_deref(), Some("rollout_length"));
+        let array = "[mso]\nbounds = [nan, 1.0]\n";
+        assert_eq!(nan_field(array).as_deref(), Some("mso.bounds"));
+        assert_eq!(nan_field("[environment]\nname = \"nano\"\n"), None);
     }
 }
