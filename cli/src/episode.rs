@@ -196,6 +196,13 @@ pub fn run(args: Args) -> Result<(), Failure> {
             "--scenario {id} sets the fault; do not also give --fault-bus"
         )));
     }
+    let ignored = plain_simulation_flags(&args);
+    if !ignored.is_empty() {
+        return Err(Failure::Input(anyhow!(
+            "{} only apply to a plain simulation (--case and --dyr without --policy or --env-config); an environment episode takes its step, length, fault and models from the environment config",
+            ignored.join(", ")
+        )));
+    }
     let policy_name = args.policy.as_deref().unwrap_or("none");
     if !BASELINES.contains(&policy_name) && !Path::new(policy_name).is_file() {
         return Err(Failure::Input(anyhow!(
@@ -483,4 +490,31 @@ pub fn info(args: InfoArgs) -> Result<(), Failure> {
     );
     println!("{} composite loads", info.composite_loads.len());
     Ok(())
+}
+
+/// The plain-simulation flags given with other values than their defaults (an environment
+/// episode would ignore them).
+fn plain_simulation_flags(args: &Args) -> Vec<&'static str> {
+    let defaults = [
+        ("--dt", args.dt != 1.0 / 240.0),
+        ("--t-end", args.t_end != 10.0),
+        ("--fault-start", args.fault_start != 1.0),
+        ("--fault-duration", args.fault_duration != 0.1),
+        ("--fault-r", args.fault_r != 0.0),
+        ("--fault-x", args.fault_x != 1e-6),
+        (
+            "--genrou-form",
+            args.genrou_form != sim_core::models::genrou::GenrouForm::PSSE,
+        ),
+        ("--motors", args.motors),
+        ("--no-q-limits", args.no_q_limits),
+        ("--relax-limits", args.relax_limits),
+        ("--skip-unknown-models", args.skip_unknown_models),
+        ("--allow-off-equilibrium", args.allow_off_equilibrium),
+    ];
+    defaults
+        .into_iter()
+        .filter(|(_, given)| *given)
+        .map(|(flag, _)| flag)
+        .collect()
 }

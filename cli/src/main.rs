@@ -82,7 +82,33 @@ impl From<anyhow::Error> for Failure {
     }
 }
 
+/// `println!` panics when standard output cannot be written (`fidvr scenarios | head -1`
+/// closes the pipe early; `> /dev/full` has no room). That is not a bug of the run: a closed
+/// pipe ends the process quietly with status 0, as Unix filters do when their reader has
+/// what it wanted, and any other write error is reported as an error (status 1), never as a
+/// panic. Every other panic keeps the default report.
+fn end_quietly_on_closed_stdout() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let message = info
+            .payload()
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| info.payload().downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        if let Some(why) = message.strip_prefix("failed printing to stdout: ") {
+            if why.contains("Broken pipe") {
+                std::process::exit(0);
+            }
+            eprintln!("error: cannot write to standard output: {why}");
+            std::process::exit(1);
+        }
+        default(info);
+    }));
+}
+
 fn main() -> ExitCode {
+    end_quietly_on_closed_stdout();
     let cli = Cli::parse();
     let service = matches!(cli.command, Command::Coordinator(_) | Command::Worker(_));
     let filter = cli

@@ -81,6 +81,11 @@ pub struct Args {
     /// (otherwise those loads stay constant impedance).
     #[arg(long)]
     pub(crate) motors: bool,
+    /// Simulate even when the initial state is not an equilibrium of the network (its
+    /// initial voltages miss the power flow's by more than 1e-4 pu: a machine without a
+    /// dynamic model, a model that cannot hold its operating point, ...).
+    #[arg(long)]
+    pub(crate) allow_off_equilibrium: bool,
     /// Output directory (created if needed).
     #[arg(long, value_name = "DIR")]
     pub(crate) out: PathBuf,
@@ -117,6 +122,72 @@ pub(crate) fn parse_count(s: &str) -> Result<usize, String> {
         Ok(n) if n >= 1 => Ok(n),
         _ => Err(format!("expected a whole number of at least 1, got {s:?}")),
     }
+}
+
+/// The largest difference between the network's voltages from the machines' initial states
+/// and the power flow's that still counts as an equilibrium, pu (the shipped cases start
+/// within 1e-9).
+const EQUILIBRIUM_TOLERANCE_PU: f64 = 1e-4;
+
+/// The most steps a plain simulation runs (ten days at the default 1/240 s: more is a typo).
+const MAX_STEPS: f64 = 2e8;
+
+/// The most memory the recording of a plain simulation may take, bytes.
+const MAX_RECORD_BYTES: f64 = 8e9;
+
+/// Refuses a run whose step count is absurd or cannot be counted.
+fn check_run_length(t_end: f64, dt: f64) -> Result<(), Failure> {
+    if dt > t_end {
+        return Err(Failure::Input(anyhow!(
+            "--dt {dt} s is longer than --t-end {t_end} s"
+        )));
+    }
+    let steps = (t_end / dt).round();
+    if !(steps <= MAX_STEPS) {
+        return Err(Failure::Input(anyhow!(
+            "--t-end {t_end:e} s at --dt {dt:e} s is {steps:.3e} steps, more than {MAX_STEPS:e}; shorten the run or take a longer step"
+        )));
+    }
+    Ok(())
+}
+
+/// Refuses a recording that would not fit in memory (voltages of every bus and two values of
+/// every machine at every step), before allocating it.
+fn check_record_size(steps: u64, buses: usize, machines: usize) -> Result<(), Failure> {
+    let per_sample = 8.0 + 4.0 * buses as f64 + 16.0 * machines as f64;
+    let bytes = (steps as f64 + 1.0) * per_sample;
+    if bytes > MAX_RECORD_BYTES {
+        return Err(Failure::Input(anyhow!(
+            "recording {steps} steps of {buses} buses and {machines} machines needs {:.1} GB (at most {:.0} GB): shorten --t-end or take a longer --dt",
+            bytes / 1e9,
+            MAX_RECORD_BYTES / 1e9
+        )));
+    }
+    Ok(())
+}
+
+/// Refuses a fault that would not happen or means nothing.
+fn check_fault(args: &Args) -> Result<(), Failure> {
+    let bad = |what: String| Err(Failure::Input(anyhow!(what)));
+    if !(args.fault_start >= 0.0 && args.fault_start < args.t_end) {
+        return bad(format!(
+            "--fault-start {} s: the fault must start at or after t = 0 and before --t-end {} s",
+            args.fault_start, args.t_end
+        ));
+    }
+    if !(args.fault_duration > 0.0 && args.fault_duration.is_finite()) {
+        return bad(format!(
+            "--fault-duration {} s: a positive duration is needed",
+            args.fault_duration
+        ));
+    }
+    let (r, x) = (args.fault_r, args.fault_x);
+    if !(r >= 0.0 && r.is_finite() && x >= 0.0 && x.is_finite()) || (r == 0.0 && x == 0.0) {
+        return bad(format!(
+            "--fault-r {r} and --fault-x {x} pu: finite, non-negative, and not both zero"
+        ));
+    }
+    Ok(())
 }
 
 fn parse_form(s: &str) -> Result<GenrouForm, String> {
@@ -165,6 +236,7 @@ pub fn run(mut args: Args) -> Result<(), Failure> {
             "give --case and --dyr (or --policy to run the FIDVR environment on its config's case)"
         )));
     };
+    check_run_length(args.t_end, args.dt)?;
     let mut case = read_raw_file(&case_path).map_err(|e| anyhow!(e))?;
     if let Some(name) = args.scenario.clone() {
         let op_name = if name.contains('/') {
@@ -253,6 +325,16 @@ pub fn run(mut args: Args) -> Result<(), Failure> {
             }
         );
     }
+    let mismatch = sim.init_mismatch();
+    if mismatch > EQUILIBRIUM_TOLERANCE_PU && !args.allow_off_equilibrium {
+        return Err(Failure::Input(anyhow!(
+            "the initial state is not an equilibrium: the machines' initial injections put the network's voltages {mismatch:.3e} pu away from the power flow's (at most {EQUILIBRIUM_TOLERANCE_PU:e} pu expected; a generator without a dynamic model in {}, or a model that cannot hold its operating point); --allow-off-equilibrium simulates it anyway",
+            dyr_path.display()
+        )));
+    }
+    if args.fault_bus.is_some() {
+        check_fault(&args)?;
+    }
     let mut events = Vec::new();
     if let Some(bus) = args.fault_bus {
         events.extend(Event::fault(
@@ -265,9 +347,12 @@ pub fn run(mut args: Args) -> Result<(), Failure> {
     }
     sim.schedule(&events).map_err(|e| anyhow!(e))?;
 
+    let n_steps = (args.t_end / args.dt).round() as u64;
+    let n = net.n_buses();
+    let n_m = sim.n_machines();
+    check_record_size(n_steps, n, n_m)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
-    let n_steps = (args.t_end / args.dt).round() as u64;
     let bar = indicatif::ProgressBar::new(n_steps);
     bar.set_style(
         indicatif::ProgressStyle::with_template(
@@ -275,8 +360,6 @@ pub fn run(mut args: Args) -> Result<(), Failure> {
         )
         .map_err(|e| anyhow!(e))?,
     );
-    let n = net.n_buses();
-    let n_m = sim.n_machines();
     let mut rec = Recorder::new(&sim, n_steps as usize + 1);
     let started = Instant::now();
     let result = sim.run(args.t_end, |s| {

@@ -165,3 +165,134 @@ fn ignored_records_of_one_kind_are_reported_in_one_line() {
     assert!(lines[0].contains("47 CMLDBLU2 record(s) ignored"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// Runs that cannot be what the user meant are refused before anything is simulated or
+/// allocated: a start that is not an equilibrium, an absurd length, a fault outside the run,
+/// and plain-simulation flags given to an environment episode.
+#[test]
+fn runs_that_cannot_be_meant_are_refused_before_they_start() {
+    let dir = std::env::temp_dir().join(format!("fidvr-sim-refused-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let empty = dir.join("empty.dyr");
+    std::fs::write(&empty, "").unwrap();
+    let out_dir = dir.join("out");
+    let out_dir = out_dir.to_str().unwrap();
+    let refused = |args: &[&str], says: &str| {
+        let out = fidvr(args);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {}", stderr(&out));
+        assert!(stderr(&out).contains(says), "{args:?}: {}", stderr(&out));
+    };
+    // No dynamic models: every machine's injection is missing from the start.
+    refused(
+        &[
+            "simulate",
+            "--case",
+            RAW,
+            "--dyr",
+            empty.to_str().unwrap(),
+            "--out",
+            out_dir,
+        ],
+        "the initial state is not an equilibrium",
+    );
+    // A length that would need terabytes of recording.
+    refused(
+        &[
+            "simulate", "--case", RAW, "--dyr", DYR, "--t-end", "1e9", "--out", out_dir,
+        ],
+        "steps, more than 2e8",
+    );
+    refused(
+        &[
+            "simulate", "--case", RAW, "--dyr", DYR, "--t-end", "1e5", "--out", out_dir,
+        ],
+        "GB (at most 8 GB)",
+    );
+    refused(
+        &[
+            "simulate", "--case", RAW, "--dyr", DYR, "--dt", "100", "--out", out_dir,
+        ],
+        "longer than --t-end",
+    );
+    // A fault after the end would silently not happen.
+    refused(
+        &[
+            "simulate",
+            "--case",
+            RAW,
+            "--dyr",
+            DYR,
+            "--fault-bus",
+            "3",
+            "--fault-start",
+            "20",
+            "--out",
+            out_dir,
+        ],
+        "--fault-start 20 s",
+    );
+    refused(
+        &[
+            "simulate",
+            "--case",
+            RAW,
+            "--dyr",
+            DYR,
+            "--fault-bus",
+            "3",
+            "--fault-x",
+            "inf",
+            "--out",
+            out_dir,
+        ],
+        "not both zero",
+    );
+    // The environment episode takes its step and models from its config.
+    refused(
+        &[
+            "simulate",
+            "--scenario",
+            "train/pf1/bus3",
+            "--policy",
+            "none",
+            "--dt",
+            "1/60",
+            "--motors",
+            "--out",
+            out_dir,
+        ],
+        "--dt, --motors only apply to a plain simulation",
+    );
+    assert!(!dir.join("out").exists(), "nothing was written");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Standard output that cannot be written ends the process with an error, not a panic.
+#[test]
+fn an_unwritable_standard_output_is_an_error_not_a_panic() {
+    let full = std::fs::OpenOptions::new().write(true).open("/dev/full");
+    let Ok(full) = full else {
+        return; // not a Linux machine
+    };
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_fidvr"))
+        .args(["scenarios", "--set", "test"])
+        .current_dir(repo_root())
+        .stdout(full)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    assert!(stderr(&out).contains("cannot write to standard output"));
+    assert!(!stderr(&out).contains("panicked"), "{}", stderr(&out));
+    // A reader that stops early (`| head -1`): a quiet end, status 0.
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_fidvr"))
+        .args(["scenarios", "--set", "test"])
+        .current_dir(repo_root())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert!(!stderr(&out).contains("panicked"), "{}", stderr(&out));
+}
