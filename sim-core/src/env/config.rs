@@ -5,7 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
-use serde::{Deserialize, Serialize};
+use serde::{Deserialize, Deserializer, Serialize};
 
 use crate::composite_load::CompositeOptions;
 
@@ -16,6 +16,24 @@ pub const BUILTIN_CONFIGS: [&str; 2] = ["rlgc", "paper"];
 /// 166 kB and its largest DYR 237 kB, so this leaves room for grids ten times that size while
 /// bounding what a job spec makes a coordinator hold.
 pub const MAX_CASE_TEXT_BYTES: usize = 2 << 20;
+
+/// Longest episode, s: FIDVR is judged seconds after clearing (the shipped configs run 10 s),
+/// and an episode's trajectory is recorded at every integration step.
+pub const MAX_EPISODE_S: f64 = 600.0;
+
+/// Highest voltage level a config may give (envelope, final, failure, stop), pu.
+pub const MAX_LEVEL_PU: f64 = 1.5;
+
+/// Largest reward weight or penalty (`voltage_weight`, `shed_weight`, `invalid_action_penalty`,
+/// `pre_fault_penalty`, `mpc.terminal_weight`): the shipped ones are 3 to 1000, and a weight
+/// this size keeps an episode's reward (some 300 buses x 100 steps x 1.5 pu) far inside f64.
+pub const MAX_REWARD_WEIGHT: f64 = 1e6;
+
+/// Largest magnitude of `reward.failure_reward` (the shipped one is -10000).
+pub const MAX_FAILURE_REWARD: f64 = 1e9;
+
+/// Smallest `network_tolerance_pu`: below it the network iteration cannot converge in f64.
+pub const MIN_NETWORK_TOLERANCE_PU: f64 = 1e-12;
 
 const RLGC_TOML: &str = include_str!("../../../configs/env/rlgc.toml");
 const PAPER_TOML: &str = include_str!("../../../configs/env/paper.toml");
@@ -48,12 +66,16 @@ pub struct EnvConfig {
     pub steps_per_second: u32,
     /// Control step: the time between two actions, s.
     pub control_step_s: f64,
-    /// Episode length, s.
+    /// Episode length, s (at most [`MAX_EPISODE_S`]). A reset refuses a scenario whose
+    /// clearing time plus `reward.failure_delay_s` is not within it: such an episode could
+    /// never fail.
     pub episode_s: f64,
     /// Convergence of the network iteration with the motors, pu voltage (PSS/E's usual
     /// network tolerance is 1e-4).
     pub network_tolerance_pu: f64,
-    /// Fault impedance `[r, x]`, pu on the system base (essentially a bolted fault).
+    /// Fault impedance `[r, x]`, pu on the system base (essentially a bolted fault): exactly
+    /// two finite values.
+    #[serde(deserialize_with = "exact_pair")]
     pub fault_impedance_pu: [f64; 2],
     /// Controller limits (exciter VRMAX/VRMIN and the like, governor valve and power limits)
     /// that an operating point's initial condition violates: `relax` (default) moves each to
@@ -104,6 +126,7 @@ pub struct MpcConfig {
     /// Initial standard deviation of the targets (shares of the initial load).
     pub initial_std: f64,
     /// Threshold-rule plans tried at every decision: `[level_pu, cap]` pairs.
+    #[serde(deserialize_with = "exact_pairs")]
     pub rules: Vec<[f64; 2]>,
     /// Terminal term: reward per pu of observed voltage below the failure level at the end of
     /// a rollout that the horizon cut short (times -1).
@@ -216,6 +239,7 @@ pub struct RewardConfig {
     /// Penalty for asking to shed before the fault.
     pub pre_fault_penalty: f64,
     /// `[seconds after clearing, level pu]`, increasing.
+    #[serde(deserialize_with = "exact_pairs")]
     pub envelope: Vec<[f64; 2]>,
     /// Level after the envelope's last entry, pu.
     pub final_level_pu: f64,
@@ -246,6 +270,24 @@ impl RewardConfig {
                 .map_or(self.final_level_pu, |e| e[1]),
         )
     }
+}
+
+/// `[a, b]` from exactly two numbers: serde's own `[f64; 2]` takes the first two of a longer
+/// TOML array and drops the rest.
+fn exact_pair<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; 2], D::Error> {
+    let v = Vec::<f64>::deserialize(d)?;
+    <[f64; 2]>::try_from(v.as_slice())
+        .map_err(|_| serde::de::Error::invalid_length(v.len(), &"exactly 2 numbers"))
+}
+
+/// A list of [`exact_pair`]s.
+fn exact_pairs<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<[f64; 2]>, D::Error> {
+    #[derive(Deserialize)]
+    struct Pair(#[serde(deserialize_with = "exact_pair")] [f64; 2]);
+    Ok(Vec::<Pair>::deserialize(d)?
+        .into_iter()
+        .map(|p| p.0)
+        .collect())
 }
 
 /// A config that cannot be used.
@@ -419,7 +461,9 @@ impl EnvConfig {
             return bad("steps_per_second", "a positive integer".into());
         }
         let per_control = self.control_step_s * f64::from(self.steps_per_second);
-        if !(self.control_step_s > 0.0) || (per_control - per_control.round()).abs() > 1e-9 {
+        if !(self.control_step_s > 0.0 && self.control_step_s.is_finite())
+            || (per_control - per_control.round()).abs() > 1e-9
+        {
             return bad(
                 "control_step_s",
                 format!(
@@ -429,26 +473,33 @@ impl EnvConfig {
             );
         }
         let n = self.episode_s / self.control_step_s;
-        if !(self.episode_s > 0.0) || (n - n.round()).abs() > 1e-9 {
+        if !(self.episode_s > 0.0 && self.episode_s <= MAX_EPISODE_S)
+            || (n - n.round()).abs() > 1e-9
+        {
             return bad(
                 "episode_s",
                 format!(
-                    "a positive multiple of control_step_s = {}, got {}",
+                    "a positive multiple of control_step_s = {}, at most {MAX_EPISODE_S} s, got {}",
                     self.control_step_s, self.episode_s
                 ),
             );
         }
-        if !(self.network_tolerance_pu > 0.0 && self.network_tolerance_pu < 0.1) {
+        if !(self.network_tolerance_pu >= MIN_NETWORK_TOLERANCE_PU
+            && self.network_tolerance_pu < 0.1)
+        {
             return bad(
                 "network_tolerance_pu",
-                format!("in (0, 0.1), got {}", self.network_tolerance_pu),
+                format!(
+                    "in [{MIN_NETWORK_TOLERANCE_PU:e}, 0.1), got {}",
+                    self.network_tolerance_pu
+                ),
             );
         }
         let [r, x] = self.fault_impedance_pu;
-        if !(r >= 0.0 && x >= 0.0 && r + x > 0.0) {
+        if !(r >= 0.0 && x >= 0.0 && r.is_finite() && x.is_finite() && r + x > 0.0) {
             return bad(
                 "fault_impedance_pu",
-                format!("[r, x] >= 0, not both zero, got [{r}, {x}]"),
+                format!("[r, x], finite, >= 0, not both zero, got [{r}, {x}]"),
             );
         }
         let c = &self.composite;
@@ -463,8 +514,8 @@ impl EnvConfig {
             }
         }
         if let Some(t) = c.tstall_s {
-            if !(t >= 0.0) {
-                return bad("composite.tstall_s", format!(">= 0 s, got {t}"));
+            if !(t >= 0.0 && t.is_finite()) {
+                return bad("composite.tstall_s", format!("finite, >= 0 s, got {t}"));
             }
         }
         if let Some(lf) = c.load_factor {
@@ -472,8 +523,18 @@ impl EnvConfig {
                 return bad("composite.load_factor", format!("in (0, 1.5], got {lf}"));
             }
         }
-        if !(self.observation.min_base_kv >= 0.0) {
-            return bad("observation.min_base_kv", ">= 0".into());
+        if self.observation.zones.is_empty() {
+            return bad("observation.zones", "at least one zone".into());
+        }
+        let kv = self.observation.min_base_kv;
+        if !(kv >= 0.0 && kv.is_finite()) {
+            return bad(
+                "observation.min_base_kv",
+                format!("finite, >= 0 kV, got {kv}"),
+            );
+        }
+        if self.action.zones.is_empty() {
+            return bad("action.zones", "at least one zone".into());
         }
         let a = &self.action;
         if !(a.max_shed_fraction > 0.0 && a.max_shed_fraction <= 1.0) {
@@ -482,32 +543,70 @@ impl EnvConfig {
                 format!("in (0, 1], got {}", a.max_shed_fraction),
             );
         }
-        if !(a.min_load_mw >= 0.0) {
-            return bad("action.min_load_mw", ">= 0 MW".into());
+        if !(a.min_load_mw >= 0.0 && a.min_load_mw.is_finite()) {
+            return bad(
+                "action.min_load_mw",
+                format!("finite, >= 0 MW, got {}", a.min_load_mw),
+            );
         }
         let rw = &self.reward;
+        let level = |v: f64| v > 0.0 && v <= MAX_LEVEL_PU;
         if rw.envelope.windows(2).any(|w| !(w[0][0] < w[1][0]))
-            || rw.envelope.iter().any(|e| !(e[0] > 0.0 && e[1] > 0.0))
+            || rw
+                .envelope
+                .iter()
+                .any(|e| !(e[0] > 0.0 && e[0].is_finite() && level(e[1])))
         {
             return bad(
                 "reward.envelope",
-                "[[seconds after clearing, level pu], ...] with increasing positive times".into(),
+                format!(
+                    "[[seconds after clearing, level pu], ...] with finite positive increasing \
+                     times and levels in (0, {MAX_LEVEL_PU}], got {:?}",
+                    rw.envelope
+                ),
             );
+        }
+        for (field, v) in [
+            ("reward.final_level_pu", rw.final_level_pu),
+            ("reward.failure_level_pu", rw.failure_level_pu),
+            ("reward.stop_level_pu", rw.stop_level_pu),
+        ] {
+            if !level(v) {
+                return bad(field, format!("in (0, {MAX_LEVEL_PU}] pu, got {v}"));
+            }
         }
         for (field, v) in [
             ("reward.voltage_weight", rw.voltage_weight),
             ("reward.shed_weight", rw.shed_weight),
             ("reward.invalid_action_penalty", rw.invalid_action_penalty),
             ("reward.pre_fault_penalty", rw.pre_fault_penalty),
+        ] {
+            if !(0.0..=MAX_REWARD_WEIGHT).contains(&v) {
+                return bad(field, format!("in [0, {MAX_REWARD_WEIGHT:e}], got {v}"));
+            }
+        }
+        for (field, v) in [
             ("reward.failure_delay_s", rw.failure_delay_s),
             ("reward.stop_delay_s", rw.stop_delay_s),
         ] {
-            if !(v >= 0.0 && v.is_finite()) {
-                return bad(field, format!("a finite value >= 0, got {v}"));
+            if !(0.0..self.episode_s).contains(&v) {
+                return bad(
+                    field,
+                    format!(
+                        "in [0, episode_s = {} s) (the rule must be able to fire), got {v}",
+                        self.episode_s
+                    ),
+                );
             }
         }
-        if !rw.failure_reward.is_finite() {
-            return bad("reward.failure_reward", "a finite number".into());
+        if !(rw.failure_reward.abs() <= MAX_FAILURE_REWARD) {
+            return bad(
+                "reward.failure_reward",
+                format!(
+                    "in [-{MAX_FAILURE_REWARD:e}, {MAX_FAILURE_REWARD:e}], got {}",
+                    rw.failure_reward
+                ),
+            );
         }
         let m = &self.mpc;
         if !(m.horizon_s >= self.control_step_s && m.horizon_s.is_finite()) {
@@ -520,7 +619,7 @@ impl EnvConfig {
             );
         }
         let k = m.decision_interval_s / self.control_step_s;
-        if !(k >= 1.0 - 1e-9) || (k - k.round()).abs() > 1e-9 {
+        if !(k >= 1.0 - 1e-9 && k.is_finite()) || (k - k.round()).abs() > 1e-9 {
             return bad(
                 "mpc.decision_interval_s",
                 format!(
@@ -553,10 +652,10 @@ impl EnvConfig {
                 "[[level_pu in (0, 1.5), cap in (0, 1]], ...]".into(),
             );
         }
-        if !(m.terminal_weight >= 0.0 && m.terminal_weight.is_finite()) {
+        if !(0.0..=MAX_REWARD_WEIGHT).contains(&m.terminal_weight) {
             return bad(
                 "mpc.terminal_weight",
-                format!(">= 0, got {}", m.terminal_weight),
+                format!("in [0, {MAX_REWARD_WEIGHT:e}], got {}", m.terminal_weight),
             );
         }
         let th = &self.threshold;
@@ -696,5 +795,179 @@ mod tests {
         assert!(e.to_string().starts_with("x.toml:"), "{e}");
         let bad = format!("{text}\nsurprise = 1\n");
         assert!(EnvConfig::from_toml(&bad, "x.toml").is_err());
+    }
+
+    /// The shipped rlgc config's TOML with `from` (a whole line) replaced by `to`.
+    fn rlgc_with(from: &str, to: &str) -> String {
+        let text = RLGC_TOML;
+        assert!(text.lines().any(|l| l == from), "{from}");
+        text.lines()
+            .map(|l| if l == from { to } else { l })
+            .collect::<Vec<_>>()
+            .join("\n")
+    }
+
+    fn field_error(from: &str, to: &str) -> String {
+        match EnvConfig::from_toml(&rlgc_with(from, to), "x.toml") {
+            Ok(_) => panic!("{to}: accepted"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    #[test]
+    fn reward_levels_and_the_envelope_must_be_finite_voltages() {
+        for (from, field) in [
+            ("failure_level_pu = 0.90", "reward.failure_level_pu"),
+            ("stop_level_pu = 0.95", "reward.stop_level_pu"),
+            ("final_level_pu = 0.95", "reward.final_level_pu"),
+        ] {
+            let key = from.split(' ').next().unwrap();
+            for v in ["nan", "-5.0", "0.0", "100.0", "inf", "1.51"] {
+                let e = field_error(from, &format!("{key} = {v}"));
+                assert!(e.contains(&format!("field `{field}`")), "{v}: {e}");
+            }
+            // The top of the range is allowed.
+            EnvConfig::from_toml(&rlgc_with(from, &format!("{key} = 1.5")), "x.toml").unwrap();
+        }
+        let envelope = "envelope = [[0.33, 0.70], [0.5, 0.80], [1.5, 0.90]]";
+        for bad in [
+            "envelope = [[0.33, 1e300]]",
+            "envelope = [[0.33, nan]]",
+            "envelope = [[0.33, -0.7]]",
+            "envelope = [[0.33, 0.7], [inf, 0.8]]",
+            "envelope = [[0.5, 0.7], [0.33, 0.8]]",
+            "envelope = [[0.0, 0.7]]",
+            "envelope = [[nan, 0.7]]",
+        ] {
+            let e = field_error(envelope, bad);
+            assert!(e.contains("field `reward.envelope`"), "{bad}: {e}");
+        }
+        // An entry of other than two numbers is a parse error naming the key.
+        for bad in ["envelope = [[0.33]]", "envelope = [[0.33, 0.7, 0.8]]"] {
+            let e = field_error(envelope, bad);
+            assert!(
+                e.contains("envelope") && e.contains("exactly 2"),
+                "{bad}: {e}"
+            );
+        }
+        EnvConfig::from_toml(&rlgc_with(envelope, "envelope = []"), "x.toml").unwrap();
+    }
+
+    #[test]
+    fn the_fault_impedance_is_exactly_two_finite_nonnegative_values() {
+        let from = "fault_impedance_pu = [0.0, 1e-6]";
+        for bad in [
+            "fault_impedance_pu = [0.0, inf]",
+            "fault_impedance_pu = [nan, 1e-6]",
+            "fault_impedance_pu = [0.0, -1.0]",
+            "fault_impedance_pu = [0.0, 0.0]",
+        ] {
+            let e = field_error(from, bad);
+            assert!(e.contains("field `fault_impedance_pu`"), "{bad}: {e}");
+        }
+        for bad in [
+            "fault_impedance_pu = [0.0, 1e-6, 3]",
+            "fault_impedance_pu = [1e-6]",
+        ] {
+            let e = field_error(from, bad);
+            assert!(
+                e.contains("fault_impedance_pu") && e.contains("exactly 2"),
+                "{bad}: {e}"
+            );
+        }
+        let c =
+            EnvConfig::from_toml(&rlgc_with(from, "fault_impedance_pu = [1e-3, 0]"), "x").unwrap();
+        assert_eq!(c.fault_impedance_pu, [1e-3, 0.0]);
+        // The MPC rules are pairs too.
+        let mut mpc = RLGC_TOML.to_string();
+        mpc.push_str("\n[mpc]\nrules = [[0.9, 0.8, 0.1]]\n");
+        let e = EnvConfig::from_toml(&mpc, "x.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("rules") && e.contains("exactly 2"), "{e}");
+    }
+
+    #[test]
+    fn weights_and_penalties_are_finite_and_bounded() {
+        for (from, field) in [
+            ("voltage_weight = 30.0", "reward.voltage_weight"),
+            ("shed_weight = 150.0", "reward.shed_weight"),
+            (
+                "invalid_action_penalty = 3.0",
+                "reward.invalid_action_penalty",
+            ),
+            ("pre_fault_penalty = 100.0", "reward.pre_fault_penalty"),
+        ] {
+            let key = from.split(' ').next().unwrap();
+            for v in ["1e308", "nan", "inf", "-1.0", "1.5e6"] {
+                let e = field_error(from, &format!("{key} = {v}"));
+                assert!(e.contains(&format!("field `{field}`")), "{v}: {e}");
+            }
+            EnvConfig::from_toml(&rlgc_with(from, &format!("{key} = 1e6")), "x").unwrap();
+        }
+        let from = "failure_reward = -10000.0";
+        for v in ["-1e300", "nan", "-inf", "2e9"] {
+            let e = field_error(from, &format!("failure_reward = {v}"));
+            assert!(e.contains("field `reward.failure_reward`"), "{v}: {e}");
+        }
+        for (from, field) in [
+            ("failure_delay_s = 5.0", "reward.failure_delay_s"),
+            ("stop_delay_s = 5.0", "reward.stop_delay_s"),
+        ] {
+            let key = from.split(' ').next().unwrap();
+            for v in ["1e300", "nan", "inf", "-1.0", "10.0"] {
+                let e = field_error(from, &format!("{key} = {v}"));
+                assert!(e.contains(&format!("field `{field}`")), "{v}: {e}");
+            }
+        }
+        let mut mpc = RLGC_TOML.to_string();
+        mpc.push_str("\n[mpc]\nterminal_weight = 1e300\n");
+        let e = EnvConfig::from_toml(&mpc, "x.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("field `mpc.terminal_weight`"), "{e}");
+    }
+
+    #[test]
+    fn every_step_and_length_is_checked_under_its_own_name() {
+        // An infinite control step was reported against mpc.horizon_s.
+        for v in ["inf", "nan", "0.0", "-0.1"] {
+            let e = field_error("control_step_s = 0.1", &format!("control_step_s = {v}"));
+            assert!(e.contains("field `control_step_s`"), "{v}: {e}");
+        }
+        for v in ["inf", "nan", "0.0", "1e9", "600.1"] {
+            let e = field_error("episode_s = 10.0", &format!("episode_s = {v}"));
+            assert!(e.contains("field `episode_s`"), "{v}: {e}");
+        }
+        for v in ["1e-300", "0", "nan", "inf"] {
+            let e = field_error(
+                "network_tolerance_pu = 1e-4",
+                &format!("network_tolerance_pu = {v}"),
+            );
+            assert!(e.contains("field `network_tolerance_pu`"), "{v}: {e}");
+        }
+        let mut mpc = RLGC_TOML.to_string();
+        mpc.push_str("\n[mpc]\ndecision_interval_s = inf\n");
+        let e = EnvConfig::from_toml(&mpc, "x.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("field `mpc.decision_interval_s`"), "{e}");
+        let e = field_error("[composite]", "[composite]\ntstall_s = inf");
+        assert!(e.contains("field `composite.tstall_s`"), "{e}");
+    }
+
+    #[test]
+    fn observation_and_action_scopes_must_be_able_to_select_a_bus() {
+        let e = field_error("min_base_kv = 60.0", "min_base_kv = inf");
+        assert!(e.contains("field `observation.min_base_kv`"), "{e}");
+        let e = field_error("min_load_mw = 50.0", "min_load_mw = inf");
+        assert!(e.contains("field `action.min_load_mw`"), "{e}");
+        let text = RLGC_TOML.replacen("zones = [1]", "zones = []", 1);
+        let e = EnvConfig::from_toml(&text, "x").unwrap_err().to_string();
+        assert!(e.contains("field `observation.zones`"), "{e}");
+        let i = RLGC_TOML.rfind("zones = [1]").unwrap();
+        let text = format!("{}zones = []{}", &RLGC_TOML[..i], &RLGC_TOML[i + 11..]);
+        let e = EnvConfig::from_toml(&text, "x").unwrap_err().to_string();
+        assert!(e.contains("field `action.zones`"), "{e}");
     }
 }
