@@ -131,13 +131,14 @@ pub enum EnvError {
         /// What failed.
         message: String,
     },
-    /// The dynamic models.
-    #[error("operating point {op}: {source}")]
+    /// The dynamic models. The message includes the cause, which is therefore not also
+    /// given as the error's `source` (a chain printer would show it twice).
+    #[error("operating point {op}: {cause}")]
     Dynamics {
         /// Operating point.
         op: String,
         /// Cause.
-        source: Box<DynamicError>,
+        cause: Box<DynamicError>,
     },
     /// A scenario that cannot run here.
     #[error("scenario {id}: {message}")]
@@ -563,9 +564,9 @@ impl FidvrEnv {
                 power_flow: pf2,
             } = prepare_operating_case(&base, &dyn_data, config, &op)?;
             let sim = Simulator::with_motors(&net2, &pf2, &dyn_data, options, &cc.motor_specs())
-                .map_err(|source| EnvError::Dynamics {
+                .map_err(|cause| EnvError::Dynamics {
                     op: op_name.clone(),
-                    source: Box::new(source),
+                    cause: Box::new(cause),
                 })?;
             for w in sim.warnings() {
                 if let Some(v) = w.violation {
@@ -592,6 +593,13 @@ impl FidvrEnv {
                 })
                 .map(|b| b.number)
                 .collect();
+            if obs_buses.is_empty() {
+                return Err(EnvError::Case(format!(
+                    "no bus qualifies as observed: none in zones {:?} at or above {} kV (check \
+                     [observation] zones and min_base_kv)",
+                    config.observation.zones, config.observation.min_base_kv
+                )));
+            }
             let base_p: Vec<f64> = cc
                 .loads
                 .iter()
@@ -842,6 +850,18 @@ impl Environment for FidvrEnv {
                     scenario.operating_point, self.config.name
                 ))
             })?;
+        // The failure rule judges from `failure_delay_s` after clearing on: an episode that
+        // ends first can never fail (nor, ending before clearing, earn any deficit).
+        let clearing = scenario.fault_start_s + scenario.fault_duration_s;
+        let judged = clearing + self.config.reward.failure_delay_s;
+        if !(self.config.episode_s > judged + 1e-9) {
+            return Err(err(format!(
+                "episode_s = {} s ends before the failure rule can judge it: the fault clears at \
+                 {clearing} s and reward.failure_delay_s is {} s, so episode_s must exceed \
+                 {judged} s",
+                self.config.episode_s, self.config.reward.failure_delay_s
+            )));
+        }
         let [r, x] = self.config.fault_impedance_pu;
         let sim = &mut self.points[k].sim;
         sim.reset().map_err(|e| err(e.to_string()))?;
@@ -1082,6 +1102,62 @@ mod tests {
                 .case_digest,
             from_files
         );
+    }
+
+    #[test]
+    fn an_observation_scope_that_selects_no_bus_is_refused() {
+        let mut c = one_point();
+        c.observation.zones = vec![99];
+        let e = FidvrEnv::new(&c).unwrap_err().to_string();
+        assert!(
+            e.contains("no bus qualifies as observed") && e.contains("[99]"),
+            "{e}"
+        );
+        // 1000 kV: no bus of the 300-bus case (the highest is 345 kV).
+        let mut c = one_point();
+        c.observation.min_base_kv = 1000.0;
+        let e = FidvrEnv::new(&c).unwrap_err().to_string();
+        assert!(e.contains("at or above 1000 kV"), "{e}");
+    }
+
+    #[test]
+    fn an_episode_that_ends_before_the_failure_rule_judges_is_refused_at_reset() {
+        let mut c = one_point();
+        // 0.5 s with a training fault clearing at 1.1 s; a delay short enough to pass the
+        // config's own check.
+        c.episode_s = 0.5;
+        c.reward.failure_delay_s = 0.2;
+        c.reward.stop_delay_s = 0.2;
+        let mut env = FidvrEnv::new(&c).unwrap();
+        let s = crate::scenario::FaultScenario::by_id("train/pf1/bus3").unwrap();
+        let e = env.reset(&s).unwrap_err().to_string();
+        assert!(
+            e.starts_with("scenario train/pf1/bus3: episode_s = 0.5 s")
+                && e.contains("clears at 1.1 s")
+                && e.contains("failure_delay_s is 0.2 s"),
+            "{e}"
+        );
+        // Long enough: it runs.
+        c.episode_s = 1.4;
+        let mut env = FidvrEnv::new(&c).unwrap();
+        env.reset(&s).unwrap();
+        // The shipped config's 10 s covers clearing (1.1 s) plus its 5 s delay.
+        let mut env = FidvrEnv::new(&one_point()).unwrap();
+        env.reset(&s).unwrap();
+    }
+
+    #[test]
+    fn a_dynamics_error_prints_its_cause_once() {
+        let e = EnvError::Dynamics {
+            op: "pf1".into(),
+            cause: Box::new(DynamicError::Event {
+                t: 1.0,
+                message: "X".into(),
+            }),
+        };
+        assert_eq!(e.to_string(), "operating point pf1: event at t = 1 s: X");
+        // A chain printer (anyhow's `{:#}`) walks `source()`: nothing more to show.
+        assert!(std::error::Error::source(&e).is_none());
     }
 
     #[test]
