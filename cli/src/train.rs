@@ -293,9 +293,29 @@ pub(crate) fn train_into(
             );
             return Ok(None);
         }
-        // The checkpoint carries its own config; only the iteration count follows the
-        // command line.
+        // The checkpoint carries its own config; only the iteration count may differ from
+        // it. Another config is refused rather than silently replaced by the checkpoint's
+        // (which would train one method and report another).
         let iterations = spec.train.iterations;
+        let mut given = spec.train.clone();
+        given.iterations = cp.config.iterations;
+        if given != cp.config {
+            let as_table = |c: &TrainConfig| toml::Table::try_from(c).unwrap_or_default();
+            let differences = sim_core::env::config::settings_differences(
+                &as_table(&cp.config),
+                &as_table(&given),
+                5,
+            );
+            return Err(Failure::Input(anyhow::anyhow!(
+                "{} was trained with another config than the one given (the checkpoint's value, then the given one): {}; resume with the config the run started from, or start afresh with --force",
+                checkpoint_path.display(),
+                if differences.is_empty() {
+                    "they differ".to_string()
+                } else {
+                    differences.join("; ")
+                }
+            )));
+        }
         spec.train = cp.config.clone();
         spec.train.iterations = iterations;
         // Iterations logged after the checkpoint by the interrupted process are run again:

@@ -150,6 +150,25 @@ fn a_short_run_writes_metrics_checkpoint_and_policy_the_same_on_any_thread_count
         "{}",
         stderr(&out)
     );
+    // Resuming with another training config is refused by field too (the checkpoint's config
+    // used to replace the given one silently, and the summary named the given method).
+    let out = fidvr(&[
+        "train",
+        "--config",
+        "configs/train/guided-es.toml",
+        "--quick",
+        "--iterations",
+        "3",
+        "--resume",
+        "--out",
+        one.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("method: \"ars\" and \"guided-es\""),
+        "{}",
+        stderr(&out)
+    );
     std::fs::remove_dir_all(&base).ok();
 }
 
