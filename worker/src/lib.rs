@@ -109,7 +109,19 @@ struct JobData {
     env: sim_core::env::EnvConfig,
     /// The environment's description (what evaluation tasks judge episodes by).
     info: sim_core::env::EnvInfo,
+    /// The training and test sets, looked up by id (any other id `FaultScenario::by_id`
+    /// knows, such as `pf1/no-fault`, is resolved when a task names it).
     scenarios: HashMap<String, FaultScenario>,
+}
+
+impl JobData {
+    /// The scenario a task names: every id the coordinator resolves.
+    fn scenario(&self, id: &str) -> Option<std::borrow::Cow<'_, FaultScenario>> {
+        match self.scenarios.get(id) {
+            Some(s) => Some(std::borrow::Cow::Borrowed(s)),
+            None => FaultScenario::by_id(id).map(std::borrow::Cow::Owned),
+        }
+    }
 }
 
 impl JobData {
@@ -214,9 +226,9 @@ fn run_one(
     let t = &work.task;
     let scenario = work
         .job
-        .scenarios
-        .get(&t.scenario_id)
+        .scenario(&t.scenario_id)
         .ok_or_else(|| format!("unknown scenario '{}'", t.scenario_id))?;
+    let scenario = scenario.as_ref();
     if t.latent.len() != work.job.shape.latent {
         return Err(format!(
             "latent of {} values, the policy reads {}",
