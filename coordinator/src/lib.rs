@@ -112,9 +112,11 @@ pub struct Shared {
 }
 
 impl Shared {
-    /// A fresh id for an evaluation's parameter version.
+    /// A fresh id for an evaluation's parameter version (below bit 63, which the service
+    /// sets): the coordinator's incarnation in bits 32 to 62, so that no id repeats across
+    /// restarts (a worker caches versions by job and id).
     pub fn next_eval_version(&self) -> u64 {
-        self.eval_versions.fetch_add(1, Ordering::Relaxed)
+        self.eval_versions.fetch_add(1, Ordering::Relaxed) & !(1 << 63)
     }
 
     /// Turns true when the coordinator starts shutting down.
@@ -303,7 +305,7 @@ pub async fn start(config: CoordinatorConfig) -> Result<Running, StartError> {
         ready: AtomicBool::new(false),
         evaluations: tokio::sync::Semaphore::new(service::MAX_EVALUATIONS),
         data_dir,
-        eval_versions: AtomicU64::new(0),
+        eval_versions: AtomicU64::new(u64::from(incarnation & 0x7fff_ffff) << 32),
         stopping: shutdown_rx.clone(),
         config: config.clone(),
     });

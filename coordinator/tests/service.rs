@@ -199,3 +199,19 @@ async fn a_watch_ends_when_the_coordinator_shuts_down() {
     assert!(end.message().contains("shutting down"), "{end}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn evaluation_version_ids_do_not_repeat_across_restarts() {
+    let dir = state_dir("eval-ids");
+    let mut seen = Vec::new();
+    for _ in 0..2 {
+        let r = start(&dir).await;
+        seen.push(r.shared.next_eval_version());
+        seen.push(r.shared.next_eval_version());
+        r.shutdown().await;
+    }
+    assert!(seen.iter().all(|v| v >> 63 == 0), "{seen:?}");
+    let unique: std::collections::HashSet<_> = seen.iter().collect();
+    assert_eq!(unique.len(), 4, "{seen:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -163,7 +163,7 @@ fn simulation_thread(
     queue: Arc<Mutex<mpsc::Receiver<Work>>>,
     results: tokio::sync::mpsc::UnboundedSender<v1::TaskResult>,
 ) {
-    let mut current: Option<(String, FidvrEnv, TaskRunner)> = None;
+    let mut current: Option<(Arc<JobData>, FidvrEnv, TaskRunner)> = None;
     loop {
         let work = {
             let q = queue.lock().unwrap_or_else(|e| e.into_inner());
@@ -214,13 +214,18 @@ fn guarded<T>(work: impl FnOnce() -> T) -> Result<T, Panicked> {
 }
 
 fn run_one(
-    current: &mut Option<(String, FidvrEnv, TaskRunner)>,
+    current: &mut Option<(Arc<JobData>, FidvrEnv, TaskRunner)>,
     work: &Work,
 ) -> Result<v1::TaskResult, String> {
-    if current.as_ref().map(|c| &c.0) != Some(&work.job.id) {
+    // Keyed by the job's data itself, not its id: a worker that registers anew (a restarted
+    // or another coordinator) builds its jobs again, and a job id may then be another job.
+    if !current
+        .as_ref()
+        .is_some_and(|c| Arc::ptr_eq(&c.0, &work.job))
+    {
         *current = None;
         let env = FidvrEnv::from_inline(&work.job.env).map_err(|e| e.to_string())?;
-        *current = Some((work.job.id.clone(), env, TaskRunner::new(work.job.shape)));
+        *current = Some((work.job.clone(), env, TaskRunner::new(work.job.shape)));
     }
     let (_, env, runner) = current.as_mut().expect("set above");
     let t = &work.task;
@@ -638,6 +643,17 @@ async fn run_until_stopped(
             Ok(())
         }
         .await;
+        // A worker that registers anew forgets what it knew of jobs and versions: the
+        // coordinator may have restarted (evaluation version ids start again) or be another one
+        // (job ids too).
+        let forget =
+            |jobs: &mut HashMap<String, Arc<JobData>>,
+             refused: &mut HashSet<String>,
+             versions: &mut VecDeque<((String, u64), Arc<VersionContext>)>| {
+                jobs.clear();
+                refused.clear();
+                versions.clear();
+            };
         match step {
             Ok(()) => {}
             Err(Step::Left) => break,
@@ -645,6 +661,7 @@ async fn run_until_stopped(
                 tracing::warn!(worker = %worker_id, "the coordinator does not know this worker: registering again");
                 (worker_id, heartbeat_every) =
                     reregister(&config, &mut client, threads, &shutdown).await?;
+                forget(&mut jobs, &mut refused, &mut versions);
             }
             Err(Step::Rpc(s)) if transient(&s) && draining.is_some() => {
                 // Nobody to give the leases back to: the coordinator re-issues them when it
@@ -657,7 +674,7 @@ async fn run_until_stopped(
                 client = connect(&config, &shutdown).await?;
                 (worker_id, heartbeat_every) =
                     reregister(&config, &mut client, threads, &shutdown).await?;
-                versions.clear();
+                forget(&mut jobs, &mut refused, &mut versions);
             }
             Err(Step::Rpc(s)) => return Err(WorkerError::Refused(s.message().to_string())),
         }

@@ -233,3 +233,26 @@ async fn a_worker_runs_every_scenario_id_the_coordinator_resolves() {
     assert!(r.steps > 0);
     stop(s, worker).await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_worker_that_registers_anew_fetches_its_jobs_and_versions_again() {
+    // The same (job, version) pair after a new registration may be other parameters (an
+    // evaluation id of a restarted coordinator) or another job (another coordinator): the
+    // worker ran them on what it had cached.
+    let (fake, mut reported, s, worker) = serve("train/pf1/bus3", true).await;
+    let first = next(&mut reported).await;
+    assert!(first.error.is_empty(), "{}", first.error);
+    let second = next(&mut reported).await;
+    assert!(second.error.is_empty(), "{}", second.error);
+    assert_eq!(second.batch, 2, "the task of the second registration");
+    {
+        let c = fake.counts.lock().unwrap();
+        assert_eq!(c.registered, 2);
+        assert_eq!(
+            (c.fetched_jobs, c.fetched_versions),
+            (2, 2),
+            "the job and its version fetched once per registration"
+        );
+    }
+    stop(s, worker).await;
+}
