@@ -135,8 +135,13 @@ else
     log "submitted $SPEC as $JOB"
 fi
 
+# In the background, waited on: bash runs the TERM trap (Slurm's warning, 120 s before the
+# end) only once a foreground command ends, and `watch` ends only with the job.
 set +e
-"$BIN" watch --coordinator "$URL" "${CLIENT_ARGS[@]}" "$JOB"
+"$BIN" watch --coordinator "$URL" "${CLIENT_ARGS[@]}" "$JOB" &
+WATCH=$!
+PIDS+=("$WATCH")
+wait "$WATCH"
 STATUS=$?
 set -e
 if (( STATUS == 0 )); then
