@@ -12,6 +12,8 @@
 //!   jobs/<id>/metrics.jsonl     one line per closed iteration (0: the start evaluation)
 //!   jobs/<id>/policy.json       the trained policy, once the job succeeded
 //!   jobs/<id>/job.json.damaged  a record that could not be read, set aside at start
+//!   jobs/<id>.incomplete/       a job directory without job.json (a crash while it was
+//!                               created), moved aside at start; its number stays taken
 //! ```
 //! Every file is written to a temporary name, synced, renamed, and the directory synced, so a
 //! crash never leaves a torn one and a failed write leaves no temporary file behind.
