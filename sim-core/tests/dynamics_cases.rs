@@ -150,3 +150,39 @@ fn ieee39_acmtblu1_motors_start_in_equilibrium_and_stall_after_a_close_fault() {
         "a bolted fault at bus 4 stalls the motor behind it"
     );
 }
+
+/// A unit with two machine records is refused, naming the second one's line: the first used to
+/// win silently, which changes the results without a word (a second exciter or governor was
+/// already an error).
+#[test]
+fn a_second_machine_model_for_one_unit_is_refused() {
+    let case = case("ieee39/IEEE39bus_v30.raw");
+    let (net, pf) = solve(&case, true);
+    let text = std::fs::read_to_string(data("ieee39/IEEE39bus.dyr")).unwrap();
+    // The first machine record again, at the end of the file, with another inertia: refused.
+    // (An identical repeat is only a warning: a shipped GridPACK file has some, see
+    // `ieee39_gensal_exdc1`.)
+    let first = text
+        .split_inclusive('/')
+        .find(|r| r.contains("'GENROU'"))
+        .unwrap()
+        .trim_start();
+    let changed = first.replacen("3.7970", "9.7970", 1);
+    assert_ne!(changed, first);
+    let doubled = format!("{text}\n{changed}\n");
+    let line = doubled[..doubled.rfind(&changed).unwrap()].lines().count() + 1;
+    let dyr =
+        sim_core::case::dyr::read_dyr(&doubled, "doubled.dyr", DyrOptions::default()).unwrap();
+    let err = Simulator::new(&net, &pf, &dyr, DynamicOptions::default())
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(
+        err.contains("a second machine model for the same machine"),
+        "{err}"
+    );
+    assert!(
+        err.contains(&format!("doubled.dyr:{line}")) || err.contains(&format!("line {line}")),
+        "{err}"
+    );
+}

@@ -229,6 +229,38 @@ impl Simulator {
                 });
                 continue;
             };
+            // A second machine model for the same unit would be ignored (the first wins). A
+            // repeat of the same record changes nothing (a shipped GridPACK file repeats some),
+            // so it is only noted; a different one would silently change the results, so it is
+            // refused, like a second exciter or governor.
+            let is_machine = |r: &crate::case::dyr::DynRecord| {
+                MachineModel::from_record(r, g.zsource_pu, f_hz, options.genrou_form).is_some()
+            };
+            for other in recs
+                .iter()
+                .filter(|r| r.line != gen_rec.line && is_machine(r))
+            {
+                if other.model != gen_rec.model {
+                    return Err(model_err(
+                        other,
+                        format!(
+                            "a second machine model for the same machine, other than the {} record of line {}",
+                            gen_rec.model.name(),
+                            gen_rec.line
+                        ),
+                    ));
+                }
+                warnings.push(InitWarning {
+                    unit: name.clone(),
+                    model: other.model.name().into(),
+                    parameter: String::new(),
+                    message: format!(
+                        "line {}: a repeat of the machine record of line {}, ignored",
+                        other.line, gen_rec.line
+                    ),
+                    violation: None,
+                });
+            }
             let mut model = model.map_err(|e| model_err(gen_rec, e))?;
             let x_gen = x.len();
             let (xs, efd0, pm0) = model.initialize(v, i_mach);
