@@ -42,12 +42,13 @@ pub enum ReactiveLimits {
 #[non_exhaustive]
 pub enum ScenarioError {
     /// The scaled case does not form a network.
-    #[error("operating point {name}: {source}")]
+    #[error("operating point {name}: {cause}")]
     Network {
         /// Operating point.
         name: String,
-        /// Cause.
-        source: NetworkError,
+        /// Cause (in the message, not the error's `source`: a chain printer would show it
+        /// twice).
+        cause: NetworkError,
     },
     /// The power flow used to widen the reactive limits did not converge.
     #[error("operating point {name}: the power flow without reactive limits did not converge ({reason})")]
@@ -192,10 +193,10 @@ impl OperatingPoint {
         let mut case = base.clone();
         self.scale(&mut case);
         if let ReactiveLimits::Widen { margin } = self.reactive_limits {
-            let net = Network::from_case(&case, &NetworkOptions::default()).map_err(|source| {
+            let net = Network::from_case(&case, &NetworkOptions::default()).map_err(|cause| {
                 ScenarioError::Network {
                     name: self.name.clone(),
-                    source,
+                    cause,
                 }
             })?;
             let sol = PowerFlow::new(&net, PowerFlowOptions::default())

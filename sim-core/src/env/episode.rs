@@ -46,8 +46,10 @@ pub enum EpisodeError {
     #[error(transparent)]
     Env(#[from] EnvError),
     /// The MPC baseline could not restore its snapshot of the episode.
+    /// (The cause is in the message, not the error's `source`: a chain printer would show it
+    /// twice.)
     #[error("MPC: {0}")]
-    Mpc(#[source] DynamicError),
+    Mpc(DynamicError),
 }
 
 impl Controller {

@@ -55,6 +55,10 @@ impl Ieeet1 {
         if !(data.te > 0.0) {
             return Err(format!("TE must be positive, got {}", data.te));
         }
+        // The initialization divides the regulator output by KA for the reference.
+        if data.ka == 0.0 || !data.ka.is_finite() {
+            return Err(format!("KA must be finite and not zero, got {}", data.ka));
+        }
         if data.kf != 0.0 && !(data.tf > 0.0) {
             return Err(format!(
                 "TF must be positive when KF is not zero, got {}",
@@ -178,6 +182,16 @@ mod tests {
             se1: 0.4135,
             e2: 3.567,
             se2: 0.907,
+        }
+    }
+
+    /// KA = 0 would make the reference infinite (the initialization divides by it): an input
+    /// error naming KA, not a simulation that diverges at its first step.
+    #[test]
+    fn a_zero_gain_is_refused() {
+        for ka in [0.0, f64::NAN] {
+            let err = Ieeet1::new(&Ieeet1Data { ka, ..data() }).err().unwrap();
+            assert!(err.starts_with("KA must be finite and not zero"), "{err}");
         }
     }
 
