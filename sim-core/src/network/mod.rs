@@ -188,6 +188,13 @@ pub enum NetworkError {
         /// A bus in it.
         example: u32,
     },
+    /// A swing bus without an in-service generator: nothing could supply its power (PSS/E
+    /// refuses such a case too).
+    #[error("swing bus {bus} has no in-service generator")]
+    SwingWithoutGenerator {
+        /// The bus.
+        bus: u32,
+    },
     /// A transformer's data cannot be converted.
     #[error("{file}:{line}: transformer {from}-{to} ckt {ckt}: {message}")]
     Transformer {
@@ -723,6 +730,15 @@ impl Builder<'_> {
                 buses[isl.buses[0]].number
             ));
         }
+        for isl in &islands {
+            for &i in &isl.swing_buses {
+                if !gens.iter().any(|g| g.bus == i) {
+                    return Err(NetworkError::SwingWithoutGenerator {
+                        bus: buses[i].number,
+                    });
+                }
+            }
+        }
         if islands.len() > 1 {
             self.warnings
                 .push(format!("the network has {} islands", islands.len()));
@@ -881,6 +897,19 @@ mod topology_tests {
         );
         let sol = crate::powerflow::solve(&net, Default::default()).unwrap();
         assert!(sol.converged);
+    }
+
+    #[test]
+    fn a_swing_bus_without_an_in_service_generator_is_an_error() {
+        // Bus 1 is the swing bus; its only generator has STAT = 0.
+        let err = build(
+            " 1,'A', 230, 3, 1, 1, 1, 1.0, 0.0\n 2,'B', 230, 1, 1, 1, 1, 1.0, 0.0\n0 /\n \
+             2,'1',1,1,1, 10.0, 1.0\n0 /\n0 /\n \
+             1,'1', 10, 0, 99, -99, 1.0, 0, 100, 0, 1, 0, 0, 1, 0\n0 /\n \
+             1, 2,'1', 0, 0.1, 0\n0 /\n",
+        )
+        .unwrap_err();
+        assert_eq!(err.to_string(), "swing bus 1 has no in-service generator");
     }
 
     #[test]
