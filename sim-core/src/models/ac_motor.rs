@@ -133,6 +133,39 @@ impl AcMotor {
     /// Parameters that give no usable curve.
     pub fn new(data: &AcMotorData, v0: f64) -> Result<AcMotor, String> {
         let d = data;
+        // Times, voltages and the stall impedance are meaningless below zero (a negative Tstall
+        // or Vstall ran, and changed the results, without a word).
+        for (name, value) in [
+            ("Tstall", d.tstall),
+            ("Trst", d.trst),
+            ("Tv", d.tv),
+            ("Tf", d.tf),
+            ("Tth", d.tth),
+            ("Ttr1", d.ttr1),
+            ("Ttr2", d.ttr2),
+            ("Vstall", d.vstall),
+            ("Vbrk", d.vbrk),
+            ("Vrst", d.vrst),
+            ("Vc1off", d.vc1off),
+            ("Vc2off", d.vc2off),
+            ("Vc1on", d.vc1on),
+            ("Vc2on", d.vc2on),
+            ("UVtr1", d.uvtr1),
+            ("UVtr2", d.uvtr2),
+            ("Rstall", d.rstall),
+            ("Xstall", d.xstall),
+        ] {
+            if !(value >= 0.0 && value.is_finite()) {
+                return Err(format!(
+                    "{name} must be finite and not negative, got {value}"
+                ));
+            }
+        }
+        for (name, value) in [("Frst", d.frst), ("Fuvr", d.fuvr)] {
+            if !(0.0..=1.0).contains(&value) {
+                return Err(format!("{name} is a fraction in [0, 1], got {value}"));
+            }
+        }
         if !(d.rstall > 0.0 || d.xstall > 0.0) {
             return Err("Rstall and Xstall must not both be zero".into());
         }
@@ -415,6 +448,26 @@ mod tests {
             ttr1: 0.2,
             uvtr2: 0.9,
             ttr2: 5.0,
+        }
+    }
+
+    /// Negative times, voltages or stall impedances and fractions outside [0, 1] are refused
+    /// by name.
+    #[test]
+    fn parameters_out_of_their_range_are_refused_by_name() {
+        let cases: [(&str, fn(&mut AcMotorData)); 6] = [
+            ("Tstall", |d| d.tstall = -0.1),
+            ("Tv", |d| d.tv = f64::NAN),
+            ("Vstall", |d| d.vstall = -0.5),
+            ("Xstall", |d| d.xstall = -0.1),
+            ("Frst", |d| d.frst = 5.0),
+            ("Fuvr", |d| d.fuvr = -0.1),
+        ];
+        for (name, spoil) in cases {
+            let mut d = defaults();
+            spoil(&mut d);
+            let err = AcMotor::new(&d, 1.0).err().unwrap();
+            assert!(err.starts_with(name), "{name}: {err}");
         }
     }
 
