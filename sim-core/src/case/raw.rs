@@ -875,6 +875,72 @@ fn validate_references(case: &Case) -> Result<(), CaseError> {
     for s in &case.switched_shunts {
         check(s.bus, s.line, "switched shunt", "I")?;
     }
+    // A second record of the same load, machine, branch or transformer would count twice
+    // (an 11th generator in a 10-unit case): refused, as PSS/E refuses it.
+    let twice =
+        |record: &'static str, what: String, line: usize, first: usize| CaseError::Reference {
+            at: Location {
+                file: case.source.clone(),
+                line,
+            },
+            record,
+            message: format!("{what} is defined twice (first on line {first})"),
+        };
+    let mut seen: HashMap<(u32, String), usize> = HashMap::new();
+    for l in &case.loads {
+        if let Some(first) = seen.insert((l.bus, l.id.trim().to_string()), l.line) {
+            return Err(twice(
+                "load",
+                format!("load '{}' at bus {}", l.id.trim(), l.bus),
+                l.line,
+                first,
+            ));
+        }
+    }
+    seen.clear();
+    for g in &case.generators {
+        if let Some(first) = seen.insert((g.bus, g.id.trim().to_string()), g.line) {
+            return Err(twice(
+                "generator",
+                format!("generator '{}' at bus {}", g.id.trim(), g.bus),
+                g.line,
+                first,
+            ));
+        }
+    }
+    let mut seen: HashMap<([u32; 3], String), usize> = HashMap::new();
+    for b in &case.branches {
+        // A branch from I to J is the branch from J to I (a negative J only marks the metered
+        // end).
+        let (i, j) = (b.from, b.to);
+        let key = ([i.min(j), i.max(j), 0], b.ckt.trim().to_string());
+        if let Some(first) = seen.insert(key, b.line) {
+            return Err(twice(
+                "branch",
+                format!("branch {i}-{j} circuit '{}'", b.ckt.trim()),
+                b.line,
+                first,
+            ));
+        }
+    }
+    for t in &case.transformers {
+        let mut buses = t.buses;
+        buses.sort_unstable();
+        if let Some(first) = seen.insert((buses, format!("T{}", t.ckt.trim())), t.line) {
+            return Err(twice(
+                "transformer",
+                format!(
+                    "transformer {}-{}-{} circuit '{}'",
+                    t.buses[0],
+                    t.buses[1],
+                    t.buses[2],
+                    t.ckt.trim()
+                ),
+                t.line,
+                first,
+            ));
+        }
+    }
     Ok(())
 }
 
@@ -956,6 +1022,38 @@ Q
             err.to_string(),
             "mini.raw:13: branch record: field X expected a number, got \"1.0.0\""
         );
+    }
+
+    /// A second record of the same machine, load or branch is refused with both lines (it
+    /// used to count twice); parallel circuits with their own ids are fine.
+    #[test]
+    fn a_record_defined_twice_is_an_error() {
+        let gen = "    2,'1 ',  60.0, 0.0, 50.0, -50.0, 1.02, 0, 100.0, 0.0, 0.2\n";
+        let doubled = MINI_V30.replacen(gen, &format!("{gen}{gen}"), 1);
+        assert_ne!(doubled, MINI_V30);
+        let err = read_raw(&doubled, "mini.raw").unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "mini.raw:12: generator record: generator '1' at bus 2 is defined twice (first on line 11)"
+        );
+        let line = "    1,    -2,'1 ', 0.01, 0.1, 0.02, 100.0, 0, 0, 0, 0, 0, 0, 1\n";
+        let reversed = "    2,     1,'1 ', 0.01, 0.1, 0.02, 100.0, 0, 0, 0, 0, 0, 0, 1\n";
+        let err = read_raw(
+            &MINI_V30.replacen(line, &format!("{line}{reversed}"), 1),
+            "mini.raw",
+        )
+        .unwrap_err();
+        assert!(
+            err.to_string()
+                .contains("branch 2-1 circuit '1' is defined twice"),
+            "{err}"
+        );
+        let parallel = reversed.replace("'1 '", "'2 '");
+        read_raw(
+            &MINI_V30.replacen(line, &format!("{line}{parallel}"), 1),
+            "mini.raw",
+        )
+        .unwrap();
     }
 
     #[test]
