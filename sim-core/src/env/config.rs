@@ -224,7 +224,7 @@ pub struct ActionScope {
 /// load of action bus `j` in system pu and `shed_j` the fraction of it shed this step. An
 /// action that asks to shed at a bus with nothing left is invalid. Before the fault every
 /// action is set to no shedding, and if any asked to shed, `pre_fault_penalty` replaces the
-/// shedding and invalid-action terms. `failure_delay_s` after clearing, any observed voltage
+/// shedding term (the invalid-action term stays, as in the reference). `failure_delay_s` after clearing, any observed voltage
 /// below `failure_level_pu` ends the episode with `failure_reward` (a failed episode);
 /// `stop_delay_s` after clearing, any below `stop_level_pu` ends it without that penalty.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
