@@ -29,12 +29,13 @@ pub struct Args {
     /// Start from 1 pu instead of the voltages stored in the case.
     #[arg(long)]
     flat_start: bool,
-    /// Convergence tolerance on the largest P or Q mismatch, pu.
-    #[arg(long, value_name = "PU", default_value_t = 1e-8)]
+    /// Convergence tolerance on the largest P or Q mismatch, pu (1e-14 to 1: a tighter one is
+    /// below the mismatch's rounding and never converges).
+    #[arg(long, value_name = "PU", default_value_t = 1e-8, value_parser = parse_tolerance)]
     tolerance: f64,
-    /// Newton iteration limit per solve.
-    #[arg(long, value_name = "N", default_value_t = 30)]
-    max_iterations: usize,
+    /// Newton iteration limit per solve (1 to 1000).
+    #[arg(long, value_name = "N", default_value_t = 30, value_parser = clap::value_parser!(u16).range(1..=1000))]
+    max_iterations: u16,
     /// Where transformer magnetizing admittance goes: split-half (ANDES, default) or at-bus-i.
     #[arg(long, value_name = "PLACEMENT", default_value = "split-half", value_parser = parse_placement)]
     magnetizing: MagnetizingPlacement,
@@ -97,6 +98,15 @@ struct JsonSolution<'a> {
     branches: Vec<BranchFlow>,
 }
 
+fn parse_tolerance(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(t) if (1e-14..=1.0).contains(&t) => Ok(t),
+        _ => Err(format!(
+            "expected a tolerance in pu from 1e-14 to 1, got {s:?}"
+        )),
+    }
+}
+
 /// Runs `fidvr powerflow`.
 pub fn run(args: Args) -> Result<(), Failure> {
     let mut case = read_raw_file(&args.raw).map_err(|e| anyhow!(e))?;
@@ -119,7 +129,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
     }
     let pf_options = PowerFlowOptions {
         tolerance_pu: args.tolerance,
-        max_iterations: args.max_iterations,
+        max_iterations: usize::from(args.max_iterations),
         enforce_q_limits: args.enforce_q_limits,
         flat_start: args.flat_start,
         ..PowerFlowOptions::default()

@@ -111,3 +111,27 @@ fn missing_file_exits_2() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("cannot read"));
 }
+
+/// Options that cannot work and a file with no buses are refused (exit 2), not run: a zero
+/// tolerance never converged, a huge iteration limit with a tight tolerance hung, and a header
+/// alone "converged" with min voltage inf.
+#[test]
+fn impossible_options_and_an_empty_case_are_refused() {
+    let raw = "data/ieee39/IEEE39bus_v30.raw";
+    for args in [
+        ["powerflow", raw, "--tolerance", "0"],
+        ["powerflow", raw, "--tolerance", "nan"],
+        ["powerflow", raw, "--max-iterations", "100000000"],
+    ] {
+        let out = fidvr(&args);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {}", stderr(&out));
+    }
+    let dir = std::env::temp_dir().join(format!("fidvr-pf-empty-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let header = dir.join("header.raw");
+    std::fs::write(&header, "0, 100.0, 30\ntitle\ntitle\n").unwrap();
+    let out = fidvr(&["powerflow", header.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(stderr(&out).contains("no bus records"), "{}", stderr(&out));
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -335,6 +335,14 @@ impl<'a> RawReader<'a> {
             }
         }
         case.warnings = std::mem::take(&mut self.warnings);
+        // A header alone (an empty or cut-off file) is no case: it "solved" with no bus.
+        if case.buses.is_empty() {
+            return Err(CaseError::Reference {
+                at: self.eof_location(),
+                record: "bus",
+                message: "no bus records: the file is empty or cut off after its header".into(),
+            });
+        }
         validate_references(&case)?;
         Ok(case)
     }
@@ -1054,6 +1062,13 @@ Q
             "mini.raw",
         )
         .unwrap();
+    }
+
+    #[test]
+    fn a_header_without_buses_is_an_error() {
+        let header: String = MINI_V30.lines().take(3).collect::<Vec<_>>().join("\n");
+        let err = read_raw(&header, "head.raw").unwrap_err();
+        assert!(err.to_string().contains("no bus records"), "{err}");
     }
 
     #[test]
