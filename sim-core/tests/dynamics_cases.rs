@@ -174,8 +174,7 @@ fn a_second_machine_model_for_one_unit_is_refused() {
     let dyr =
         sim_core::case::dyr::read_dyr(&doubled, "doubled.dyr", DyrOptions::default()).unwrap();
     let err = Simulator::new(&net, &pf, &dyr, DynamicOptions::default())
-        .err()
-        .expect("refused")
+        .expect_err("refused")
         .to_string();
     assert!(
         err.contains("a second machine model for the same machine"),

@@ -455,7 +455,8 @@ mod tests {
     /// by name.
     #[test]
     fn parameters_out_of_their_range_are_refused_by_name() {
-        let cases: [(&str, fn(&mut AcMotorData)); 6] = [
+        type Spoil = fn(&mut AcMotorData);
+        let cases: [(&str, Spoil); 6] = [
             ("Tstall", |d| d.tstall = -0.1),
             ("Tv", |d| d.tv = f64::NAN),
             ("Vstall", |d| d.vstall = -0.5),
