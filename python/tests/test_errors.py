@@ -93,8 +93,8 @@ def test_missing_files(env, tmp_path):
 def test_bad_case_and_config(tmp_path):
     bad = tmp_path / "bad.raw"
     bad.write_text("0, 100.0, 33\nnot a case\n")
-    # The reader reads past what it does not know; the composite loads then do not fit.
-    with pytest.raises(ValueError, match="operating point pf1: .*no load with this bus"):
+    # A header and no bus records is no case: the reader says so, with file and line.
+    with pytest.raises(ValueError, match=r"bad\.raw:2: bus record: no bus records"):
         fidvr.FidvrEnv(case=bad)
     with pytest.raises(ValueError, match=re.escape('no environment config "nope": built in are rlgc and paper, or give a .toml file')):
         fidvr.FidvrEnv(env_config="nope")
