@@ -47,23 +47,21 @@ fn readme_main_job_runs() {
         end.0 - start.0 >= 0.1 * start.0.abs() || end.1 < start.1,
         "not clearly better than at the start: {line}"
     );
-    for baseline in ["uvls"] {
-        let out = fidvr(&["evaluate", "--policy", baseline, "--set", "train", "--json"]);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-        let (reward, failed) = (
-            v["mean_reward"].as_f64().unwrap(),
-            v["failed"].as_u64().unwrap(),
-        );
-        assert!(
-            end.0 > reward && end.1 <= failed,
-            "not better than {baseline} ({reward:.1}, {failed} failed): {line}"
-        );
-    }
+    let out = fidvr(&["evaluate", "--policy", "uvls", "--set", "train", "--json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let (reward, failed) = (
+        v["mean_reward"].as_f64().unwrap(),
+        v["failed"].as_u64().unwrap(),
+    );
+    assert!(
+        end.0 > reward && end.1 <= failed,
+        "not better than uvls ({reward:.1}, {failed} failed): {line}"
+    );
 }
 
 /// `(reward, failed)` at the end and at the start, from the summary line of `fidvr train`:
