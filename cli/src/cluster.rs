@@ -714,6 +714,9 @@ struct JobEvaluation<'a> {
     failed_paper_rule: u32,
     mean_reward: f64,
     adaptation_rollouts: u64,
+    /// Network solutions short of the tolerance, in all, and the scenarios that had any.
+    unconverged_network_solutions: usize,
+    scenarios_with_unconverged_network_solutions: usize,
     outcomes: &'a [Outcome],
 }
 
@@ -752,6 +755,14 @@ pub fn evaluate_job(args: EvaluateJobArgs) -> Result<(), Failure> {
         if let Some(path) = &args.csv {
             write_csv(path, &scenarios, &outcomes)?;
         }
+        let unconverged: usize = outcomes
+            .iter()
+            .map(|o| o.evaluation.outcome.unconverged_network_solutions)
+            .sum();
+        let with_unconverged = outcomes
+            .iter()
+            .filter(|o| o.evaluation.outcome.unconverged_network_solutions > 0)
+            .count();
         if args.json {
             let report = JobEvaluation {
                 job: &args.job,
@@ -764,6 +775,8 @@ pub fn evaluate_job(args: EvaluateJobArgs) -> Result<(), Failure> {
                 failed_paper_rule: r.failed_paper_rule,
                 mean_reward: r.mean_reward,
                 adaptation_rollouts: r.adaptation_rollouts,
+                unconverged_network_solutions: unconverged,
+                scenarios_with_unconverged_network_solutions: with_unconverged,
                 outcomes: &outcomes,
             };
             println!(
@@ -796,6 +809,12 @@ pub fn evaluate_job(args: EvaluateJobArgs) -> Result<(), Failure> {
             r.failed_paper_rule,
             r.adaptation_rollouts
         );
+        if unconverged > 0 {
+            println!(
+                "approximate near collapse: {unconverged} network solutions in {with_unconverged} of {} scenarios stopped short of the tolerance (the last iterate was used, unpenalized)",
+                outcomes.len()
+            );
+        }
         Ok(())
     })
 }

@@ -374,11 +374,15 @@ fn write_rewards(path: &Path, steps: &[StepRecord]) -> anyhow::Result<()> {
     let mut f = std::io::BufWriter::new(
         std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?,
     );
-    writeln!(f, "time,reward,cumulative")?;
+    writeln!(f, "time,reward,cumulative,unconverged_network_solutions")?;
     let mut c = 0.0;
     for s in steps {
         c += s.reward;
-        writeln!(f, "{:.6},{:.6},{c:.6}", s.end_s, s.reward)?;
+        writeln!(
+            f,
+            "{:.6},{:.6},{c:.6},{}",
+            s.end_s, s.reward, s.unconverged_network_solutions
+        )?;
     }
     f.flush()?;
     Ok(())

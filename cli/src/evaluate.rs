@@ -90,6 +90,9 @@ struct Report<'a> {
     failed_paper_rule: usize,
     mean_reward: f64,
     mean_shed_mw: f64,
+    /// Network solutions short of the tolerance, in all, and the scenarios that had any.
+    unconverged_network_solutions: usize,
+    scenarios_with_unconverged_network_solutions: usize,
     /// Trained policies: the adaptation budget per unseen scenario and the rollouts spent in
     /// all (the judged runs not counted).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -266,6 +269,11 @@ pub fn run(args: Args) -> Result<(), Failure> {
         .iter()
         .map(|o| o.evaluation.adaptation_rollouts)
         .sum();
+    let unconverged: usize = outcomes
+        .iter()
+        .map(|o| o.evaluation.outcome.unconverged_network_solutions)
+        .sum();
+    let with_unconverged = count(|o| o.unconverged_network_solutions > 0);
     if args.json {
         let report = Report {
             config: &config.name,
@@ -277,6 +285,8 @@ pub fn run(args: Args) -> Result<(), Failure> {
             failed_paper_rule: failed_paper,
             mean_reward: mean,
             mean_shed_mw: mean_shed,
+            unconverged_network_solutions: unconverged,
+            scenarios_with_unconverged_network_solutions: with_unconverged,
             adaptation_budget: (!baseline).then_some(args.adaptation_budget),
             adaptation_rollouts,
             wall_time_s: wall,
@@ -328,6 +338,12 @@ pub fn run(args: Args) -> Result<(), Failure> {
             info.reward.failure_level_pu,
             info.reward.failure_delay_s,
         );
+        if unconverged > 0 {
+            println!(
+                "approximate near collapse: {unconverged} network solutions in {with_unconverged} of {} scenarios stopped short of the tolerance (a stalling motor left no fixed point; the last iterate was used, unpenalized)",
+                outcomes.len()
+            );
+        }
         if !baseline {
             println!(
                 "test-time adaptation: {adaptation_rollouts} rollouts in all (budget {} per scenario without a training latent, if the policy reads a latent)",
@@ -469,7 +485,7 @@ pub(crate) fn write_csv(
         let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
         writeln!(
             f,
-            "id,operating_point,fault_bus,reward,steps,end,failed,failed_sustained,failed_paper_rule,min_voltage_sustained_pu,shed_mw,shed_full_mw,adaptation_rollouts,mpc_decisions,mpc_rollouts,mpc_solve_s,mpc_max_decision_s"
+            "id,operating_point,fault_bus,reward,steps,end,failed,failed_sustained,failed_paper_rule,min_voltage_sustained_pu,shed_mw,shed_full_mw,adaptation_rollouts,mpc_decisions,mpc_rollouts,mpc_solve_s,mpc_max_decision_s,unconverged_network_solutions"
         )?;
         for (s, o) in scenarios.iter().zip(outcomes) {
             let e = &o.evaluation.outcome;
@@ -477,7 +493,7 @@ pub(crate) fn write_csv(
             let m = o.mpc;
             writeln!(
                 f,
-                "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
                 o.id,
                 s.operating_point,
                 s.fault_bus.map_or(String::new(), |b| b.to_string()),
@@ -496,6 +512,7 @@ pub(crate) fn write_csv(
                 m.map_or(String::new(), |m| m.rollouts.to_string()),
                 opt(m.map(|m| m.solve_s)),
                 opt(m.map(|m| m.max_decision_s)),
+                e.unconverged_network_solutions,
             )?;
         }
         f.flush()

@@ -52,6 +52,7 @@ impl Environment for Toy {
                 invalid_actions: 0,
                 failed: err > 0.5,
                 diverged: None,
+                unconverged_network_solutions: 0,
                 end: None,
             },
         }

@@ -122,6 +122,8 @@ pub fn evaluation_to_wire(e: &ScenarioEvaluation) -> v1::ScenarioEvaluation {
         full_steps: o.full_steps as u32,
         diverged: o.diverged.clone(),
         adaptation_rollouts: e.adaptation_rollouts as u32,
+        unconverged_network_solutions: u32::try_from(o.unconverged_network_solutions)
+            .unwrap_or(u32::MAX),
     }
 }
 
@@ -152,6 +154,7 @@ pub fn evaluation_from_wire(e: v1::ScenarioEvaluation) -> Result<ScenarioEvaluat
             shed_full_mw: e.shed_full_mw,
             full_steps: e.full_steps as usize,
             diverged: e.diverged,
+            unconverged_network_solutions: e.unconverged_network_solutions as usize,
         },
         adaptation_rollouts: e.adaptation_rollouts as usize,
     })
@@ -300,6 +303,30 @@ mod tests {
             Ok(_) => None,
             Err(ResultError::Invalid(m) | ResultError::Task(m)) => Some(m),
         }
+    }
+
+    #[test]
+    fn an_evaluation_goes_there_and_back_whole() {
+        let e = ScenarioEvaluation {
+            outcome: EpisodeOutcome {
+                reward: -1234.5,
+                steps: 52,
+                end: Some(EpisodeEnd::Stopped),
+                failed: false,
+                shed_mw: 410.25,
+                failed_sustained: Some(true),
+                failed_paper_rule: true,
+                min_voltage_late_pu: Some(0.87),
+                min_voltage_sustained_pu: Some(0.88),
+                shed_full_mw: 512.5,
+                full_steps: 100,
+                diverged: None,
+                unconverged_network_solutions: 37,
+            },
+            adaptation_rollouts: 24,
+        };
+        let back = evaluation_from_wire(evaluation_to_wire(&e)).unwrap();
+        assert_eq!(back, e);
     }
 
     #[test]

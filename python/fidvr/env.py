@@ -43,8 +43,10 @@ class FidvrEnv(gym.Env):
     out of time (``info["end"] == "time_up"``); in full-length mode only a divergence
     terminates. ``info`` has ``time`` (s, at the end of the step), ``shed_mw`` (per action
     bus, this step), ``remaining_load_mw``, ``failed``, ``diverged`` (None or the message),
-    ``invalid_actions`` and ``end`` (None, ``"failed"``, ``"stopped"``, ``"time_up"`` or
-    ``"diverged"``).
+    ``invalid_actions``, ``unconverged_network_solutions`` (network solutions in the step whose
+    iteration stopped short of the tolerance: near collapse a stalling motor can leave no
+    fixed point, and the last iterate is used) and ``end`` (None, ``"failed"``, ``"stopped"``,
+    ``"time_up"`` or ``"diverged"``).
     """
 
     metadata: dict[str, Any] = {"render_modes": []}

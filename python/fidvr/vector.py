@@ -33,8 +33,8 @@ class FidvrVectorEnv(VectorEnv):
 
     ``info`` holds arrays over the sub-environments (each key with its ``_key`` mask, as
     gymnasium's vector environments do): ``time``, ``shed_mw`` ``(num_envs, 46)``,
-    ``remaining_load_mw``, ``failed``, ``invalid_actions``, ``diverged``, ``end``,
-    ``scenario`` and ``reset``.
+    ``remaining_load_mw``, ``failed``, ``invalid_actions``, ``unconverged_network_solutions``,
+    ``diverged``, ``end``, ``scenario`` and ``reset``.
     """
 
     metadata: dict[str, Any] = {

@@ -247,6 +247,10 @@ impl EnvCore {
         d.set_item(intern!(py, "failed"), st.info.failed)?;
         d.set_item(intern!(py, "diverged"), st.info.diverged)?;
         d.set_item(intern!(py, "invalid_actions"), st.info.invalid_actions)?;
+        d.set_item(
+            intern!(py, "unconverged_network_solutions"),
+            st.info.unconverged_network_solutions,
+        )?;
         d.set_item(intern!(py, "end"), end_name(st.info.end))?;
         Ok((
             PyArray1::from_vec(py, st.obs),
@@ -574,6 +578,7 @@ impl VecEnvCore {
         let mut remaining = Vec::with_capacity(n);
         let mut failed = Vec::with_capacity(n);
         let mut invalid = Vec::with_capacity(n);
+        let mut unconverged = Vec::with_capacity(n);
         let mut diverged = Vec::with_capacity(n);
         let mut end = Vec::with_capacity(n);
         let mut scenario = Vec::with_capacity(n);
@@ -593,6 +598,7 @@ impl VecEnvCore {
             remaining.push(o.remaining_load_mw);
             failed.push(o.failed);
             invalid.push(o.invalid_actions as i64);
+            unconverged.push(o.unconverged_network_solutions as i64);
             diverged.push(object(py, o.diverged.as_deref())?);
             end.push(object(py, end_name(o.end))?);
             scenario.push(object(py, s.scenario.as_ref().map(|s| s.id.as_str()))?);
@@ -634,6 +640,13 @@ impl VecEnvCore {
                 intern!(py, "_invalid_actions"),
             ),
             PyArray1::from_vec(py, invalid).into_any(),
+        )?;
+        put(
+            (
+                intern!(py, "unconverged_network_solutions"),
+                intern!(py, "_unconverged_network_solutions"),
+            ),
+            PyArray1::from_vec(py, unconverged).into_any(),
         )?;
         put(
             (intern!(py, "diverged"), intern!(py, "_diverged")),

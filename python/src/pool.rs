@@ -41,6 +41,7 @@ pub(crate) struct Out {
     pub remaining_load_mw: f64,
     pub failed: bool,
     pub invalid_actions: usize,
+    pub unconverged_network_solutions: usize,
     pub diverged: Option<String>,
     /// A reset the environment refused, or an internal error; the call raises it.
     pub error: Option<String>,
@@ -103,6 +104,7 @@ impl Slot {
                         remaining_load_mw: remaining,
                         failed: false,
                         invalid_actions: 0,
+                        unconverged_network_solutions: 0,
                         diverged: None,
                         error: None,
                     };
@@ -130,6 +132,7 @@ impl Slot {
                     remaining_load_mw: st.info.remaining_load_mw,
                     failed: st.info.failed,
                     invalid_actions: st.info.invalid_actions,
+                    unconverged_network_solutions: st.info.unconverged_network_solutions,
                     diverged: st.info.diverged,
                     error: None,
                 };

@@ -81,7 +81,11 @@ def test_step_returns_gymnasium_types_and_info(env):
     obs, reward, terminated, truncated, info = env.step(np.ones(46))
     assert isinstance(obs, np.ndarray) and obs.shape == (154,) and obs.dtype == np.float64
     assert isinstance(reward, float) and terminated is False and truncated is False
-    assert set(info) == {"time", "shed_mw", "remaining_load_mw", "failed", "diverged", "invalid_actions", "end"}
+    assert set(info) == {
+        "time", "shed_mw", "remaining_load_mw", "failed", "diverged", "invalid_actions",
+        "unconverged_network_solutions", "end",
+    }
+    assert info["unconverged_network_solutions"] == 0  # at rest, before the fault
     assert info["time"] == pytest.approx(0.1) and info["end"] is None and info["diverged"] is None
     assert info["shed_mw"].shape == (46,) and not info["shed_mw"].any()
     initial = info["remaining_load_mw"]

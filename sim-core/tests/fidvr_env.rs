@@ -412,6 +412,23 @@ fn a_full_length_run_contains_the_reference_episode_bit_for_bit() {
     assert_eq!(outcome.failed_sustained, Some(lowest < 0.90));
     let shed: f64 = full.iter().flat_map(|s| s.info.shed_mw.iter()).sum();
     assert!((outcome.shed_full_mw - shed).abs() < 1e-9);
+    // Network solutions short of the tolerance: the steps' counts add up to the outcome's
+    // and to the simulator's own counter over the run (this scenario stalls motors, so
+    // there are some).
+    let unconverged: usize = full
+        .iter()
+        .map(|s| s.info.unconverged_network_solutions)
+        .sum();
+    assert!(unconverged > 0);
+    assert_eq!(outcome.unconverged_network_solutions, unconverged);
+    // (A reset restores the counter of the operating point's snapshot.)
+    e.reset(&sc).unwrap();
+    let at_reset = e.simulator().stats().unconverged_network_solutions;
+    run(&mut e, true);
+    assert_eq!(
+        e.simulator().stats().unconverged_network_solutions - at_reset,
+        unconverged
+    );
 }
 
 #[test]

@@ -69,6 +69,21 @@ fn both(
             v["adaptation_rollouts"], cluster["adaptation_rollouts"],
             "{k}"
         );
+        // The totals of network solutions short of the tolerance are the outcomes' sums.
+        let outcomes = v["outcomes"].as_array().unwrap();
+        let sum: u64 = outcomes
+            .iter()
+            .map(|o| o["unconverged_network_solutions"].as_u64().unwrap())
+            .sum();
+        let with = outcomes
+            .iter()
+            .filter(|o| o["unconverged_network_solutions"].as_u64() > Some(0))
+            .count() as u64;
+        assert_eq!(v["unconverged_network_solutions"], sum, "{k}");
+        assert_eq!(
+            v["scenarios_with_unconverged_network_solutions"], with,
+            "{k}"
+        );
     }
     [
         (

@@ -121,6 +121,9 @@ pub struct StepRecord {
     pub shed_mw: Vec<f64>,
     /// Wall time the controller took to decide the step's action, s.
     pub decision_s: f64,
+    /// Network solutions in the step that stopped short of the tolerance
+    /// ([`super::StepInfo::unconverged_network_solutions`]).
+    pub unconverged_network_solutions: usize,
 }
 
 /// A recorded episode: the trajectory at every integration step from the reset on, and every
@@ -202,6 +205,7 @@ fn episode(
                     reward: st.reward,
                     shed_mw: st.info.shed_mw.clone(),
                     decision_s,
+                    unconverged_network_solutions: st.info.unconverged_network_solutions,
                 });
                 st
             }

@@ -94,6 +94,10 @@ pub struct StepInfo {
     pub failed: bool,
     /// The simulation diverged (reported, penalized as a failure, never a panic).
     pub diverged: Option<String>,
+    /// Network solutions in this step whose right-hand-side iteration stopped short of the
+    /// tolerance (near collapse a stalling motor's curve can leave no fixed point; the last
+    /// iterate is used). Not penalized: a measure of how approximate the step's voltages are.
+    pub unconverged_network_solutions: usize,
     /// Why the episode ended, if it did. In full-length mode
     /// ([`FidvrEnv::set_full_length`]) a failure or stop rule that fires is reported here
     /// although the episode goes on (`done` stays false until the time is up).
@@ -947,6 +951,10 @@ impl FidvrEnv {
         }
         let target = t0 + cfg.control_step_s;
         let mut diverged = None;
+        let unconverged_before = self.points[self.active]
+            .sim
+            .stats()
+            .unconverged_network_solutions;
         {
             let sim = &mut self.points[self.active].sim;
             while sim.time() < target - 1e-9 {
@@ -961,6 +969,8 @@ impl FidvrEnv {
         let p = &self.points[self.active];
         let t = p.sim.time();
         let tc = self.clearing_time();
+        let unconverged_network_solutions =
+            p.sim.stats().unconverged_network_solutions - unconverged_before;
         let shed_mw: Vec<f64> = shed_fraction
             .iter()
             .zip(&p.p0_pu)
@@ -999,6 +1009,7 @@ impl FidvrEnv {
                     invalid_actions: invalid,
                     failed: true,
                     diverged: Some(what),
+                    unconverged_network_solutions,
                     end: Some(EpisodeEnd::Diverged),
                 },
             };
@@ -1050,6 +1061,7 @@ impl FidvrEnv {
                 invalid_actions: invalid,
                 failed,
                 diverged: None,
+                unconverged_network_solutions,
                 end,
             },
         }

@@ -52,6 +52,12 @@ pub struct EpisodeOutcome {
     pub full_steps: usize,
     /// The simulation diverged (its message).
     pub diverged: Option<String>,
+    /// Network solutions over the whole run observed whose iteration stopped short of the
+    /// tolerance ([`StepInfo::unconverged_network_solutions`]): where this is not zero, the
+    /// run's voltages near collapse are approximate. (Absent in outcomes written before it
+    /// was counted: zero.)
+    #[serde(default)]
+    pub unconverged_network_solutions: usize,
 }
 
 /// Accumulates an [`EpisodeOutcome`] from the steps of one episode.
@@ -92,6 +98,7 @@ impl EpisodeJudge {
                 shed_full_mw: 0.0,
                 full_steps: 0,
                 diverged: None,
+                unconverged_network_solutions: 0,
             },
         }
     }
@@ -117,6 +124,7 @@ impl EpisodeJudge {
         }
         o.full_steps += 1;
         o.shed_full_mw += shed;
+        o.unconverged_network_solutions += info.unconverged_network_solutions;
         self.last_time = info.time_s;
         if let Some(d) = &info.diverged {
             o.diverged = Some(d.clone());
