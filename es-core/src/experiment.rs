@@ -8,6 +8,7 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
+use crate::evaluation::MAX_ADAPTATION_BUDGET;
 use crate::train::{TrainConfig, TrainMethod};
 
 /// The paper's Table II: average test reward and failed cases over the 136 test scenarios.
@@ -115,11 +116,23 @@ impl ExperimentConfig {
     /// Parses and checks a config (every method's training config is built once).
     ///
     /// # Errors
-    /// TOML syntax, unknown fields, empty lists, a training config that does not validate.
+    /// TOML syntax, unknown fields, empty lists, a method or seed given twice, an adaptation
+    /// budget above [`MAX_ADAPTATION_BUDGET`], a training config that does not validate.
     pub fn from_toml(text: &str, source: &str) -> Result<ExperimentConfig, ExperimentError> {
         let c: ExperimentConfig = toml::from_str(text).map_err(|e| err(source, e.to_string()))?;
         if c.methods.is_empty() {
             return Err(err("methods", "at least one method"));
+        }
+        let mut seen_methods = std::collections::BTreeSet::new();
+        if let Some(m) = c
+            .methods
+            .iter()
+            .find(|m| !seen_methods.insert(method_name(**m)))
+        {
+            return Err(err(
+                "methods",
+                format!("method '{}' is given twice", method_name(*m)),
+            ));
         }
         if c.seeds.is_empty() {
             return Err(err("seeds", "at least one seed"));
@@ -127,6 +140,17 @@ impl ExperimentConfig {
         let mut seen = std::collections::BTreeSet::new();
         if let Some(s) = c.seeds.iter().find(|s| !seen.insert(**s)) {
             return Err(err("seeds", format!("seed {s} is given twice")));
+        }
+        // The bound `fidvr evaluate --adaptation-budget` and the coordinator's `Evaluate`
+        // apply: the experiment evaluates through the same code.
+        if c.adaptation_budget > MAX_ADAPTATION_BUDGET {
+            return Err(err(
+                "adaptation_budget",
+                format!(
+                    "expected 0 to {MAX_ADAPTATION_BUDGET} rollouts per scenario, got {}",
+                    c.adaptation_budget
+                ),
+            ));
         }
         if c.training.contains_key("method") {
             return Err(err(
@@ -508,6 +532,39 @@ step_size = 0.02
             bad("top_directions = 2", "top_directions = 9"),
             "training (ars)"
         );
+    }
+
+    #[test]
+    fn a_method_given_twice_is_refused_naming_it() {
+        let e = ExperimentConfig::from_toml(
+            &CONFIG.replace(
+                "methods = [\"ars\", \"guided-meta-es-tam\"]",
+                "methods = [\"ars\", \"guided-meta-es-tam\", \"ars\"]",
+            ),
+            "t.toml",
+        )
+        .unwrap_err();
+        assert_eq!(e.field, "methods");
+        assert!(e.message.contains("'ars' is given twice"), "{e}");
+    }
+
+    #[test]
+    fn the_adaptation_budget_has_the_bound_of_fidvr_evaluate() {
+        let with = |budget: usize| {
+            ExperimentConfig::from_toml(
+                &CONFIG.replace(
+                    "seeds = [1, 2]",
+                    &format!("seeds = [1, 2]\nadaptation_budget = {budget}"),
+                ),
+                "t.toml",
+            )
+        };
+        let c = with(MAX_ADAPTATION_BUDGET).unwrap();
+        assert_eq!(c.adaptation_budget, MAX_ADAPTATION_BUDGET);
+        let e = with(MAX_ADAPTATION_BUDGET + 1).unwrap_err();
+        assert_eq!(e.field, "adaptation_budget");
+        assert!(e.message.contains("expected 0 to 1000"), "{e}");
+        assert!(e.message.contains("got 1001"), "{e}");
     }
 
     #[test]
