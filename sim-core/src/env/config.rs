@@ -251,7 +251,8 @@ pub struct RewardConfig {
     pub failure_reward: f64,
     /// Early stop: level, pu.
     pub stop_level_pu: f64,
-    /// Early stop: delay after clearing, s.
+    /// Early stop: delay after clearing, s (at least `failure_delay_s`: an earlier stop would
+    /// end failing episodes before the failure rule judges them).
     pub stop_delay_s: f64,
 }
 
@@ -599,6 +600,22 @@ impl EnvConfig {
                 );
             }
         }
+        // The stop rule is checked only when the failure rule does not fire, so a stop that
+        // can fire earlier ends every episode still below `stop_level_pu` by then without the
+        // failure penalty: a slow recovery, the very failure judged, would never be seen (and
+        // with a stop level below the failure level a deeper collapse would cost less than a
+        // failure). The reference stops at max(failure delay, 3 s) and the paper ends the run
+        // at 5 s against its failure at 4 s: never before the failure rule can judge.
+        if rw.stop_delay_s < rw.failure_delay_s {
+            return bad(
+                "reward.stop_delay_s",
+                format!(
+                    "at least reward.failure_delay_s = {} s (an earlier stop would end failing \
+                     episodes before the failure rule judges them), got {}",
+                    rw.failure_delay_s, rw.stop_delay_s
+                ),
+            );
+        }
         if !(rw.failure_reward.abs() <= MAX_FAILURE_REWARD) {
             return bad(
                 "reward.failure_reward",
@@ -926,6 +943,27 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("field `mpc.terminal_weight`"), "{e}");
+    }
+
+    #[test]
+    fn an_early_stop_before_the_failure_rule_judges_is_refused_naming_both_delays() {
+        let e = field_error("stop_delay_s = 5.0", "stop_delay_s = 4.9");
+        assert!(
+            e.contains("field `reward.stop_delay_s`")
+                && e.contains("at least reward.failure_delay_s = 5 s")
+                && e.contains("got 4.9"),
+            "{e}"
+        );
+        let e = field_error("failure_delay_s = 5.0", "failure_delay_s = 6.0");
+        assert!(e.contains("reward.failure_delay_s = 6 s"), "{e}");
+        // The same delay (the shipped configs) and a later stop are fine: the failure rule is
+        // checked first at every step.
+        EnvConfig::from_toml(&rlgc_with("stop_delay_s = 5.0", "stop_delay_s = 6.0"), "x").unwrap();
+        EnvConfig::from_toml(
+            &rlgc_with("failure_delay_s = 5.0", "failure_delay_s = 3.0"),
+            "x",
+        )
+        .unwrap();
     }
 
     #[test]
