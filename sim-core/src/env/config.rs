@@ -35,6 +35,15 @@ pub const MAX_FAILURE_REWARD: f64 = 1e9;
 /// Smallest `network_tolerance_pu`: below it the network iteration cannot converge in f64.
 pub const MIN_NETWORK_TOLERANCE_PU: f64 = 1e-12;
 
+/// Most integration steps per second (`steps_per_second`; dt at least 10 µs). The integrator
+/// tells event times and step boundaries apart within [`crate::dynamics::EVENT_TIME_TOLERANCE_S`]
+/// (1 ns), and a step this short still leaves that tolerance 10^4 times below it; the longest
+/// episode ([`MAX_EPISODE_S`]) is then 6e7 steps, inside the 2e8 that `fidvr simulate` allows a
+/// plain run. The shipped configs take 240, and the step-size study's finest check 1920; the
+/// models' shortest time constants (0.02 s) gain nothing from steps this small, so more is a
+/// typo (a u32 up to 4e9 would make one episode hours of integration).
+pub const MAX_STEPS_PER_SECOND: u32 = 100_000;
+
 const RLGC_TOML: &str = include_str!("../../../configs/env/rlgc.toml");
 const PAPER_TOML: &str = include_str!("../../../configs/env/paper.toml");
 
@@ -62,7 +71,7 @@ pub struct EnvConfig {
     pub dyr_text: Option<String>,
     /// Operating points prepared (`pf1` to `pf4`, see [`crate::scenario::OperatingPoint`]).
     pub operating_points: Vec<String>,
-    /// Integration steps per second (240: dt = 1/240 s).
+    /// Integration steps per second (240: dt = 1/240 s), at most [`MAX_STEPS_PER_SECOND`].
     pub steps_per_second: u32,
     /// Control step: the time between two actions, s.
     pub control_step_s: f64,
@@ -458,8 +467,14 @@ impl EnvConfig {
                 );
             }
         }
-        if self.steps_per_second == 0 {
-            return bad("steps_per_second", "a positive integer".into());
+        if !(1..=MAX_STEPS_PER_SECOND).contains(&self.steps_per_second) {
+            return bad(
+                "steps_per_second",
+                format!(
+                    "a whole number from 1 to {MAX_STEPS_PER_SECOND} (dt at least 10 µs), got {}",
+                    self.steps_per_second
+                ),
+            );
         }
         let per_control = self.control_step_s * f64::from(self.steps_per_second);
         if !(self.control_step_s > 0.0 && self.control_step_s.is_finite())
@@ -964,6 +979,27 @@ mod tests {
             "x",
         )
         .unwrap();
+    }
+
+    #[test]
+    fn steps_per_second_is_bounded() {
+        let from = "steps_per_second = 240";
+        for v in ["0", "100001", "4294967295"] {
+            let e = field_error(from, &format!("steps_per_second = {v}"));
+            assert!(
+                e.contains("field `steps_per_second`")
+                    && e.contains("from 1 to 100000")
+                    && e.contains(&format!("got {v}")),
+                "{v}: {e}"
+            );
+        }
+        // The largest is accepted (0.1 s is 10,000 of its steps).
+        let c = EnvConfig::from_toml(
+            &rlgc_with(from, &format!("steps_per_second = {MAX_STEPS_PER_SECOND}")),
+            "x",
+        )
+        .unwrap();
+        assert_eq!(c.dt(), 1e-5);
     }
 
     #[test]
