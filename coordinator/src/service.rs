@@ -254,26 +254,11 @@ impl Jobs for JobsService {
                 limit >> 20
             )));
         }
-        // A parameter version (parameters and the guided subspace's basis) must fit one
-        // message to the workers, and the policy file one reply.
-        let params = spec
-            .train
-            .policy_shape(info.observation_size, info.action_size)
-            .n_params() as u64;
-        let version_bytes = params
-            .saturating_mul(1 + spec.train.optimizer.subspace as u64)
-            .saturating_mul(8);
-        let message_limit = (proto::MAX_MESSAGE_BYTES as u64) * 7 / 8;
-        if version_bytes > message_limit {
-            return Err(Status::resource_exhausted(format!(
-                "policy.lstm / policy.fc / optimizer.subspace: a parameter version of {params} \
-                 parameters and a {}-vector subspace is {} MiB, more than a message carries \
-                 ({} MiB)",
-                spec.train.optimizer.subspace,
-                version_bytes >> 20,
-                message_limit >> 20
-            )));
-        }
+        // A parameter version must fit one message to the workers, and the policy file one
+        // reply.
+        VersionSize::of(&spec.train, info.observation_size, info.action_size)
+            .check()
+            .map_err(Status::resource_exhausted)?;
         let method = serde_json::to_value(spec.train.method)
             .ok()
             .and_then(|v| v.as_str().map(String::from))
@@ -717,9 +702,109 @@ impl Workers for WorkersService {
     }
 }
 
+/// What a job's parameter version puts in its message to the workers: the parameters, the
+/// guided basis of the method (none for ES and ARS, whatever `optimizer.subspace` says) and
+/// the frozen observation normalization.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct VersionSize {
+    params: u64,
+    basis_vectors: u64,
+    bytes: u64,
+}
+
+impl VersionSize {
+    fn of(train: &es_core::train::TrainConfig, observation: usize, actions: usize) -> VersionSize {
+        let params = train.policy_shape(observation, actions).n_params() as u64;
+        let basis_vectors = train.guided_vectors() as u64;
+        // f64 values: the parameters and each basis vector, then the normalizer's mean and
+        // spread per observation.
+        let bytes = params
+            .saturating_mul(1 + basis_vectors)
+            .saturating_add(2 * observation as u64)
+            .saturating_mul(8);
+        VersionSize {
+            params,
+            basis_vectors,
+            bytes,
+        }
+    }
+
+    /// The most a version may take: 7/8 of a message, room for the framing.
+    const LIMIT: u64 = (proto::MAX_MESSAGE_BYTES as u64) * 7 / 8;
+
+    /// Whether it fits one message; the refusal names the fields that size it.
+    fn check(&self) -> Result<(), String> {
+        if self.bytes <= Self::LIMIT {
+            return Ok(());
+        }
+        let (fields, what) = if self.basis_vectors == 0 {
+            ("policy.lstm / policy.fc", String::new())
+        } else {
+            (
+                "policy.lstm / policy.fc / optimizer.subspace",
+                format!(" and a {}-vector subspace", self.basis_vectors),
+            )
+        };
+        Err(format!(
+            "{fields}: a parameter version of {} parameters{what} is {} MiB, more than a \
+             message carries ({} MiB)",
+            self.params,
+            self.bytes >> 20,
+            Self::LIMIT >> 20
+        ))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_version_counts_the_basis_only_for_the_guided_methods() {
+        use es_core::train::TrainMethod;
+        let mut spec = JobSpec::from_toml(include_str!("../../configs/smoke.toml"), None).unwrap();
+        // About 1.4 M parameters: 11 MiB alone, 180 MiB with a 16-vector basis (a message
+        // carries 56 MiB).
+        spec.train.policy.lstm = 512;
+        spec.train.policy.fc = 512;
+        spec.train.optimizer.subspace = 16;
+        let (obs, actions) = (154, 51);
+        spec.train.method = TrainMethod::Ars;
+        let ars = VersionSize::of(&spec.train, obs, actions);
+        let n = spec.train.policy_shape(obs, actions).n_params() as u64;
+        assert_eq!((ars.params, ars.basis_vectors), (n, 0));
+        assert_eq!(ars.bytes, (n + 2 * obs as u64) * 8);
+        // ARS sends no basis: its version fits, whatever optimizer.subspace says.
+        assert_eq!(ars.check(), Ok(()));
+        for m in [
+            TrainMethod::GuidedEs,
+            TrainMethod::GuidedMetaEs,
+            TrainMethod::GuidedMetaEsMask,
+            TrainMethod::GuidedMetaEsTam,
+        ] {
+            spec.train.method = m;
+            let v = VersionSize::of(&spec.train, obs, actions);
+            let n = spec.train.policy_shape(obs, actions).n_params() as u64;
+            assert_eq!((v.params, v.basis_vectors), (n, 16), "{m:?}");
+            assert_eq!(v.bytes, (17 * n + 2 * obs as u64) * 8, "{m:?}");
+            let e = v.check().unwrap_err();
+            assert!(
+                e.starts_with("policy.lstm / policy.fc / optimizer.subspace: ")
+                    && e.contains("and a 16-vector subspace"),
+                "{m:?}: {e}"
+            );
+        }
+        // Too large without a basis: the message names only the policy's fields.
+        spec.train.method = TrainMethod::Ars;
+        spec.train.policy.lstm = 4096;
+        let e = VersionSize::of(&spec.train, obs, actions)
+            .check()
+            .unwrap_err();
+        assert!(
+            e.starts_with("policy.lstm / policy.fc: ") && !e.contains("subspace"),
+            "{e}"
+        );
+    }
 
     #[test]
     fn a_nan_in_a_spec_is_named_by_its_field() {

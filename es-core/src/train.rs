@@ -289,10 +289,7 @@ impl TrainConfig {
     /// results, and the MSO searches. An estimate to refuse what cannot fit, not an account.
     pub fn memory_estimate(&self, observation: usize, actions: usize, scenarios: usize) -> u64 {
         let p = self.policy_shape(observation, actions).n_params() as u64;
-        let k = match self.method.optimizer() {
-            Method::GuidedEs | Method::GuidedMetaEs => self.optimizer.subspace as u64,
-            Method::Es | Method::Ars => 0,
-        };
+        let k = self.guided_vectors() as u64;
         // The subspace keeps its gradients and an orthonormal basis of them.
         let rows = 1 + 2 * k;
         let parameters = p.saturating_mul(rows).saturating_mul(8 * 8 + 24);
@@ -345,6 +342,15 @@ impl TrainConfig {
             mask: self.method.mask(),
             max_steps: self.rollout_length,
             action_voltage_index,
+        }
+    }
+
+    /// Vectors of the guided subspace in force: `optimizer.subspace` for the guided methods,
+    /// 0 for ES and ARS (which keep and send no basis whatever `optimizer.subspace` says).
+    pub fn guided_vectors(&self) -> usize {
+        match self.method.optimizer() {
+            Method::GuidedEs | Method::GuidedMetaEs => self.optimizer.subspace,
+            Method::Es | Method::Ars => 0,
         }
     }
 
