@@ -279,8 +279,8 @@ pub struct WorkerArgs {
     /// Coordinator URL: http://HOST:PORT, or https://HOST:PORT with TLS.
     #[arg(long, value_name = "URL")]
     coordinator: String,
-    /// Simulation threads, one episode each (default: all cores).
-    #[arg(long, value_name = "N")]
+    /// Simulation threads, one episode each, 1 to 1024 (default: all cores).
+    #[arg(long, value_name = "N", value_parser = crate::simulate::parse_threads)]
     threads: Option<usize>,
     /// CA certificate (PEM) that signed the coordinator's certificate.
     #[arg(long, value_name = "FILE")]
@@ -310,8 +310,7 @@ pub struct WorkerArgs {
 pub fn worker(args: WorkerArgs) -> Result<(), Failure> {
     let threads = args
         .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-        .max(1);
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     let mut config = worker::WorkerConfig::new(args.coordinator.clone(), threads);
     config.ca = args.ca.as_deref().map(read_file).transpose()?;
     config.identity = match (&args.cert, &args.key) {

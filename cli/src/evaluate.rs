@@ -44,8 +44,8 @@ pub struct Args {
     /// warning naming what differs, instead of refusing it. Its sizes must still fit.
     #[arg(long)]
     other_environment: bool,
-    /// Worker threads (default: all cores). Results do not depend on it.
-    #[arg(long, value_name = "N", value_parser = crate::simulate::parse_count)]
+    /// Worker threads, 1 to 1024 (default: all cores). Results do not depend on it.
+    #[arg(long, value_name = "N", value_parser = crate::simulate::parse_threads)]
     threads: Option<usize>,
     /// Print per-scenario results as JSON.
     #[arg(long)]

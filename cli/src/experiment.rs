@@ -238,6 +238,7 @@ fn same_experiment(a: &ExperimentConfig, b: &ExperimentConfig) -> bool {
 /// Runs `fidvr experiment`.
 pub fn run(args: Args) -> Result<(), Failure> {
     let started = Instant::now();
+    let (threads, workers) = args.local.counts()?;
     let text = std::fs::read_to_string(&args.config)
         .with_context(|| format!("cannot read {}", args.config.display()))?;
     let cfg = ExperimentConfig::from_toml(&text, &args.config.display().to_string())
@@ -255,7 +256,6 @@ pub fn run(args: Args) -> Result<(), Failure> {
     })?;
     claim(&args.out, &text, &cfg, args.resume, args.force)?;
     claim_environment(&args.out, &env_info)?;
-    let threads = args.local.threads();
     let remote = match &args.coordinator {
         None => None,
         Some(url) => Some(Remote {
@@ -271,7 +271,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
     };
     let place = Place {
         threads,
-        workers: args.local.workers(),
+        workers,
         remote,
     };
 

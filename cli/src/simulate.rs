@@ -116,12 +116,37 @@ pub(crate) fn parse_time(s: &str) -> Result<f64, String> {
     }
 }
 
-/// A count of at least 1 (threads, workers).
-pub(crate) fn parse_count(s: &str) -> Result<usize, String> {
-    match s.trim().parse::<usize>() {
-        Ok(n) if n >= 1 => Ok(n),
-        _ => Err(format!("expected a whole number of at least 1, got {s:?}")),
+/// The most simulation threads, or in-process workers, a command takes. Each thread owns a
+/// prepared environment (a simulator per operating point, built when its first task comes)
+/// and runs one episode at a time, and a worker leases two tasks per thread, so threads
+/// beyond the cores only wait while costing an environment each; `--threads 100000` (a typo)
+/// spawned that many and never got going. 1024 is above the hardware threads of any one node
+/// these run on (two 128-core sockets with SMT give 512). The bound is fixed, not relative to
+/// `available_parallelism`: results never depend on the count, a container may see fewer CPUs
+/// than its operator means to use (quotas round down), and a command line valid on one
+/// machine should be valid on every other.
+pub(crate) const MAX_THREADS: usize = 1024;
+
+/// A count from 1 to [`MAX_THREADS`] of `what` (singular; the error says what was expected).
+fn parse_bounded_count(s: &str, what: &str) -> Result<usize, String> {
+    match s.trim().parse::<u64>() {
+        Ok(0) => Err(format!("expected at least 1 {what}, got 0")),
+        Ok(n) if n <= MAX_THREADS as u64 => Ok(n as usize),
+        Ok(n) => Err(format!("expected at most {MAX_THREADS} {what}s, got {n}")),
+        Err(_) => Err(format!(
+            "expected a whole number of {what}s from 1 to {MAX_THREADS}, got {s:?}"
+        )),
     }
+}
+
+/// `--threads`: 1 to [`MAX_THREADS`] simulation threads.
+pub(crate) fn parse_threads(s: &str) -> Result<usize, String> {
+    parse_bounded_count(s, "thread")
+}
+
+/// `--workers`: 1 to [`MAX_THREADS`] in-process workers (each needs a thread).
+pub(crate) fn parse_workers(s: &str) -> Result<usize, String> {
+    parse_bounded_count(s, "worker")
 }
 
 /// The largest difference between the network's voltages from the machines' initial states

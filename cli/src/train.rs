@@ -48,25 +48,35 @@ pub struct Args {
 /// The in-process workers of a local training run.
 #[derive(Debug, Clone, clap::Args)]
 pub(crate) struct LocalWorkers {
-    /// Simulation threads in all (default: all cores). Results do not depend on it.
-    #[arg(long, value_name = "N", value_parser = crate::simulate::parse_count)]
+    /// Simulation threads in all, 1 to 1024 (default: all cores, and at least one per
+    /// worker). Results do not depend on it.
+    #[arg(long, value_name = "N", value_parser = crate::simulate::parse_threads)]
     threads: Option<usize>,
-    /// In-process workers the threads are split over (default 1). Results do not depend on it.
-    #[arg(long, value_name = "N", default_value_t = 1)]
+    /// In-process workers the threads are split over, 1 to 1024 and at most --threads
+    /// (default 1). Results do not depend on it.
+    #[arg(long, value_name = "N", default_value_t = 1, value_parser = crate::simulate::parse_workers)]
     workers: usize,
 }
 
 impl LocalWorkers {
-    /// The threads in all (default: every core).
-    pub(crate) fn threads(&self) -> usize {
-        self.threads
-            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-            .max(1)
-    }
-
-    /// The in-process workers.
-    pub(crate) fn workers(&self) -> usize {
-        self.workers
+    /// The threads in all and the workers they are split over. Without `--threads`, every
+    /// core (at most 1024), or one thread per worker where there are more workers.
+    ///
+    /// # Errors
+    /// `--workers` above `--threads`: a worker would have no thread.
+    pub(crate) fn counts(&self) -> Result<(usize, usize), Failure> {
+        match self.threads {
+            Some(t) if self.workers > t => Err(Failure::Input(anyhow!(
+                "--workers {} is more than --threads {t}: every worker needs at least one thread",
+                self.workers
+            ))),
+            Some(t) => Ok((t, self.workers)),
+            None => {
+                let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+                let threads = cores.min(crate::simulate::MAX_THREADS).max(self.workers);
+                Ok((threads, self.workers))
+            }
+        }
     }
 }
 
@@ -198,7 +208,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
     }
     spec.validate()
         .map_err(|e| Failure::Input(anyhow!("{}: {e}", args.config.display())))?;
-    let threads = args.local.threads();
+    let (threads, workers) = args.local.counts()?;
     claim_output(&args.out, args.resume, args.force)?;
     let name = args
         .config
@@ -207,7 +217,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
         .unwrap_or_default();
     let place = Place {
         threads,
-        workers: args.local.workers(),
+        workers,
         remote: None,
     };
     let method = spec.train.method;
@@ -276,8 +286,13 @@ pub(crate) fn train_into(
 ) -> Result<Option<Trained>, Failure> {
     // The coordinator, in-process or remote, reads no case file for the job: it gets the texts.
     crate::cluster::inline_case_files(&mut spec)?;
-    let threads = place.threads.max(1);
-    let n_workers = place.workers.clamp(1, threads);
+    let (threads, n_workers) = (place.threads, place.workers);
+    if n_workers == 0 || n_workers > threads {
+        // LocalWorkers::counts checked the flags; a caller that did not is a bug, not input.
+        return Err(Failure::Computation(anyhow!(
+            "{n_workers} local workers for {threads} threads"
+        )));
+    }
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let checkpoint_path = out.join("checkpoint.json");
     let resume_bytes = if resume {

@@ -296,3 +296,71 @@ fn evaluate_runs_a_trained_policy_and_adapts_its_latent_to_an_unseen_scenario() 
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn thread_and_worker_counts_outside_their_bounds_are_refused_naming_the_flag() {
+    let out_dir = std::env::temp_dir().join(format!("fidvr-train-counts-{}", std::process::id()));
+    let o = out_dir.to_str().unwrap();
+    let train = ["train", "--config", "configs/smoke.toml", "--out", o];
+    let experiment = [
+        "experiment",
+        "--config",
+        "configs/experiments/smoke.toml",
+        "--out",
+        o,
+    ];
+    let evaluate = ["evaluate", "--set", "train", "--policy", "none"];
+    let worker = ["worker", "--coordinator", "http://127.0.0.1:1"];
+    let refused = |base: &[&str], extra: &[&str], expected: &[&str]| {
+        let mut args = base.to_vec();
+        args.extend_from_slice(extra);
+        let out = fidvr(&args);
+        let e = stderr(&out);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {e}");
+        for x in expected {
+            assert!(e.contains(x), "{args:?}: {x:?} not in {e}");
+        }
+    };
+    // 0 was clamped to 1 worker; 100000 threads hung.
+    for base in [&train[..], &experiment[..]] {
+        refused(
+            base,
+            &["--workers", "0"],
+            &["--workers", "expected at least 1 worker, got 0"],
+        );
+        refused(
+            base,
+            &["--workers", "2000"],
+            &["--workers", "expected at most 1024 workers, got 2000"],
+        );
+        refused(
+            base,
+            &["--threads", "100000"],
+            &["--threads", "expected at most 1024 threads, got 100000"],
+        );
+        refused(
+            base,
+            &["--threads", "0"],
+            &["--threads", "expected at least 1 thread, got 0"],
+        );
+        // More workers than threads was clamped to one worker per thread.
+        refused(
+            base,
+            &["--threads", "2", "--workers", "3"],
+            &["--workers 3 is more than --threads 2"],
+        );
+    }
+    for base in [&evaluate[..], &worker[..]] {
+        refused(
+            base,
+            &["--threads", "0"],
+            &["--threads", "expected at least 1 thread, got 0"],
+        );
+        refused(
+            base,
+            &["--threads", "100000"],
+            &["--threads", "expected at most 1024 threads, got 100000"],
+        );
+    }
+    assert!(!out_dir.exists(), "a refused command wrote its output");
+}
