@@ -35,6 +35,15 @@ pub const MAX_FAILURE_REWARD: f64 = 1e9;
 /// Smallest `network_tolerance_pu`: below it the network iteration cannot converge in f64.
 pub const MIN_NETWORK_TOLERANCE_PU: f64 = 1e-12;
 
+/// Most integration steps per second (`steps_per_second`; dt at least 10 µs). The integrator
+/// tells event times and step boundaries apart within [`crate::dynamics::EVENT_TIME_TOLERANCE_S`]
+/// (1 ns), and a step this short still leaves that tolerance 10^4 times below it; the longest
+/// episode ([`MAX_EPISODE_S`]) is then 6e7 steps, inside the 2e8 that `fidvr simulate` allows a
+/// plain run. The shipped configs take 240, and the step-size study's finest check 1920; the
+/// models' shortest time constants (0.02 s) gain nothing from steps this small, so more is a
+/// typo (a u32 up to 4e9 would make one episode hours of integration).
+pub const MAX_STEPS_PER_SECOND: u32 = 100_000;
+
 const RLGC_TOML: &str = include_str!("../../../configs/env/rlgc.toml");
 const PAPER_TOML: &str = include_str!("../../../configs/env/paper.toml");
 
@@ -62,7 +71,7 @@ pub struct EnvConfig {
     pub dyr_text: Option<String>,
     /// Operating points prepared (`pf1` to `pf4`, see [`crate::scenario::OperatingPoint`]).
     pub operating_points: Vec<String>,
-    /// Integration steps per second (240: dt = 1/240 s).
+    /// Integration steps per second (240: dt = 1/240 s), at most [`MAX_STEPS_PER_SECOND`].
     pub steps_per_second: u32,
     /// Control step: the time between two actions, s.
     pub control_step_s: f64,
@@ -251,7 +260,8 @@ pub struct RewardConfig {
     pub failure_reward: f64,
     /// Early stop: level, pu.
     pub stop_level_pu: f64,
-    /// Early stop: delay after clearing, s.
+    /// Early stop: delay after clearing, s (at least `failure_delay_s`: an earlier stop would
+    /// end failing episodes before the failure rule judges them).
     pub stop_delay_s: f64,
 }
 
@@ -457,8 +467,14 @@ impl EnvConfig {
                 );
             }
         }
-        if self.steps_per_second == 0 {
-            return bad("steps_per_second", "a positive integer".into());
+        if !(1..=MAX_STEPS_PER_SECOND).contains(&self.steps_per_second) {
+            return bad(
+                "steps_per_second",
+                format!(
+                    "a whole number from 1 to {MAX_STEPS_PER_SECOND} (dt at least 10 µs), got {}",
+                    self.steps_per_second
+                ),
+            );
         }
         let per_control = self.control_step_s * f64::from(self.steps_per_second);
         if !(self.control_step_s > 0.0 && self.control_step_s.is_finite())
@@ -598,6 +614,22 @@ impl EnvConfig {
                     ),
                 );
             }
+        }
+        // The stop rule is checked only when the failure rule does not fire, so a stop that
+        // can fire earlier ends every episode still below `stop_level_pu` by then without the
+        // failure penalty: a slow recovery, the very failure judged, would never be seen (and
+        // with a stop level below the failure level a deeper collapse would cost less than a
+        // failure). The reference stops at max(failure delay, 3 s) and the paper ends the run
+        // at 5 s against its failure at 4 s: never before the failure rule can judge.
+        if rw.stop_delay_s < rw.failure_delay_s {
+            return bad(
+                "reward.stop_delay_s",
+                format!(
+                    "at least reward.failure_delay_s = {} s (an earlier stop would end failing \
+                     episodes before the failure rule judges them), got {}",
+                    rw.failure_delay_s, rw.stop_delay_s
+                ),
+            );
         }
         if !(rw.failure_reward.abs() <= MAX_FAILURE_REWARD) {
             return bad(
@@ -926,6 +958,48 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("field `mpc.terminal_weight`"), "{e}");
+    }
+
+    #[test]
+    fn an_early_stop_before_the_failure_rule_judges_is_refused_naming_both_delays() {
+        let e = field_error("stop_delay_s = 5.0", "stop_delay_s = 4.9");
+        assert!(
+            e.contains("field `reward.stop_delay_s`")
+                && e.contains("at least reward.failure_delay_s = 5 s")
+                && e.contains("got 4.9"),
+            "{e}"
+        );
+        let e = field_error("failure_delay_s = 5.0", "failure_delay_s = 6.0");
+        assert!(e.contains("reward.failure_delay_s = 6 s"), "{e}");
+        // The same delay (the shipped configs) and a later stop are fine: the failure rule is
+        // checked first at every step.
+        EnvConfig::from_toml(&rlgc_with("stop_delay_s = 5.0", "stop_delay_s = 6.0"), "x").unwrap();
+        EnvConfig::from_toml(
+            &rlgc_with("failure_delay_s = 5.0", "failure_delay_s = 3.0"),
+            "x",
+        )
+        .unwrap();
+    }
+
+    #[test]
+    fn steps_per_second_is_bounded() {
+        let from = "steps_per_second = 240";
+        for v in ["0", "100001", "4294967295"] {
+            let e = field_error(from, &format!("steps_per_second = {v}"));
+            assert!(
+                e.contains("field `steps_per_second`")
+                    && e.contains("from 1 to 100000")
+                    && e.contains(&format!("got {v}")),
+                "{v}: {e}"
+            );
+        }
+        // The largest is accepted (0.1 s is 10,000 of its steps).
+        let c = EnvConfig::from_toml(
+            &rlgc_with(from, &format!("steps_per_second = {MAX_STEPS_PER_SECOND}")),
+            "x",
+        )
+        .unwrap();
+        assert_eq!(c.dt(), 1e-5);
     }
 
     #[test]
