@@ -216,6 +216,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
     } else {
         Controller::Policy(load_learned(Path::new(policy_name), &info, &scenario)?)
     };
+    check_episode_record_size(&env)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     // An equilibrium check wants the whole run, not the reference's early stop.
@@ -368,6 +369,22 @@ fn write_actions(path: &Path, info: &EnvInfo, steps: &[StepRecord]) -> anyhow::R
     }
     f.flush()?;
     Ok(())
+}
+
+/// Refuses an episode whose recording (every integration step, `record_episode`) would not
+/// fit in memory: the environment config bounds `episode_s` and `steps_per_second` one by one,
+/// and 600 s at 100,000 steps per second would be some 140 GB.
+pub(crate) fn check_episode_record_size(env: &FidvrEnv) -> Result<(), Failure> {
+    let info = env.info();
+    let episode_s = info.control_step_s * info.steps_per_episode as f64;
+    let steps = (episode_s * f64::from(env.config().steps_per_second)).ceil() as u64;
+    let sim = env.simulator();
+    crate::simulate::check_record_size(
+        steps,
+        sim.network().n_buses(),
+        sim.n_machines(),
+        "lower episode_s or steps_per_second in the environment config",
+    )
 }
 
 fn write_rewards(path: &Path, steps: &[StepRecord]) -> anyhow::Result<()> {

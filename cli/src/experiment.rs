@@ -806,6 +806,7 @@ fn record(
         }
         (Subject::Run { .. }, None) => unreachable!("a run has its policy"),
     };
+    crate::episode::check_episode_record_size(&env)?;
     env.set_full_length(true);
     let mut t = Trajectory::default();
     let mut step_obs = Vec::new();

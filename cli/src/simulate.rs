@@ -177,13 +177,19 @@ fn check_run_length(t_end: f64, dt: f64) -> Result<(), Failure> {
 }
 
 /// Refuses a recording that would not fit in memory (voltages of every bus and two values of
-/// every machine at every step), before allocating it.
-fn check_record_size(steps: u64, buses: usize, machines: usize) -> Result<(), Failure> {
+/// every machine at every step), before allocating it; `remedy` says which settings make it
+/// smaller.
+pub(crate) fn check_record_size(
+    steps: u64,
+    buses: usize,
+    machines: usize,
+    remedy: &str,
+) -> Result<(), Failure> {
     let per_sample = 8.0 + 4.0 * buses as f64 + 16.0 * machines as f64;
     let bytes = (steps as f64 + 1.0) * per_sample;
     if bytes > MAX_RECORD_BYTES {
         return Err(Failure::Input(anyhow!(
-            "recording {steps} steps of {buses} buses and {machines} machines needs {:.1} GB (at most {:.0} GB): shorten --t-end or take a longer --dt",
+            "recording {steps} steps of {buses} buses and {machines} machines needs {:.1} GB (at most {:.0} GB): {remedy}",
             bytes / 1e9,
             MAX_RECORD_BYTES / 1e9
         )));
@@ -375,7 +381,7 @@ pub fn run(mut args: Args) -> Result<(), Failure> {
     let n_steps = (args.t_end / args.dt).round() as u64;
     let n = net.n_buses();
     let n_m = sim.n_machines();
-    check_record_size(n_steps, n, n_m)?;
+    check_record_size(n_steps, n, n_m, "shorten --t-end or take a longer --dt")?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     let bar = indicatif::ProgressBar::new(n_steps);

@@ -379,5 +379,36 @@ fn bad_counts_times_and_policy_files_are_refused_with_a_message() {
         stderr(&out)
     );
     assert!(!stderr(&out).contains("panicked"), "{}", stderr(&out));
+    // An environment episode whose recording of every integration step would not fit in
+    // memory (each setting within its own bound: 600 s at 100,000 steps per second) is
+    // refused before anything is allocated or written.
+    let config = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../configs/env/rlgc.toml"
+    ))
+    .unwrap()
+    .replace("steps_per_second = 240", "steps_per_second = 100000")
+    .replace("episode_s = 10.0", "episode_s = 600.0");
+    let config_file = dir.join("huge.toml");
+    std::fs::write(&config_file, config).unwrap();
+    let out_dir = dir.join("huge-out");
+    let out = fidvr(&[
+        "simulate",
+        "--policy",
+        "none",
+        "--env-config",
+        config_file.to_str().unwrap(),
+        "--scenario",
+        "train/pf1/bus3",
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("GB") && stderr(&out).contains("steps_per_second"),
+        "{}",
+        stderr(&out)
+    );
+    assert!(!out_dir.exists());
     std::fs::remove_dir_all(&dir).ok();
 }
