@@ -704,13 +704,23 @@ impl Workers for WorkersService {
 
 /// What a job's parameter version puts in its message to the workers: the parameters, the
 /// guided basis of the method (none for ES and ARS, whatever `optimizer.subspace` says) and
-/// the frozen observation normalization.
+/// the frozen observation normalization; and what its policy file (`policy.json`, one
+/// `GetPolicy` reply) takes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 struct VersionSize {
     params: u64,
     basis_vectors: u64,
     bytes: u64,
+    policy_file_bytes: u64,
 }
+
+/// Most bytes one `f64` takes in the policy file's JSON: the shortest round-trip form is at
+/// most 24 characters (`-1.2345678901234567e-308`), and a comma.
+const JSON_BYTES_PER_F64: u64 = 25;
+
+/// Room in the policy file beyond the parameters and the normalizer: the shape, the mask,
+/// the latent table (36 scenarios of a few values each) and the provenance.
+const POLICY_FILE_OVERHEAD_BYTES: u64 = 64 << 10;
 
 impl VersionSize {
     fn of(train: &es_core::train::TrainConfig, observation: usize, actions: usize) -> VersionSize {
@@ -722,18 +732,36 @@ impl VersionSize {
             .saturating_mul(1 + basis_vectors)
             .saturating_add(2 * observation as u64)
             .saturating_mul(8);
+        // The policy file is JSON: the parameters and the normalizer as text.
+        let policy_file_bytes = params
+            .saturating_add(2 * observation as u64)
+            .saturating_mul(JSON_BYTES_PER_F64)
+            .saturating_add(POLICY_FILE_OVERHEAD_BYTES);
         VersionSize {
             params,
             basis_vectors,
             bytes,
+            policy_file_bytes,
         }
     }
 
     /// The most a version may take: 7/8 of a message, room for the framing.
     const LIMIT: u64 = (proto::MAX_MESSAGE_BYTES as u64) * 7 / 8;
 
-    /// Whether it fits one message; the refusal names the fields that size it.
+    /// Whether the version fits one message and the policy file one reply; the refusal names
+    /// the fields that size it.
     fn check(&self) -> Result<(), String> {
+        if self.policy_file_bytes > Self::LIMIT {
+            // Without a basis the JSON policy file, about three times the version, is what
+            // outgrows a message first: refused now, not at `GetPolicy` after the training.
+            return Err(format!(
+                "policy.lstm / policy.fc: the policy file of {} parameters is up to {} MiB of \
+                 JSON, more than a reply carries ({} MiB)",
+                self.params,
+                self.policy_file_bytes >> 20,
+                Self::LIMIT >> 20
+            ));
+        }
         if self.bytes <= Self::LIMIT {
             return Ok(());
         }
@@ -794,14 +822,17 @@ mod tests {
                 "{m:?}: {e}"
             );
         }
-        // Too large without a basis: the message names only the policy's fields.
+        // Too large without a basis: the message names only the policy's fields. At
+        // lstm = fc = 1024 (5.9 M parameters) the version (45 MiB) would fit a message, but
+        // its JSON policy file (up to 141 MiB) would not fit the reply that hands it out.
         spec.train.method = TrainMethod::Ars;
-        spec.train.policy.lstm = 4096;
-        let e = VersionSize::of(&spec.train, obs, actions)
-            .check()
-            .unwrap_err();
+        spec.train.policy.lstm = 1024;
+        spec.train.policy.fc = 1024;
+        let v = VersionSize::of(&spec.train, obs, actions);
+        assert!(v.bytes <= VersionSize::LIMIT, "{v:?}");
+        let e = v.check().unwrap_err();
         assert!(
-            e.starts_with("policy.lstm / policy.fc: ") && !e.contains("subspace"),
+            e.starts_with("policy.lstm / policy.fc: the policy file") && !e.contains("subspace"),
             "{e}"
         );
     }

@@ -30,8 +30,10 @@ pub mod v1 {
 /// it exactly. It is the fidvr version with the wire revision: the revision changes whenever
 /// a message or RPC changes shape within one fidvr version, so that a worker and a coordinator
 /// built from either side of the change refuse each other at `Register` instead of failing
-/// jobs (revision 2: `FetchVersion` answers with an `EncodedVersion`).
-pub const VERSION: &str = concat!(env!("CARGO_PKG_VERSION"), "+wire.2");
+/// jobs (revision 2: `FetchVersion` answers with an `EncodedVersion`; revision 3: a
+/// `ScenarioEvaluation` carries `unconverged_network_solutions`, which an older worker would
+/// leave at 0 unnoticed).
+pub const VERSION: &str = concat!(env!("CARGO_PKG_VERSION"), "+wire.3");
 
 /// Largest message a coordinator or worker decodes (a paper-size parameter version with a
 /// full 16-vector guided basis is about 3.4 MB; 64 MiB leaves room for much larger policies).
