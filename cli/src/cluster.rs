@@ -308,9 +308,7 @@ pub struct WorkerArgs {
 
 /// Runs `fidvr worker` until SIGTERM or Ctrl-C.
 pub fn worker(args: WorkerArgs) -> Result<(), Failure> {
-    let threads = args
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let threads = args.threads.unwrap_or_else(crate::simulate::all_cores);
     let mut config = worker::WorkerConfig::new(args.coordinator.clone(), threads);
     config.ca = args.ca.as_deref().map(read_file).transpose()?;
     config.identity = match (&args.cert, &args.key) {

@@ -373,11 +373,10 @@ fn write_actions(path: &Path, info: &EnvInfo, steps: &[StepRecord]) -> anyhow::R
 
 /// Refuses an episode whose recording (every integration step, `record_episode`) would not
 /// fit in memory: the environment config bounds `episode_s` and `steps_per_second` one by one,
-/// and 600 s at 100,000 steps per second would be some 140 GB.
+/// and 600 s at 100,000 steps per second of the 300-bus case would be 178 GB.
 pub(crate) fn check_episode_record_size(env: &FidvrEnv) -> Result<(), Failure> {
-    let info = env.info();
-    let episode_s = info.control_step_s * info.steps_per_episode as f64;
-    let steps = (episode_s * f64::from(env.config().steps_per_second)).ceil() as u64;
+    // `check_record_size` counts one sample more than the steps it is given.
+    let steps = sim_core::env::episode::record_samples(env) as u64 - 1;
     let sim = env.simulator();
     crate::simulate::check_record_size(
         steps,

@@ -172,7 +172,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
     };
     let threads = args
         .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .unwrap_or_else(crate::simulate::all_cores)
         .clamp(1, scenarios.len().max(1));
     let started = Instant::now();
     let next = std::sync::atomic::AtomicUsize::new(0);

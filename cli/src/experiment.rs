@@ -246,7 +246,12 @@ pub fn run(args: Args) -> Result<(), Failure> {
     let env_config = load_config(Some(&cfg.environment))?;
     // Built once here to report the environment's initial-limit changes once, and to check
     // the trained policies against.
-    let env_info = crate::episode::build_env(&env_config)?.info().clone();
+    let env = crate::episode::build_env(&env_config)?;
+    // The hard scenario's episode is recorded at the very end: a recording that cannot fit
+    // is refused before anything is trained.
+    crate::episode::check_episode_record_size(&env)?;
+    let env_info = env.info().clone();
+    drop(env);
     let test_set = ScenarioSet::from_name(&cfg.test_set).ok_or_else(|| {
         Failure::Input(anyhow!(
             "{}: test_set must be train or test, not {:?}",
@@ -806,7 +811,6 @@ fn record(
         }
         (Subject::Run { .. }, None) => unreachable!("a run has its policy"),
     };
-    crate::episode::check_episode_record_size(&env)?;
     env.set_full_length(true);
     let mut t = Trajectory::default();
     let mut step_obs = Vec::new();

@@ -139,6 +139,14 @@ fn parse_bounded_count(s: &str, what: &str) -> Result<usize, String> {
     }
 }
 
+/// The default thread count: every core the process may use, at most [`MAX_THREADS`] (the
+/// bound an explicit `--threads` has).
+pub(crate) fn all_cores() -> usize {
+    std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(MAX_THREADS)
+}
+
 /// `--threads`: 1 to [`MAX_THREADS`] simulation threads.
 pub(crate) fn parse_threads(s: &str) -> Result<usize, String> {
     parse_bounded_count(s, "thread")

@@ -72,8 +72,7 @@ impl LocalWorkers {
             ))),
             Some(t) => Ok((t, self.workers)),
             None => {
-                let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-                let threads = cores.min(crate::simulate::MAX_THREADS).max(self.workers);
+                let threads = crate::simulate::all_cores().max(self.workers);
                 Ok((threads, self.workers))
             }
         }

@@ -167,6 +167,19 @@ pub fn record_episode(
     Ok((outcome, record.expect("recorded from the reset on")))
 }
 
+/// Samples the recording of one episode of `env` reserves: the reset's state, one per
+/// integration step of the full run, and a few more for the partial steps that events between
+/// grid points add (the test faults clear at 0.58 s), so that the recording never outgrows
+/// its reserve and doubles.
+pub fn record_samples(env: &FidvrEnv) -> usize {
+    /// Partial steps an episode may add: a fault's start and its clearing, each off the grid,
+    /// with room to spare.
+    const PARTIAL_STEPS: usize = 8;
+    let info = env.info();
+    let episode_s = info.control_step_s * info.steps_per_episode as f64;
+    (episode_s * f64::from(env.config().steps_per_second)).ceil() as usize + 1 + PARTIAL_STEPS
+}
+
 /// The episode loop. With `record`, the recording starts at the state after the reset.
 fn episode(
     env: &mut FidvrEnv,
@@ -182,9 +195,7 @@ fn episode(
     let mut action = vec![1.0; info.action_size];
     if let Some(slot) = record.as_deref_mut() {
         let sim = env.simulator();
-        let episode_s = info.control_step_s * info.steps_per_episode as f64;
-        let samples = (episode_s * f64::from(env.config().steps_per_second)).ceil() as usize + 1;
-        let mut trajectory = Recorder::new(sim, samples);
+        let mut trajectory = Recorder::new(sim, record_samples(env));
         trajectory.record(sim);
         *slot = Some(EpisodeRecord {
             trajectory,
