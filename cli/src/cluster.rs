@@ -752,14 +752,7 @@ pub fn evaluate_job(args: EvaluateJobArgs) -> Result<(), Failure> {
         if let Some(path) = &args.csv {
             write_csv(path, &scenarios, &outcomes)?;
         }
-        let unconverged: usize = outcomes
-            .iter()
-            .map(|o| o.evaluation.outcome.unconverged_network_solutions)
-            .sum();
-        let with_unconverged = outcomes
-            .iter()
-            .filter(|o| o.evaluation.outcome.unconverged_network_solutions > 0)
-            .count();
+        let (unconverged, with_unconverged) = crate::evaluate::unconverged_totals(&outcomes);
         if args.json {
             let report = JobEvaluation {
                 job: &args.job,
@@ -806,11 +799,8 @@ pub fn evaluate_job(args: EvaluateJobArgs) -> Result<(), Failure> {
             r.failed_paper_rule,
             r.adaptation_rollouts
         );
-        if unconverged > 0 {
-            println!(
-                "approximate near collapse: {unconverged} network solutions in {with_unconverged} of {} scenarios stopped short of the tolerance (the last iterate was used, unpenalized)",
-                outcomes.len()
-            );
+        if let Some(line) = crate::evaluate::unconverged_line(&outcomes) {
+            println!("{line}");
         }
         Ok(())
     })

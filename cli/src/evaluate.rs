@@ -269,11 +269,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
         .iter()
         .map(|o| o.evaluation.adaptation_rollouts)
         .sum();
-    let unconverged: usize = outcomes
-        .iter()
-        .map(|o| o.evaluation.outcome.unconverged_network_solutions)
-        .sum();
-    let with_unconverged = count(|o| o.unconverged_network_solutions > 0);
+    let (unconverged, with_unconverged) = unconverged_totals(&outcomes);
     if args.json {
         let report = Report {
             config: &config.name,
@@ -338,11 +334,8 @@ pub fn run(args: Args) -> Result<(), Failure> {
             info.reward.failure_level_pu,
             info.reward.failure_delay_s,
         );
-        if unconverged > 0 {
-            println!(
-                "approximate near collapse: {unconverged} network solutions in {with_unconverged} of {} scenarios stopped short of the tolerance (a stalling motor left no fixed point; the last iterate was used, unpenalized)",
-                outcomes.len()
-            );
+        if let Some(line) = unconverged_line(&outcomes) {
+            println!("{line}");
         }
         if !baseline {
             println!(
@@ -472,6 +465,25 @@ fn check_fault_buses(
                 .to_string()),
         absent
     )))
+}
+
+/// Network solutions short of the tolerance over `outcomes`, and the scenarios that had any.
+pub(crate) fn unconverged_totals(outcomes: &[Outcome]) -> (usize, usize) {
+    let counts = outcomes
+        .iter()
+        .map(|o| o.evaluation.outcome.unconverged_network_solutions);
+    (counts.clone().sum(), counts.filter(|&n| n > 0).count())
+}
+
+/// The report's line on them (none when there were none).
+pub(crate) fn unconverged_line(outcomes: &[Outcome]) -> Option<String> {
+    let (unconverged, with) = unconverged_totals(outcomes);
+    (unconverged > 0).then(|| {
+        format!(
+            "approximate near collapse: {unconverged} network solutions in {with} of {} scenarios stopped short of the tolerance (a stalling motor left no fixed point; the last iterate was used, unpenalized)",
+            outcomes.len()
+        )
+    })
 }
 
 /// Writes one row per scenario.
