@@ -1,7 +1,8 @@
 //! FIDVR environment benchmarks on the 300-bus case with its 47 composite loads (dt = 1/240 s,
 //! `rlgc` config): a full 10 s run of the bus-3 fault with no control (the simulator driven
 //! straight through, since the environment ends a failing episode at 6.2 s), the same episode
-//! through the environment API (100 control steps or until it ends), a reset of a prepared
+//! through the environment API (100 control steps or until it ends; with the steps before the
+//! fault copied from the pristine run, and all simulated), a reset of a prepared
 //! scenario, and saving and restoring a running episode (after clearing, motors stalled: the
 //! common case of receding-horizon control; and with a refactorization, the snapshot taken
 //! before the fault was applied).
@@ -29,11 +30,26 @@ fn fidvr(c: &mut Criterion) {
             black_box(env.simulator().voltages()[0]);
         })
     });
+    // After the first episode, the ten control steps before the fault are copied from the
+    // operating point's pristine run.
     g.bench_function("ieee300_cmld_episode_env_api", |b| {
         b.iter(|| {
             env.reset(&scenario).unwrap();
             loop {
                 let st = env.step(&no_shedding);
+                if st.done {
+                    break black_box(st.reward);
+                }
+            }
+        })
+    });
+    // The same episode with every step simulated (an observer sees each integration step,
+    // so nothing is copied).
+    g.bench_function("ieee300_cmld_episode_env_api_all_simulated", |b| {
+        b.iter(|| {
+            env.reset(&scenario).unwrap();
+            loop {
+                let st = env.step_observed(&no_shedding, |_| {});
                 if st.done {
                     break black_box(st.reward);
                 }

@@ -335,3 +335,85 @@ fn the_initial_rate_of_change_of_frequency_after_a_trip_follows_the_swing_equati
         "ROCOF {rocof} against -(P lost - relief)/(2 sum H S) = {swing}"
     );
 }
+
+/// A pristine run (nothing applied since the reset) can be continued from another pristine
+/// run's snapshot, bit for bit, as long as its own schedule leaves the way there alone; every
+/// other case is refused and changes nothing.
+#[test]
+fn a_pristine_run_resumes_from_another_pristine_run() {
+    let (mut s, _) = sim(DynamicOptions::default());
+    let dt = DynamicOptions::default().dt;
+    let voltages = |s: &Simulator| -> Vec<(u64, u64)> {
+        s.voltages()
+            .iter()
+            .map(|v| (v.re.to_bits(), v.im.to_bits()))
+            .collect()
+    };
+    let steps = |s: &mut Simulator, n: usize| {
+        for _ in 0..n {
+            s.step().unwrap();
+        }
+    };
+    // The recording run: a fault at 1.0 s, a snapshot at 0.5 s (120 steps).
+    s.reset().unwrap();
+    s.schedule(&Event::fault(3, 1.0, 0.1, 0.0, 1e-4)).unwrap();
+    steps(&mut s, 120);
+    assert!(s.is_pristine());
+    let at_half = s.snapshot();
+    // What a run with another fault (bus 5 at 0.6 s) does from 0.5 s to 0.8 s when it steps
+    // all the way itself.
+    let other_fault = Event::fault(5, 0.6, 0.05, 0.0, 1e-4);
+    s.reset().unwrap();
+    s.schedule(&other_fault).unwrap();
+    steps(&mut s, 120);
+    let stats_there = s.stats();
+    steps(&mut s, 72);
+    let (stepped, stepped_stats) = (voltages(&s), s.stats());
+    // The same run, resumed at 0.5 s from the recording.
+    s.reset().unwrap();
+    s.schedule(&other_fault).unwrap();
+    steps(&mut s, 24);
+    assert!(s.resume_pristine(&at_half));
+    assert_eq!(s.time().to_bits(), (120.0 * dt).to_bits());
+    assert_eq!(s.stats(), stats_there);
+    steps(&mut s, 72);
+    assert!(
+        voltages(&s) == stepped,
+        "resumed run differs from the stepped one"
+    );
+    assert_eq!(s.stats(), stepped_stats);
+    // Refused: a fault of this run before 0.5 s (it would have cut the way there).
+    s.reset().unwrap();
+    s.schedule(&Event::fault(5, 0.3, 0.05, 0.0, 1e-4)).unwrap();
+    let before = voltages(&s);
+    assert!(!s.resume_pristine(&at_half));
+    assert!(
+        voltages(&s) == before && s.time() == 0.0,
+        "a refusal changes nothing"
+    );
+    // Refused: this run had load shed.
+    s.reset().unwrap();
+    s.set_load_fraction(10, 0.9);
+    assert!(!s.is_pristine() && !s.resume_pristine(&at_half));
+    // Refused: this run is already past the snapshot's time.
+    s.reset().unwrap();
+    steps(&mut s, 130);
+    assert!(!s.resume_pristine(&at_half));
+    // Refused: a snapshot taken after an event was applied.
+    s.reset().unwrap();
+    s.schedule(&Event::fault(3, 0.2, 0.1, 0.0, 1e-4)).unwrap();
+    steps(&mut s, 120);
+    let disturbed = s.snapshot();
+    assert!(!disturbed.is_pristine());
+    s.reset().unwrap();
+    assert!(!s.resume_pristine(&disturbed));
+    // Refused: a snapshot after a partial step that ends on a pending event (off the grid).
+    s.reset().unwrap();
+    s.schedule(&Event::fault(3, 0.5 * dt, 0.1, 0.0, 1e-4))
+        .unwrap();
+    s.step().unwrap();
+    let off_grid = s.snapshot();
+    assert!(!off_grid.is_pristine());
+    s.reset().unwrap();
+    assert!(!s.resume_pristine(&off_grid));
+}

@@ -514,3 +514,77 @@ fn a_restored_snapshot_repeats_the_same_steps_bit_for_bit() {
     let b = trace(&mut e);
     assert!(a == b, "restore in the middle of the fault");
 }
+
+/// Before its fault an episode is its operating point's pristine run (nothing is shed before a
+/// fault), so an environment copies those control steps from the first episode that took
+/// them. Every output is the bits of the simulated steps: compared against `step_observed`,
+/// which never copies, over faults before, at and after the recorded steps, a scenario without
+/// a fault, and shedding requested before the fault (ignored) and after it.
+#[test]
+fn steps_copied_from_the_pristine_run_are_the_simulated_steps_bit_for_bit() {
+    let mut config = EnvConfig::builtin("rlgc").unwrap();
+    config.operating_points = vec!["pf1".into(), "pf2".into()];
+    let mut warm = FidvrEnv::new(&config).unwrap();
+    let mut cold = FidvrEnv::new(&config).unwrap();
+    // Asks to shed at step 3 (before every fault here: refused, penalized) and from step 11 on.
+    let plan = |k: usize, j: usize| {
+        if (k == 3 || k >= 11) && (k + j).is_multiple_of(5) {
+            -0.8
+        } else {
+            1.0
+        }
+    };
+    // `lead` integration steps of `step_simulation_only` first: the control steps then start
+    // off the recorded ones, so none is copied or recorded.
+    let run = |e: &mut FidvrEnv, id: &str, lead: usize, copy: bool| {
+        let first = e.reset(&FaultScenario::by_id(id).unwrap()).unwrap();
+        for _ in 0..lead {
+            e.step_simulation_only().unwrap();
+        }
+        let mut out = vec![first];
+        let mut steps = Vec::new();
+        for k in 0.. {
+            let act: Vec<f64> = (0..46).map(|j| plan(k, j)).collect();
+            let st = if copy {
+                e.step(&act)
+            } else {
+                e.step_observed(&act, |_| {})
+            };
+            let done = st.done;
+            out.push(st.obs.clone());
+            steps.push(st);
+            if done {
+                break;
+            }
+        }
+        (out, steps, e.simulator().stats())
+    };
+    let bits = |v: &[Vec<f64>]| -> Vec<u64> { v.iter().flatten().map(|x| x.to_bits()).collect() };
+    // Copied steps expected: pf1's first ten steps are recorded; the test fault at 0.5 s lets
+    // five be copied; the fault-free run copies ten and records more; a training fault at
+    // 1.0 s (the end of the tenth step) copies ten; pf2's first episode starts off the
+    // control steps and records nothing, the next records, the third copies ten.
+    let episodes = [
+        ("train/pf1/bus3", 0, 0),
+        ("test/pf1/bus160", 0, 5),
+        ("pf1/no-fault", 0, 10),
+        ("train/pf1/bus12", 0, 10),
+        ("train/pf2/bus12", 3, 0),
+        ("train/pf2/bus3", 0, 0),
+        ("train/pf2/bus23", 0, 10),
+    ];
+    for (id, lead, want) in episodes {
+        let before = warm.copied_steps();
+        let (a_obs, a_steps, a_stats) = run(&mut warm, id, lead, true);
+        assert_eq!(warm.copied_steps() - before, want, "{id}: copied steps");
+        let (b_obs, b_steps, b_stats) = run(&mut cold, id, lead, false);
+        assert!(bits(&a_obs) == bits(&b_obs), "{id}: observations");
+        assert_eq!(a_steps.len(), b_steps.len(), "{id}: episode length");
+        for (x, y) in a_steps.iter().zip(&b_steps) {
+            assert_eq!(x.reward.to_bits(), y.reward.to_bits(), "{id}: reward");
+            assert_eq!((x.done, &x.info), (y.done, &y.info), "{id}: step info");
+        }
+        assert_eq!(a_stats, b_stats, "{id}: simulator counters");
+    }
+    assert_eq!(cold.copied_steps(), 0);
+}

@@ -104,6 +104,7 @@ impl Simulator {
             let e = e.clone();
             self.queue.next += 1;
             any = true;
+            self.pristine = false;
             let matrix = &mut self.matrix;
             match e.kind {
                 EventKind::FaultOn { bus, r, x } => {

@@ -177,6 +177,7 @@ impl Simulator {
             }
         }
         self.resolve_pending = true;
+        self.pristine = false;
     }
 
     /// Remaining load fraction at bus index `i`.

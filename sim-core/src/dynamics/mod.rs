@@ -335,6 +335,9 @@ pub struct Simulator {
     iteration: Iteration,
     /// The load fractions changed since the last network solution.
     resolve_pending: bool,
+    /// Nothing has acted on the run since the reset: no event applied, no load fraction set.
+    /// Such a run is a function of the case alone (see [`Simulator::resume_pristine`]).
+    pristine: bool,
 }
 
 fn ids_match(a: &str, b: &str) -> bool {
@@ -620,6 +623,7 @@ impl Simulator {
         }
         self.queue.clear();
         self.step = 0;
+        self.pristine = true;
         self.stats = RunStats::default();
         self.iteration.history = false;
         self.factor_initial()?;

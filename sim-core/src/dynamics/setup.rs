@@ -442,6 +442,9 @@ impl Simulator {
                 partial_solve: PartialSolve::new(n),
             },
             resolve_pending: false,
+            // Construction solves from the power-flow voltages much as a reset does, but not
+            // necessarily to the same bits: only a reset starts a pristine run.
+            pristine: false,
         };
         sim.set_partial_pattern();
         sim.machines.collect_limits();

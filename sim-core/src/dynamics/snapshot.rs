@@ -11,7 +11,7 @@
 
 use num_complex::Complex64 as C64;
 
-use super::{DynamicError, Event, RunStats, Simulator};
+use super::{DynamicError, Event, RunStats, Simulator, EVENT_TIME_TOLERANCE_S};
 use crate::models::ac_motor::AcMotorState;
 
 /// The dynamic state of a [`Simulator`] at one instant.
@@ -44,6 +44,7 @@ pub struct SimSnapshot {
     history: bool,
     resolve_pending: bool,
     injections_current: bool,
+    pristine: bool,
     matrix_epoch: u64,
 }
 
@@ -51,6 +52,12 @@ impl SimSnapshot {
     /// Simulated time of the snapshot, s (`dt` the simulation's step).
     pub fn time(&self, dt: f64) -> f64 {
         self.step as f64 * dt + self.offset
+    }
+
+    /// Whether the snapshot is of a pristine run on the step grid (see
+    /// [`Simulator::is_pristine`]).
+    pub fn is_pristine(&self) -> bool {
+        self.pristine && self.offset == 0.0
     }
 }
 
@@ -100,6 +107,7 @@ impl Simulator {
         snap.history = it.history;
         snap.resolve_pending = self.resolve_pending;
         snap.injections_current = it.injections_current;
+        snap.pristine = self.pristine;
         snap.matrix_epoch = self.matrix.matrix_epoch;
     }
 
@@ -108,6 +116,45 @@ impl Simulator {
         let mut s = SimSnapshot::default();
         self.save(&mut s);
         s
+    }
+
+    /// Whether nothing has acted on the run since its reset (no event applied, no load fraction
+    /// set) and it is on the step grid. Its states are then a function of the case and the
+    /// time alone: an event cuts a step short only when it is about to be applied, so a run
+    /// on the grid that has applied none has not been shortened by one either.
+    pub fn is_pristine(&self) -> bool {
+        self.pristine && self.offset == 0.0
+    }
+
+    /// Continues this pristine run from `snap`, a pristine snapshot of this simulator taken at
+    /// the same or a later time in another run (see [`Simulator::is_pristine`]): its states
+    /// are what this run's would be there, so the run goes on bit for bit as if it had
+    /// stepped there itself. This run keeps its own schedule, which must leave the way
+    /// there alone: no event of it may fall due, or cut a step short, before the snapshot's
+    /// time (one exactly at it is applied at the start of the next step, as always). No
+    /// factorization: neither run has changed the matrix since its reset.
+    ///
+    /// Returns whether it resumed; when any condition fails it changes nothing.
+    ///
+    /// # Panics
+    /// A snapshot of another simulator (sizes differ).
+    pub fn resume_pristine(&mut self, snap: &SimSnapshot) -> bool {
+        let dt = self.options.dt;
+        let (now, then) = (self.time(), snap.time(dt));
+        let schedule_waits = self
+            .queue
+            .peek()
+            .is_none_or(|e| e.t >= then - EVENT_TIME_TOLERANCE_S);
+        if !(self.is_pristine() && snap.is_pristine() && then >= now && schedule_waits) {
+            return false;
+        }
+        debug_assert!(self.queue.next == 0 && snap.next_event == 0 && snap.faults.is_empty());
+        debug_assert!(snap.load_factor == self.loads.factor && snap.shed_buses.is_empty());
+        // Both runs are on the reset's factors (only their epochs differ), with the same
+        // driving points.
+        self.copy_states(snap);
+        self.stats = snap.stats;
+        true
     }
 
     /// Returns to the state saved in `snap` (taken from this simulator). Continuing from it
@@ -120,6 +167,29 @@ impl Simulator {
     /// The network matrix of the snapshot's events cannot be factorized (it could when the
     /// snapshot was taken, so this does not happen in practice).
     pub fn restore(&mut self, snap: &SimSnapshot) -> Result<(), DynamicError> {
+        self.copy_states(snap);
+        self.queue.events.clone_from(&snap.events);
+        self.queue.next = snap.next_event;
+        copy(&mut self.matrix.faults, &snap.faults);
+        copy(&mut self.matrix.tripped_branches, &snap.tripped_branches);
+        if self.matrix.matrix_epoch != snap.matrix_epoch {
+            let t = snap.time(self.options.dt);
+            self.refactor(t)?;
+            // The factors are now those the snapshot's epoch names (epochs are unique).
+            self.matrix.matrix_epoch = snap.matrix_epoch;
+        }
+        // A shed bus that joined after the snapshot has widened the partial pattern; it stays
+        // wide: the extra rows carry zeros, so the solves give the same values.
+        // The cached driving-point impedances belong to the factors now in force.
+        self.matrix.zdiag.copy_from_slice(&snap.zdiag);
+        // The counters describe the run, not the excursions from it.
+        self.stats = snap.stats;
+        Ok(())
+    }
+
+    /// Copies what a step reads and changes, except the schedule, the matrix changes in force
+    /// and the counters; the driving points go with the factors.
+    fn copy_states(&mut self, snap: &SimSnapshot) {
         assert!(
             snap.x.len() == self.x.len()
                 && snap.v.len() == self.v.len()
@@ -134,8 +204,6 @@ impl Simulator {
         for (m, &s) in self.machines.units.iter_mut().zip(&snap.in_service) {
             m.in_service = s;
         }
-        self.queue.events.clone_from(&snap.events);
-        self.queue.next = snap.next_event;
         self.step = snap.step;
         self.offset = snap.offset;
         self.tracked.phasor.copy_from_slice(&snap.freq_phasor);
@@ -156,20 +224,7 @@ impl Simulator {
         it.history = snap.history;
         it.injections_current = snap.injections_current;
         self.resolve_pending = snap.resolve_pending;
-        copy(&mut self.matrix.faults, &snap.faults);
-        copy(&mut self.matrix.tripped_branches, &snap.tripped_branches);
-        if self.matrix.matrix_epoch != snap.matrix_epoch {
-            let t = snap.time(self.options.dt);
-            self.refactor(t)?;
-            // The factors are now those the snapshot's epoch names (epochs are unique).
-            self.matrix.matrix_epoch = snap.matrix_epoch;
-        }
-        // A shed bus that joined after the snapshot has widened the partial pattern; it stays
-        // wide: the extra rows carry zeros, so the solves give the same values.
-        // The cached driving-point impedances belong to the factors now in force.
+        self.pristine = snap.pristine;
         self.matrix.zdiag.copy_from_slice(&snap.zdiag);
-        // The counters describe the run, not the excursions from it.
-        self.stats = snap.stats;
-        Ok(())
     }
 }

@@ -455,7 +455,17 @@ struct Prepared {
     action_index: Vec<usize>,
     /// Initial load of each action bus (at its high-voltage bus), system pu.
     p0_pu: Vec<f64>,
+    /// The pristine run of this operating point at the ends of its first control steps (see
+    /// [`PRISTINE_STEPS`]), each with the times its step starts and ends: every episode's
+    /// steps before its fault are the same (nothing is shed before a fault), so they are
+    /// copied from here.
+    pristine: Vec<(f64, f64, SimSnapshot)>,
 }
+
+/// Control steps of an operating point's pristine run kept per environment: the steps before
+/// the fault (10 for the training faults at 1.0 s, 5 for the test faults at 0.5 s, at 0.1 s
+/// a step). Each snapshot holds about 80 kB on the 300-bus case with its composite loads.
+pub const PRISTINE_STEPS: usize = 16;
 
 /// The FIDVR environment.
 pub struct FidvrEnv {
@@ -474,6 +484,8 @@ pub struct FidvrEnv {
     /// Run every episode to its full length (the failure and stop rules are reported, not
     /// obeyed).
     full_length: bool,
+    /// Control steps copied from an operating point's pristine run instead of simulated.
+    copied_steps: u64,
 }
 
 impl std::fmt::Debug for FidvrEnv {
@@ -644,6 +656,7 @@ impl FidvrEnv {
                     .iter()
                     .map(|&j| cc.loads[j].p_mw / case.id.sbase_mva)
                     .collect(),
+                pristine: Vec::new(),
             });
             action_initial_mw.push((
                 op_name.clone(),
@@ -698,6 +711,7 @@ impl FidvrEnv {
             steps_taken: 0,
             finished: true,
             full_length: false,
+            copied_steps: 0,
             info,
         })
     }
@@ -889,7 +903,7 @@ impl Environment for FidvrEnv {
     }
 
     fn step(&mut self, action: &[f64]) -> Step {
-        self.step_observed(action, |_| {})
+        self.step_with(action, true, |_| {})
     }
 
     fn set_full_length(&mut self, on: bool) {
@@ -904,7 +918,23 @@ impl FidvrEnv {
     ///
     /// # Panics
     /// After the episode ended, before a reset, or with an action of the wrong length.
-    pub fn step_observed(&mut self, action: &[f64], mut observe: impl FnMut(&Simulator)) -> Step {
+    pub fn step_observed(&mut self, action: &[f64], observe: impl FnMut(&Simulator)) -> Step {
+        // The observer sees every integration step, so none is copied.
+        self.step_with(action, false, observe)
+    }
+
+    /// Control steps copied from an operating point's pristine run instead of simulated (the
+    /// steps before the fault, once an episode of the operating point has taken them).
+    pub fn copied_steps(&self) -> u64 {
+        self.copied_steps
+    }
+
+    fn step_with(
+        &mut self,
+        action: &[f64],
+        copy_pristine: bool,
+        mut observe: impl FnMut(&Simulator),
+    ) -> Step {
         assert!(
             !self.finished,
             "step after the episode ended (or before reset)"
@@ -956,13 +986,35 @@ impl FidvrEnv {
             .stats()
             .unconverged_network_solutions;
         {
-            let sim = &mut self.points[self.active].sim;
-            while sim.time() < target - 1e-9 {
-                if let Err(e) = sim.step() {
-                    diverged = Some(e.to_string());
-                    break;
+            let Prepared { sim, pristine, .. } = &mut self.points[self.active];
+            // Until something acts on it, an episode follows the operating point's pristine
+            // run: its state at the end of this step is that run's, if an earlier episode
+            // has taken the step (same start time, same bits) and this one's fault waits.
+            let k = self.steps_taken;
+            let copied = copy_pristine
+                && pristine.get(k).is_some_and(|(start, _, snap)| {
+                    start.to_bits() == t0.to_bits() && sim.resume_pristine(snap)
+                });
+            if copied {
+                self.copied_steps += 1;
+            } else {
+                // Recorded in order, each step starting where the last one ended (not after
+                // `step_simulation_only` has moved the simulation off the control steps).
+                let expected_start = pristine.last().map_or(0.0, |(_, end, _)| *end);
+                let record = k == pristine.len()
+                    && k < PRISTINE_STEPS
+                    && t0.to_bits() == expected_start.to_bits()
+                    && sim.is_pristine();
+                while sim.time() < target - 1e-9 {
+                    if let Err(e) = sim.step() {
+                        diverged = Some(e.to_string());
+                        break;
+                    }
+                    observe(sim);
                 }
-                observe(sim);
+                if record && diverged.is_none() && sim.is_pristine() {
+                    pristine.push((t0, sim.time(), sim.snapshot()));
+                }
             }
         }
         self.steps_taken += 1;
