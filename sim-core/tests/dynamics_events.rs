@@ -407,6 +407,20 @@ fn a_pristine_run_resumes_from_another_pristine_run() {
     assert!(!disturbed.is_pristine());
     s.reset().unwrap();
     assert!(!s.resume_pristine(&disturbed));
+    // Refused: a run estimating the frequency at other buses (the estimates are states).
+    s.track_bus_frequency(&[5]).unwrap();
+    s.reset().unwrap();
+    steps(&mut s, 120);
+    let tracking_5 = s.snapshot();
+    s.track_bus_frequency(&[10055]).unwrap();
+    s.reset().unwrap();
+    steps(&mut s, 24);
+    assert!(!s.resume_pristine(&tracking_5));
+    // Tracking started during a run: no longer pristine (its estimates started late).
+    steps(&mut s, 10);
+    s.track_bus_frequency(&[5]).unwrap();
+    assert!(!s.is_pristine());
+    s.track_bus_frequency(&[]).unwrap();
     // Refused: a snapshot after a partial step that ends on a pending event (off the grid).
     s.reset().unwrap();
     s.schedule(&Event::fault(3, 0.5 * dt, 0.1, 0.0, 1e-4))

@@ -562,13 +562,16 @@ fn steps_copied_from_the_pristine_run_are_the_simulated_steps_bit_for_bit() {
     let bits = |v: &[Vec<f64>]| -> Vec<u64> { v.iter().flatten().map(|x| x.to_bits()).collect() };
     // Copied steps expected: pf1's first ten steps are recorded; the test fault at 0.5 s lets
     // five be copied; the fault-free run copies ten and records more; a training fault at
-    // 1.0 s (the end of the tenth step) copies ten; pf2's first episode starts off the
-    // control steps and records nothing, the next records, the third copies ten.
+    // 1.0 s (the end of the tenth step) copies ten; episodes whose control steps start off
+    // the recorded ones copy nothing (pf1) and record nothing (pf2's first), so pf2's next
+    // episode records and the third copies ten.
     let episodes = [
         ("train/pf1/bus3", 0, 0),
         ("test/pf1/bus160", 0, 5),
         ("pf1/no-fault", 0, 10),
         ("train/pf1/bus12", 0, 10),
+        ("train/pf1/bus3", 3, 0),
+        ("train/pf1/bus3", 24, 0),
         ("train/pf2/bus12", 3, 0),
         ("train/pf2/bus3", 0, 0),
         ("train/pf2/bus23", 0, 10),

@@ -457,6 +457,8 @@ impl Simulator {
         self.set_partial_pattern();
         self.tracked.phasor = self.tracked.buses.iter().map(|&i| self.v[i]).collect();
         self.tracked.freq = vec![1.0; self.tracked.buses.len()];
+        // Estimates started now differ from those of a run that tracked since its reset.
+        self.pristine = false;
         Ok(())
     }
 
@@ -623,7 +625,6 @@ impl Simulator {
         }
         self.queue.clear();
         self.step = 0;
-        self.pristine = true;
         self.stats = RunStats::default();
         self.iteration.history = false;
         self.factor_initial()?;
@@ -638,6 +639,7 @@ impl Simulator {
         for m in &mut self.loads.motors {
             m.freq_phasor = self.v[m.bus];
         }
+        self.pristine = true;
         Ok(())
     }
 }

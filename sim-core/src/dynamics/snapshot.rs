@@ -30,6 +30,7 @@ pub struct SimSnapshot {
     step: usize,
     offset: f64,
     stats: RunStats,
+    tracked: Vec<usize>,
     freq_phasor: Vec<C64>,
     freq: Vec<f64>,
     motors: Vec<(AcMotorState, C64, f64)>,
@@ -86,6 +87,7 @@ impl Simulator {
         snap.step = self.step;
         snap.offset = self.offset;
         snap.stats = self.stats;
+        copy(&mut snap.tracked, &self.tracked.buses);
         copy(&mut snap.freq_phasor, &self.tracked.phasor);
         copy(&mut snap.freq, &self.tracked.freq);
         snap.motors.clear();
@@ -119,15 +121,16 @@ impl Simulator {
     }
 
     /// Whether nothing has acted on the run since its reset (no event applied, no load fraction
-    /// set) and it is on the step grid. Its states are then a function of the case and the
-    /// time alone: an event cuts a step short only when it is about to be applied, so a run
+    /// set, no frequency tracking started) and it is on the step grid. Its states are then a
+    /// function of the case, the tracked buses and the time alone: an event cuts a step short only when it is about to be applied, so a run
     /// on the grid that has applied none has not been shortened by one either.
     pub fn is_pristine(&self) -> bool {
         self.pristine && self.offset == 0.0
     }
 
     /// Continues this pristine run from `snap`, a pristine snapshot of this simulator taken at
-    /// the same or a later time in another run (see [`Simulator::is_pristine`]): its states
+    /// the same or a later time in another run tracking the same buses' frequencies (see
+    /// [`Simulator::is_pristine`]): its states
     /// are what this run's would be there, so the run goes on bit for bit as if it had
     /// stepped there itself. This run keeps its own schedule, which must leave the way
     /// there alone: no event of it may fall due, or cut a step short, before the snapshot's
@@ -145,7 +148,12 @@ impl Simulator {
             .queue
             .peek()
             .is_none_or(|e| e.t >= then - EVENT_TIME_TOLERANCE_S);
-        if !(self.is_pristine() && snap.is_pristine() && then >= now && schedule_waits) {
+        if !(self.is_pristine()
+            && snap.is_pristine()
+            && then >= now
+            && schedule_waits
+            && snap.tracked == self.tracked.buses)
+        {
             return false;
         }
         debug_assert!(self.queue.next == 0 && snap.next_event == 0 && snap.faults.is_empty());
@@ -161,7 +169,7 @@ impl Simulator {
     /// with the same inputs gives the same bits as continuing from the moment it was taken.
     ///
     /// # Panics
-    /// A snapshot of another simulator (sizes differ).
+    /// A snapshot of another simulator (sizes differ, or other buses' frequencies tracked).
     ///
     /// # Errors
     /// The network matrix of the snapshot's events cannot be factorized (it could when the
@@ -190,10 +198,12 @@ impl Simulator {
     /// Copies what a step reads and changes, except the schedule, the matrix changes in force
     /// and the counters; the driving points go with the factors.
     fn copy_states(&mut self, snap: &SimSnapshot) {
+        // Checked before anything is written. Tracking other buses makes another simulator.
         assert!(
             snap.x.len() == self.x.len()
                 && snap.v.len() == self.v.len()
-                && snap.motors.len() == self.loads.motors.len(),
+                && snap.motors.len() == self.loads.motors.len()
+                && snap.tracked == self.tracked.buses,
             "a snapshot of another simulator"
         );
         self.x.copy_from_slice(&snap.x);
