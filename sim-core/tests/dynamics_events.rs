@@ -431,3 +431,66 @@ fn a_pristine_run_resumes_from_another_pristine_run() {
     s.reset().unwrap();
     assert!(!s.resume_pristine(&off_grid));
 }
+
+/// A run with the same schedule and nothing else acting on it resumes from another such run's
+/// snapshot across its events (the factors are refactored for the fault in force), bit for
+/// bit; another schedule, shed load or a later start is refused and changes nothing.
+#[test]
+fn a_run_resumes_from_another_run_of_the_same_schedule() {
+    let (mut s, _) = sim(DynamicOptions::default());
+    let voltages = |s: &Simulator| -> Vec<(u64, u64)> {
+        s.voltages()
+            .iter()
+            .map(|v| (v.re.to_bits(), v.im.to_bits()))
+            .collect()
+    };
+    let steps = |s: &mut Simulator, n: usize| {
+        for _ in 0..n {
+            s.step().unwrap();
+        }
+    };
+    let fault = Event::fault(3, 1.0, 0.1, 0.0, 1e-4);
+    // The recording run, snapshots in the fault (1.05 s) and after its clearing (1.2 s).
+    s.reset().unwrap();
+    s.schedule(&fault).unwrap();
+    steps(&mut s, 252);
+    let in_fault = s.snapshot();
+    steps(&mut s, 36);
+    let after = s.snapshot();
+    steps(&mut s, 48);
+    let (stepped, stepped_stats) = (voltages(&s), s.stats());
+    assert!(!after.is_pristine());
+    // Resumed before the fault from the snapshot in it, then from the one after clearing.
+    s.reset().unwrap();
+    s.schedule(&fault).unwrap();
+    steps(&mut s, 100);
+    assert!(s.is_scheduled_only() && !s.resume_pristine(&in_fault));
+    assert!(s.resume_scheduled(&in_fault).unwrap());
+    assert!(s.resume_scheduled(&after).unwrap());
+    steps(&mut s, 48);
+    assert!(
+        voltages(&s) == stepped,
+        "resumed run differs from the stepped one"
+    );
+    assert_eq!(s.stats(), stepped_stats);
+    // Refused: another schedule (the fault elsewhere), shed load, a later start.
+    let refused = |s: &mut Simulator, snap| {
+        let (before, t) = (voltages(s), s.time());
+        assert!(!s.resume_scheduled(snap).unwrap());
+        assert!(
+            voltages(s) == before && s.time() == t,
+            "a refusal changes nothing"
+        );
+    };
+    s.reset().unwrap();
+    s.schedule(&Event::fault(5, 1.0, 0.1, 0.0, 1e-4)).unwrap();
+    refused(&mut s, &after);
+    s.reset().unwrap();
+    s.schedule(&fault).unwrap();
+    s.set_load_fraction(10, 0.9);
+    refused(&mut s, &after);
+    s.reset().unwrap();
+    s.schedule(&fault).unwrap();
+    steps(&mut s, 300);
+    refused(&mut s, &after);
+}

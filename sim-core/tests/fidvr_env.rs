@@ -516,27 +516,29 @@ fn a_restored_snapshot_repeats_the_same_steps_bit_for_bit() {
 }
 
 /// Before its fault an episode is its operating point's pristine run (nothing is shed before a
-/// fault), so an environment copies those control steps from the first episode that took
-/// them. Every output is the bits of the simulated steps: compared against `step_observed`,
-/// which never copies, over faults before, at and after the recorded steps, a scenario without
-/// a fault, and shedding requested before the fault (ignored) and after it.
+/// fault), and until it sheds it is its scenario's run with nothing shed, so an environment
+/// copies those control steps from the episodes that took them first. Every output is the
+/// bits of the simulated steps: compared against `step_observed`, which never copies, over
+/// faults before, at and after the recorded steps, a scenario without a fault, control steps
+/// off the recorded ones, and shedding requested before the fault (ignored) and after it.
 #[test]
 fn steps_copied_from_the_pristine_run_are_the_simulated_steps_bit_for_bit() {
     let mut config = EnvConfig::builtin("rlgc").unwrap();
     config.operating_points = vec!["pf1".into(), "pf2".into()];
     let mut warm = FidvrEnv::new(&config).unwrap();
     let mut cold = FidvrEnv::new(&config).unwrap();
-    // Asks to shed at step 3 (before every fault here: refused, penalized) and from step 11 on.
-    let plan = |k: usize, j: usize| {
-        if (k == 3 || k >= 11) && (k + j).is_multiple_of(5) {
+    // Asks to shed at step 3 (before every fault here: refused, penalized) and from step
+    // `from` on.
+    let plan = |k: usize, j: usize, from: usize| {
+        if (k == 3 || k >= from) && (k + j).is_multiple_of(5) {
             -0.8
         } else {
             1.0
         }
     };
     // `lead` integration steps of `step_simulation_only` first: the control steps then start
-    // off the recorded ones, so none is copied or recorded.
-    let run = |e: &mut FidvrEnv, id: &str, lead: usize, copy: bool| {
+    // off the recorded ones.
+    let run = |e: &mut FidvrEnv, id: &str, lead: usize, from: usize, copy: bool| {
         let first = e.reset(&FaultScenario::by_id(id).unwrap()).unwrap();
         for _ in 0..lead {
             e.step_simulation_only().unwrap();
@@ -544,7 +546,7 @@ fn steps_copied_from_the_pristine_run_are_the_simulated_steps_bit_for_bit() {
         let mut out = vec![first];
         let mut steps = Vec::new();
         for k in 0.. {
-            let act: Vec<f64> = (0..46).map(|j| plan(k, j)).collect();
+            let act: Vec<f64> = (0..46).map(|j| plan(k, j, from)).collect();
             let st = if copy {
                 e.step(&act)
             } else {
@@ -560,27 +562,40 @@ fn steps_copied_from_the_pristine_run_are_the_simulated_steps_bit_for_bit() {
         (out, steps, e.simulator().stats())
     };
     let bits = |v: &[Vec<f64>]| -> Vec<u64> { v.iter().flatten().map(|x| x.to_bits()).collect() };
-    // Copied steps expected: pf1's first ten steps are recorded; the test fault at 0.5 s lets
-    // five be copied; the fault-free run copies ten and records more; a training fault at
-    // 1.0 s (the end of the tenth step) copies ten; episodes whose control steps start off
-    // the recorded ones copy nothing (pf1) and record nothing (pf2's first), so pf2's next
-    // episode records and the third copies ten.
+    // (scenario, lead, first shedding step, copied steps expected), in order:
+    // - bus 3 records pf1's first ten steps and its fault's step (1.0 s, nothing shed); run
+    //   again it copies all eleven; shedding from the fault's step on, only the ten;
+    // - the test fault at 0.5 s copies five and records its steps at 0.5, 0.6 and 0.7 s;
+    //   run again it copies eight;
+    // - the fault-free run copies ten and records the eleventh; bus 12 (fault at 1.0 s)
+    //   copies ten but not the eleventh, which its fault changes;
+    // - bus 3 three integration steps off the control steps copies nothing; a whole control
+    //   step off, its step from 1.0 s is the recorded one and is copied;
+    // - pf2's first episode starts off the control steps and records only scenario steps,
+    //   the next records the prefix, the third copies ten.
     let episodes = [
-        ("train/pf1/bus3", 0, 0),
-        ("test/pf1/bus160", 0, 5),
-        ("pf1/no-fault", 0, 10),
-        ("train/pf1/bus12", 0, 10),
-        ("train/pf1/bus3", 3, 0),
-        ("train/pf1/bus3", 24, 0),
-        ("train/pf2/bus12", 3, 0),
-        ("train/pf2/bus3", 0, 0),
-        ("train/pf2/bus23", 0, 10),
+        ("train/pf1/bus3", 0, 11, 0),
+        ("train/pf1/bus3", 0, 11, 11),
+        ("train/pf1/bus3", 0, 10, 10),
+        ("test/pf1/bus160", 0, 11, 5),
+        ("test/pf1/bus160", 0, 11, 8),
+        ("pf1/no-fault", 0, 11, 10),
+        ("train/pf1/bus12", 0, 11, 10),
+        ("train/pf1/bus3", 3, 11, 0),
+        ("train/pf1/bus3", 24, 11, 1),
+        ("train/pf2/bus12", 3, 11, 0),
+        ("train/pf2/bus3", 0, 11, 0),
+        ("train/pf2/bus23", 0, 11, 10),
     ];
-    for (id, lead, want) in episodes {
+    for (id, lead, from, want) in episodes {
         let before = warm.copied_steps();
-        let (a_obs, a_steps, a_stats) = run(&mut warm, id, lead, true);
-        assert_eq!(warm.copied_steps() - before, want, "{id}: copied steps");
-        let (b_obs, b_steps, b_stats) = run(&mut cold, id, lead, false);
+        let (a_obs, a_steps, a_stats) = run(&mut warm, id, lead, from, true);
+        assert_eq!(
+            warm.copied_steps() - before,
+            want,
+            "{id} (lead {lead}): copied steps"
+        );
+        let (b_obs, b_steps, b_stats) = run(&mut cold, id, lead, from, false);
         assert!(bits(&a_obs) == bits(&b_obs), "{id}: observations");
         assert_eq!(a_steps.len(), b_steps.len(), "{id}: episode length");
         for (x, y) in a_steps.iter().zip(&b_steps) {

@@ -104,7 +104,6 @@ impl Simulator {
             let e = e.clone();
             self.queue.next += 1;
             any = true;
-            self.pristine = false;
             let matrix = &mut self.matrix;
             match e.kind {
                 EventKind::FaultOn { bus, r, x } => {

@@ -177,7 +177,7 @@ impl Simulator {
             }
         }
         self.resolve_pending = true;
-        self.pristine = false;
+        self.scheduled_only = false;
     }
 
     /// Remaining load fraction at bus index `i`.

@@ -335,9 +335,14 @@ pub struct Simulator {
     iteration: Iteration,
     /// The load fractions changed since the last network solution.
     resolve_pending: bool,
-    /// Nothing has acted on the run since the reset: no event applied, no load fraction set.
-    /// Such a run is a function of the case alone (see [`Simulator::resume_pristine`]).
-    pristine: bool,
+    /// Nothing but its schedule has acted on the run since the reset (no load fraction set,
+    /// no frequency tracking started): the run is then a function of the case, the tracked
+    /// buses and the schedule (see [`Simulator::resume_pristine`] and
+    /// [`Simulator::resume_scheduled`]).
+    scheduled_only: bool,
+    /// Pivoting factorizations the solver had done when the reset's finished: the factors are
+    /// on the reset's pivots while the count is still this.
+    reset_pivotings: usize,
 }
 
 fn ids_match(a: &str, b: &str) -> bool {
@@ -458,7 +463,7 @@ impl Simulator {
         self.tracked.phasor = self.tracked.buses.iter().map(|&i| self.v[i]).collect();
         self.tracked.freq = vec![1.0; self.tracked.buses.len()];
         // Estimates started now differ from those of a run that tracked since its reset.
-        self.pristine = false;
+        self.scheduled_only = false;
         Ok(())
     }
 
@@ -639,7 +644,8 @@ impl Simulator {
         for m in &mut self.loads.motors {
             m.freq_phasor = self.v[m.bus];
         }
-        self.pristine = true;
+        self.reset_pivotings = self.matrix.lu.n_pivoting_factorizations();
+        self.scheduled_only = true;
         Ok(())
     }
 }

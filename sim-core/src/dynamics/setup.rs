@@ -443,8 +443,9 @@ impl Simulator {
             },
             resolve_pending: false,
             // Construction solves from the power-flow voltages much as a reset does, but not
-            // necessarily to the same bits: only a reset starts a pristine run.
-            pristine: false,
+            // necessarily to the same bits: only a reset starts a run that can be resumed.
+            scheduled_only: false,
+            reset_pivotings: 0,
         };
         sim.set_partial_pattern();
         sim.machines.collect_limits();

@@ -45,7 +45,8 @@ pub struct SimSnapshot {
     history: bool,
     resolve_pending: bool,
     injections_current: bool,
-    pristine: bool,
+    scheduled_only: bool,
+    on_reset_pivots: bool,
     matrix_epoch: u64,
 }
 
@@ -58,7 +59,7 @@ impl SimSnapshot {
     /// Whether the snapshot is of a pristine run on the step grid (see
     /// [`Simulator::is_pristine`]).
     pub fn is_pristine(&self) -> bool {
-        self.pristine && self.offset == 0.0
+        self.scheduled_only && self.next_event == 0 && self.offset == 0.0
     }
 }
 
@@ -109,7 +110,8 @@ impl Simulator {
         snap.history = it.history;
         snap.resolve_pending = self.resolve_pending;
         snap.injections_current = it.injections_current;
-        snap.pristine = self.pristine;
+        snap.scheduled_only = self.scheduled_only;
+        snap.on_reset_pivots = self.on_reset_pivots();
         snap.matrix_epoch = self.matrix.matrix_epoch;
     }
 
@@ -125,7 +127,58 @@ impl Simulator {
     /// function of the case, the tracked buses and the time alone: an event cuts a step short only when it is about to be applied, so a run
     /// on the grid that has applied none has not been shortened by one either.
     pub fn is_pristine(&self) -> bool {
-        self.pristine && self.offset == 0.0
+        self.scheduled_only && self.queue.next == 0 && self.offset == 0.0
+    }
+
+    /// Whether nothing but its schedule has acted on the run since its reset (no load fraction
+    /// set, no frequency tracking started; events may have been applied).
+    pub fn is_scheduled_only(&self) -> bool {
+        self.scheduled_only
+    }
+
+    /// Whether the factors in force are on the pivots the reset chose (no factorization since
+    /// has had to pivot afresh). Fresh pivots depend only on the matrix, so every run's reset
+    /// chooses the same ones, and a refactorization on them gives the same bits in every run.
+    fn on_reset_pivots(&self) -> bool {
+        self.matrix.lu.n_pivoting_factorizations() == self.reset_pivotings
+    }
+
+    /// Continues this run from `snap`, a snapshot of another run of this simulator with the
+    /// same schedule and the same tracked buses, taken at the same or a later time, when
+    /// nothing but the schedule has acted on either since its reset: both follow one
+    /// trajectory, so this one goes on bit for bit as if it had stepped there itself. The
+    /// factors are refactored (numerically) for the events in force at the snapshot, which
+    /// gives its bits when both runs are still on their resets' pivots, as they must be.
+    ///
+    /// Returns whether it resumed; when a condition fails it changes nothing.
+    ///
+    /// # Panics
+    /// A snapshot of another simulator (sizes differ).
+    ///
+    /// # Errors
+    /// As [`Simulator::restore`].
+    pub fn resume_scheduled(&mut self, snap: &SimSnapshot) -> Result<bool, DynamicError> {
+        let then = snap.time(self.options.dt);
+        if !(self.scheduled_only
+            && snap.scheduled_only
+            && self.on_reset_pivots()
+            && snap.on_reset_pivots
+            && then >= self.time()
+            && snap.tracked == self.tracked.buses
+            && snap.events == self.queue.events)
+        {
+            return Ok(false);
+        }
+        self.restore(snap)?;
+        if !self.on_reset_pivots() {
+            // The refactorization had to pivot afresh where the snapshot's run did not: its
+            // factors are not the snapshot's (this does not happen with the test faults).
+            return Err(DynamicError::Network {
+                t: then,
+                message: "resuming a run needed fresh pivots its source did not".into(),
+            });
+        }
+        Ok(true)
     }
 
     /// Continues this pristine run from `snap`, a pristine snapshot of this simulator taken at
@@ -234,7 +287,7 @@ impl Simulator {
         it.history = snap.history;
         it.injections_current = snap.injections_current;
         self.resolve_pending = snap.resolve_pending;
-        self.pristine = snap.pristine;
+        self.scheduled_only = snap.scheduled_only;
         self.matrix.zdiag.copy_from_slice(&snap.zdiag);
     }
 }

@@ -16,6 +16,8 @@ pub mod mpc;
 pub mod outcome;
 pub mod policy;
 
+use std::collections::HashMap;
+
 use serde::Serialize;
 
 pub use crate::dynamics::EVENT_TIME_TOLERANCE_S;
@@ -460,7 +462,21 @@ struct Prepared {
     /// steps before its fault are the same (nothing is shed before a fault), so they are
     /// copied from here.
     pristine: Vec<(f64, f64, SimSnapshot)>,
+    /// Per scenario, the first steps of its run with nothing shed that are not pristine (the
+    /// fault's step and the next ones; see [`SCHEDULED_STEPS`]), with their start and end
+    /// times: every episode of the scenario that has shed nothing yet is that run, so the
+    /// steps a policy takes without shedding (the masks shed nothing before clearing) are
+    /// copied from here.
+    scheduled: HashMap<String, Vec<(f64, f64, SimSnapshot)>>,
 }
+
+/// Steps per scenario kept from its run with nothing shed, from the fault's step on.
+pub const SCHEDULED_STEPS: usize = 3;
+
+/// Scenario steps (see [`SCHEDULED_STEPS`]) kept per environment at most, over all its
+/// operating points: 192 snapshots, about 15 MB on the 300-bus case with its composite loads
+/// (the 36 training scenarios need 108).
+pub const SCHEDULED_ENTRIES: usize = 192;
 
 /// Control steps of an operating point's pristine run kept per environment: the steps before
 /// the fault (10 for the training faults at 1.0 s, 5 for the test faults at 0.5 s, at 0.1 s
@@ -484,8 +500,11 @@ pub struct FidvrEnv {
     /// Run every episode to its full length (the failure and stop rules are reported, not
     /// obeyed).
     full_length: bool,
-    /// Control steps copied from an operating point's pristine run instead of simulated.
+    /// Control steps copied from an operating point's pristine run or a scenario's run with
+    /// nothing shed instead of simulated.
     copied_steps: u64,
+    /// Scenario steps kept, over all operating points.
+    scheduled_entries: usize,
 }
 
 impl std::fmt::Debug for FidvrEnv {
@@ -657,6 +676,7 @@ impl FidvrEnv {
                     .map(|&j| cc.loads[j].p_mw / case.id.sbase_mva)
                     .collect(),
                 pristine: Vec::new(),
+                scheduled: HashMap::new(),
             });
             action_initial_mw.push((
                 op_name.clone(),
@@ -712,6 +732,7 @@ impl FidvrEnv {
             finished: true,
             full_length: false,
             copied_steps: 0,
+            scheduled_entries: 0,
             info,
         })
     }
@@ -986,18 +1007,39 @@ impl FidvrEnv {
             .stats()
             .unconverged_network_solutions;
         {
-            let Prepared { sim, pristine, .. } = &mut self.points[self.active];
+            let Prepared {
+                sim,
+                pristine,
+                scheduled,
+                ..
+            } = &mut self.points[self.active];
+            let id = self.scenario.as_ref().expect("reset").id.as_str();
             // Until something acts on it, an episode follows the operating point's pristine
             // run: its state at the end of this step is that run's, if an earlier episode
             // has taken the step (same start time, same bits) and this one's fault waits.
+            // Past that, while nothing is shed it follows its scenario's run with nothing
+            // shed.
             let k = self.steps_taken;
-            let copied = copy_pristine
+            let mut copied = copy_pristine
                 && pristine.get(k).is_some_and(|(start, _, snap)| {
                     start.to_bits() == t0.to_bits() && sim.resume_pristine(snap)
                 });
+            if copy_pristine && !copied {
+                let entry = scheduled.get(id).and_then(|steps| {
+                    steps
+                        .iter()
+                        .find(|(start, _, _)| start.to_bits() == t0.to_bits())
+                });
+                if let Some((_, _, snap)) = entry {
+                    match sim.resume_scheduled(snap) {
+                        Ok(resumed) => copied = resumed,
+                        Err(e) => diverged = Some(e.to_string()),
+                    }
+                }
+            }
             if copied {
                 self.copied_steps += 1;
-            } else {
+            } else if diverged.is_none() {
                 // Recorded in order, each step starting where the last one ended (not after
                 // `step_simulation_only` has moved the simulation off the control steps).
                 let expected_start = pristine.last().map_or(0.0, |(_, end, _)| *end);
@@ -1012,8 +1054,23 @@ impl FidvrEnv {
                     }
                     observe(sim);
                 }
-                if record && diverged.is_none() && sim.is_pristine() {
-                    pristine.push((t0, sim.time(), sim.snapshot()));
+                if diverged.is_none() && sim.is_pristine() {
+                    if record {
+                        pristine.push((t0, sim.time(), sim.snapshot()));
+                    }
+                } else if diverged.is_none()
+                    && sim.is_scheduled_only()
+                    && self.scheduled_entries < SCHEDULED_ENTRIES
+                {
+                    let (kept, known) = scheduled.get(id).map_or((0, false), |steps| {
+                        let known = steps.iter().any(|(s, _, _)| s.to_bits() == t0.to_bits());
+                        (steps.len(), known)
+                    });
+                    if kept < SCHEDULED_STEPS && !known {
+                        let steps = scheduled.entry(id.to_string()).or_default();
+                        steps.push((t0, sim.time(), sim.snapshot()));
+                        self.scheduled_entries += 1;
+                    }
                 }
             }
         }
