@@ -455,7 +455,9 @@ fn a_run_resumes_from_another_run_of_the_same_schedule() {
     s.schedule(&fault).unwrap();
     steps(&mut s, 252);
     let in_fault = s.snapshot();
-    steps(&mut s, 36);
+    steps(&mut s, 6);
+    let still_in_fault = voltages(&s);
+    steps(&mut s, 30);
     let after = s.snapshot();
     steps(&mut s, 48);
     let (stepped, stepped_stats) = (voltages(&s), s.stats());
@@ -466,6 +468,12 @@ fn a_run_resumes_from_another_run_of_the_same_schedule() {
     steps(&mut s, 100);
     assert!(s.is_scheduled_only() && !s.resume_pristine(&in_fault));
     assert!(s.resume_scheduled(&in_fault).unwrap());
+    // Stepping on in the fault uses the factors the resume refactored.
+    steps(&mut s, 6);
+    assert!(
+        voltages(&s) == still_in_fault,
+        "stepping on after a resume in the fault"
+    );
     assert!(s.resume_scheduled(&after).unwrap());
     steps(&mut s, 48);
     assert!(
@@ -493,4 +501,22 @@ fn a_run_resumes_from_another_run_of_the_same_schedule() {
     s.schedule(&fault).unwrap();
     steps(&mut s, 300);
     refused(&mut s, &after);
+    // Refused: a snapshot of a run that shed, and one tracking other buses.
+    s.reset().unwrap();
+    s.schedule(&fault).unwrap();
+    s.set_load_fraction(10, 0.9);
+    steps(&mut s, 288);
+    let shed = s.snapshot();
+    s.reset().unwrap();
+    s.schedule(&fault).unwrap();
+    refused(&mut s, &shed);
+    s.track_bus_frequency(&[5]).unwrap();
+    s.reset().unwrap();
+    s.schedule(&fault).unwrap();
+    steps(&mut s, 288);
+    let tracking_5 = s.snapshot();
+    s.track_bus_frequency(&[]).unwrap();
+    s.reset().unwrap();
+    s.schedule(&fault).unwrap();
+    refused(&mut s, &tracking_5);
 }

@@ -538,8 +538,8 @@ fn steps_copied_from_the_pristine_run_are_the_simulated_steps_bit_for_bit() {
     };
     // `lead` integration steps of `step_simulation_only` first: the control steps then start
     // off the recorded ones.
-    let run = |e: &mut FidvrEnv, id: &str, lead: usize, from: usize, copy: bool| {
-        let first = e.reset(&FaultScenario::by_id(id).unwrap()).unwrap();
+    let run = |e: &mut FidvrEnv, sc: &FaultScenario, lead: usize, from: usize, copy: bool| {
+        let first = e.reset(sc).unwrap();
         for _ in 0..lead {
             e.step_simulation_only().unwrap();
         }
@@ -571,8 +571,13 @@ fn steps_copied_from_the_pristine_run_are_the_simulated_steps_bit_for_bit() {
     //   copies ten but not the eleventh, which its fault changes;
     // - bus 3 three integration steps off the control steps copies nothing; a whole control
     //   step off, its step from 1.0 s is the recorded one and is copied;
-    // - pf2's first episode starts off the control steps and records only scenario steps,
-    //   the next records the prefix, the third copies ten.
+    // - a fault of 0.45 s copies pf1's ten and records its steps at 1.0, 1.1 and 1.2 s; run
+    //   again it copies them too, with the fault's factors in force (the next step is
+    //   simulated on those factors);
+    // - the test fault at bus 320 needs fresh pivots when it is applied, so its steps are
+    //   not kept (copying them would give other bits): five copied each time;
+    // - pf2's first episode starts off the control steps and records nothing, the next
+    //   records the prefix, the third copies ten.
     let episodes = [
         ("train/pf1/bus3", 0, 11, 0),
         ("train/pf1/bus3", 0, 11, 11),
@@ -583,19 +588,33 @@ fn steps_copied_from_the_pristine_run_are_the_simulated_steps_bit_for_bit() {
         ("train/pf1/bus12", 0, 11, 10),
         ("train/pf1/bus3", 3, 11, 0),
         ("train/pf1/bus3", 24, 11, 1),
+        ("long/pf1/bus3", 0, 13, 10),
+        ("long/pf1/bus3", 0, 13, 13),
+        ("test/pf1/bus320", 0, 11, 5),
+        ("test/pf1/bus320", 0, 11, 5),
         ("train/pf2/bus12", 3, 11, 0),
         ("train/pf2/bus3", 0, 11, 0),
         ("train/pf2/bus23", 0, 11, 10),
     ];
+    // `long/pf1/bus3`: bus 3 faulted from 1.0 s for 0.45 s.
+    let scenario = |id: &str| match id.strip_prefix("long/") {
+        Some(rest) => FaultScenario {
+            id: id.to_string(),
+            fault_duration_s: 0.45,
+            ..FaultScenario::by_id(&format!("train/{rest}")).unwrap()
+        },
+        None => FaultScenario::by_id(id).unwrap(),
+    };
     for (id, lead, from, want) in episodes {
+        let sc = scenario(id);
         let before = warm.copied_steps();
-        let (a_obs, a_steps, a_stats) = run(&mut warm, id, lead, from, true);
+        let (a_obs, a_steps, a_stats) = run(&mut warm, &sc, lead, from, true);
         assert_eq!(
             warm.copied_steps() - before,
             want,
             "{id} (lead {lead}): copied steps"
         );
-        let (b_obs, b_steps, b_stats) = run(&mut cold, id, lead, from, false);
+        let (b_obs, b_steps, b_stats) = run(&mut cold, &sc, lead, from, false);
         assert!(bits(&a_obs) == bits(&b_obs), "{id}: observations");
         assert_eq!(a_steps.len(), b_steps.len(), "{id}: episode length");
         for (x, y) in a_steps.iter().zip(&b_steps) {

@@ -137,9 +137,10 @@ impl Simulator {
     }
 
     /// Whether the factors in force are on the pivots the reset chose (no factorization since
-    /// has had to pivot afresh). Fresh pivots depend only on the matrix, so every run's reset
-    /// chooses the same ones, and a refactorization on them gives the same bits in every run.
-    fn on_reset_pivots(&self) -> bool {
+    /// has had to pivot afresh, as the fault at bus 320 of the test set makes it). Fresh pivots
+    /// depend only on the matrix, so every run's reset chooses the same ones, and a
+    /// refactorization on them gives the same bits in every run.
+    pub fn on_reset_pivots(&self) -> bool {
         self.matrix.lu.n_pivoting_factorizations() == self.reset_pivotings
     }
 

@@ -944,8 +944,10 @@ impl FidvrEnv {
         self.step_with(action, false, observe)
     }
 
-    /// Control steps copied from an operating point's pristine run instead of simulated (the
-    /// steps before the fault, once an episode of the operating point has taken them).
+    /// Control steps copied instead of simulated: from an operating point's pristine run (the
+    /// steps before the fault, once an episode of the operating point has taken them) and
+    /// from a scenario's run with nothing shed (its fault's step and the next two, for an
+    /// episode that has shed nothing yet).
     pub fn copied_steps(&self) -> u64 {
         self.copied_steps
     }
@@ -1060,13 +1062,20 @@ impl FidvrEnv {
                     }
                 } else if diverged.is_none()
                     && sim.is_scheduled_only()
+                    && sim.on_reset_pivots()
                     && self.scheduled_entries < SCHEDULED_ENTRIES
                 {
-                    let (kept, known) = scheduled.get(id).map_or((0, false), |steps| {
-                        let known = steps.iter().any(|(s, _, _)| s.to_bits() == t0.to_bits());
-                        (steps.len(), known)
-                    });
-                    if kept < SCHEDULED_STEPS && !known {
+                    // A scenario's steps are kept in order from where its pristine prefix
+                    // ends, so steps off the control steps cannot take the places.
+                    let steps = scheduled.get(id);
+                    let expected_start = match steps.and_then(|s| s.last()) {
+                        Some((_, end, _)) => Some(*end),
+                        None if k == 0 => Some(0.0),
+                        None => pristine.get(k - 1).map(|(_, end, _)| *end),
+                    };
+                    if steps.map_or(0, Vec::len) < SCHEDULED_STEPS
+                        && expected_start.is_some_and(|s| s.to_bits() == t0.to_bits())
+                    {
                         let steps = scheduled.entry(id.to_string()).or_default();
                         steps.push((t0, sim.time(), sim.snapshot()));
                         self.scheduled_entries += 1;
