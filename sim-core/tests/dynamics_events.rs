@@ -336,6 +336,21 @@ fn the_initial_rate_of_change_of_frequency_after_a_trip_follows_the_swing_equati
     );
 }
 
+/// The bus voltages' bits.
+fn voltages(s: &Simulator) -> Vec<(u64, u64)> {
+    s.voltages()
+        .iter()
+        .map(|v| (v.re.to_bits(), v.im.to_bits()))
+        .collect()
+}
+
+/// `n` integration steps.
+fn steps(s: &mut Simulator, n: usize) {
+    for _ in 0..n {
+        s.step().unwrap();
+    }
+}
+
 /// A pristine run (nothing applied since the reset) can be continued from another pristine
 /// run's snapshot, bit for bit, as long as its own schedule leaves the way there alone; every
 /// other case is refused and changes nothing.
@@ -343,17 +358,6 @@ fn the_initial_rate_of_change_of_frequency_after_a_trip_follows_the_swing_equati
 fn a_pristine_run_resumes_from_another_pristine_run() {
     let (mut s, _) = sim(DynamicOptions::default());
     let dt = DynamicOptions::default().dt;
-    let voltages = |s: &Simulator| -> Vec<(u64, u64)> {
-        s.voltages()
-            .iter()
-            .map(|v| (v.re.to_bits(), v.im.to_bits()))
-            .collect()
-    };
-    let steps = |s: &mut Simulator, n: usize| {
-        for _ in 0..n {
-            s.step().unwrap();
-        }
-    };
     // The recording run: a fault at 1.0 s, a snapshot at 0.5 s (120 steps).
     s.reset().unwrap();
     s.schedule(&Event::fault(3, 1.0, 0.1, 0.0, 1e-4)).unwrap();
@@ -438,17 +442,6 @@ fn a_pristine_run_resumes_from_another_pristine_run() {
 #[test]
 fn a_run_resumes_from_another_run_of_the_same_schedule() {
     let (mut s, _) = sim(DynamicOptions::default());
-    let voltages = |s: &Simulator| -> Vec<(u64, u64)> {
-        s.voltages()
-            .iter()
-            .map(|v| (v.re.to_bits(), v.im.to_bits()))
-            .collect()
-    };
-    let steps = |s: &mut Simulator, n: usize| {
-        for _ in 0..n {
-            s.step().unwrap();
-        }
-    };
     let fault = Event::fault(3, 1.0, 0.1, 0.0, 1e-4);
     // The recording run, snapshots in the fault (1.05 s) and after its clearing (1.2 s).
     s.reset().unwrap();
