@@ -470,6 +470,64 @@ struct Prepared {
     scheduled: HashMap<String, Vec<(f64, f64, SimSnapshot)>>,
 }
 
+impl Prepared {
+    /// Copies the control step `k` starting at `t0` of the running episode of scenario `id`
+    /// instead of simulating it, where a kept step is this episode's too: until something acts
+    /// on it, an episode follows the operating point's pristine run (if its fault waits), and
+    /// past that, while nothing is shed, its scenario's run with nothing shed. Whether it
+    /// copied; an error leaves the simulation half restored (the episode then ends as
+    /// diverged), and does not happen with the factors on the resets' pivots.
+    fn copy_step(&mut self, id: &str, k: usize, t0: f64) -> Result<bool, String> {
+        let same = |start: &f64| start.to_bits() == t0.to_bits();
+        if let Some((_, _, snap)) = self.pristine.get(k).filter(|(start, _, _)| same(start)) {
+            if self.sim.resume_pristine(snap) {
+                return Ok(true);
+            }
+        }
+        let kept = self
+            .scheduled
+            .get(id)
+            .and_then(|steps| steps.iter().find(|(s, _, _)| same(s)));
+        match kept {
+            Some((_, _, snap)) => self.sim.resume_scheduled(snap).map_err(|e| e.to_string()),
+            None => Ok(false),
+        }
+    }
+
+    /// Keeps the control step `k` just simulated from `t0` of scenario `id`, if it is one that
+    /// later episodes can copy and there is room: the pristine prefix and each scenario's
+    /// steps are kept in order (a step starts where the last kept one ended), so steps off
+    /// the control steps (after `step_simulation_only`) cannot take their places.
+    fn keep_step(&mut self, id: &str, k: usize, t0: f64, scheduled_entries: &mut usize) {
+        let sim = &self.sim;
+        let same = |start: f64| start.to_bits() == t0.to_bits();
+        if sim.is_pristine() {
+            let start = self.pristine.last().map_or(0.0, |(_, end, _)| *end);
+            if k == self.pristine.len() && k < PRISTINE_STEPS && same(start) {
+                self.pristine.push((t0, sim.time(), sim.snapshot()));
+            }
+            return;
+        }
+        if !(sim.is_scheduled_only()
+            && sim.on_reset_pivots()
+            && *scheduled_entries < SCHEDULED_ENTRIES)
+        {
+            return;
+        }
+        let steps = self.scheduled.get(id);
+        let start = match steps.and_then(|s| s.last()) {
+            Some((_, end, _)) => Some(*end),
+            None if k == 0 => Some(0.0),
+            None => self.pristine.get(k - 1).map(|(_, end, _)| *end),
+        };
+        if steps.map_or(0, Vec::len) < SCHEDULED_STEPS && start.is_some_and(same) {
+            let steps = self.scheduled.entry(id.to_string()).or_default();
+            steps.push((t0, sim.time(), sim.snapshot()));
+            *scheduled_entries += 1;
+        }
+    }
+}
+
 /// Steps per scenario kept from its run with nothing shed, from the fault's step on.
 pub const SCHEDULED_STEPS: usize = 3;
 
@@ -1009,76 +1067,28 @@ impl FidvrEnv {
             .stats()
             .unconverged_network_solutions;
         {
-            let Prepared {
-                sim,
-                pristine,
-                scheduled,
-                ..
-            } = &mut self.points[self.active];
+            let p = &mut self.points[self.active];
             let id = self.scenario.as_ref().expect("reset").id.as_str();
-            // Until something acts on it, an episode follows the operating point's pristine
-            // run: its state at the end of this step is that run's, if an earlier episode
-            // has taken the step (same start time, same bits) and this one's fault waits.
-            // Past that, while nothing is shed it follows its scenario's run with nothing
-            // shed.
             let k = self.steps_taken;
-            let mut copied = copy_pristine
-                && pristine.get(k).is_some_and(|(start, _, snap)| {
-                    start.to_bits() == t0.to_bits() && sim.resume_pristine(snap)
-                });
-            if copy_pristine && !copied {
-                let entry = scheduled.get(id).and_then(|steps| {
-                    steps
-                        .iter()
-                        .find(|(start, _, _)| start.to_bits() == t0.to_bits())
-                });
-                if let Some((_, _, snap)) = entry {
-                    match sim.resume_scheduled(snap) {
-                        Ok(resumed) => copied = resumed,
-                        Err(e) => diverged = Some(e.to_string()),
+            let copied = if copy_pristine {
+                p.copy_step(id, k, t0)
+            } else {
+                Ok(false)
+            };
+            match copied {
+                Ok(true) => self.copied_steps += 1,
+                Err(e) => diverged = Some(e),
+                Ok(false) => {
+                    let sim = &mut p.sim;
+                    while sim.time() < target - 1e-9 {
+                        if let Err(e) = sim.step() {
+                            diverged = Some(e.to_string());
+                            break;
+                        }
+                        observe(sim);
                     }
-                }
-            }
-            if copied {
-                self.copied_steps += 1;
-            } else if diverged.is_none() {
-                // Recorded in order, each step starting where the last one ended (not after
-                // `step_simulation_only` has moved the simulation off the control steps).
-                let expected_start = pristine.last().map_or(0.0, |(_, end, _)| *end);
-                let record = k == pristine.len()
-                    && k < PRISTINE_STEPS
-                    && t0.to_bits() == expected_start.to_bits()
-                    && sim.is_pristine();
-                while sim.time() < target - 1e-9 {
-                    if let Err(e) = sim.step() {
-                        diverged = Some(e.to_string());
-                        break;
-                    }
-                    observe(sim);
-                }
-                if diverged.is_none() && sim.is_pristine() {
-                    if record {
-                        pristine.push((t0, sim.time(), sim.snapshot()));
-                    }
-                } else if diverged.is_none()
-                    && sim.is_scheduled_only()
-                    && sim.on_reset_pivots()
-                    && self.scheduled_entries < SCHEDULED_ENTRIES
-                {
-                    // A scenario's steps are kept in order from where its pristine prefix
-                    // ends, so steps off the control steps cannot take the places.
-                    let steps = scheduled.get(id);
-                    let expected_start = match steps.and_then(|s| s.last()) {
-                        Some((_, end, _)) => Some(*end),
-                        None if k == 0 => Some(0.0),
-                        None => pristine.get(k - 1).map(|(_, end, _)| *end),
-                    };
-                    if steps.map_or(0, Vec::len) < SCHEDULED_STEPS
-                        && expected_start.is_some_and(|s| s.to_bits() == t0.to_bits())
-                    {
-                        let steps = scheduled.entry(id.to_string()).or_default();
-                        steps.push((t0, sim.time(), sim.snapshot()));
-                        self.scheduled_entries += 1;
+                    if diverged.is_none() {
+                        p.keep_step(id, k, t0, &mut self.scheduled_entries);
                     }
                 }
             }
