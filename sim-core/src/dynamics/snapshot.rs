@@ -124,8 +124,9 @@ impl Simulator {
 
     /// Whether nothing has acted on the run since its reset (no event applied, no load fraction
     /// set, no frequency tracking started) and it is on the step grid. Its states are then a
-    /// function of the case, the tracked buses and the time alone: an event cuts a step short only when it is about to be applied, so a run
-    /// on the grid that has applied none has not been shortened by one either.
+    /// function of the case, the tracked buses and the time alone: an event cuts a step short
+    /// only when it is about to be applied, so a run on the grid that has applied none has not
+    /// been shortened by one either.
     pub fn is_pristine(&self) -> bool {
         self.scheduled_only && self.queue.next == 0 && self.offset == 0.0
     }
@@ -184,10 +185,9 @@ impl Simulator {
 
     /// Continues this pristine run from `snap`, a pristine snapshot of this simulator taken at
     /// the same or a later time in another run tracking the same buses' frequencies (see
-    /// [`Simulator::is_pristine`]): its states
-    /// are what this run's would be there, so the run goes on bit for bit as if it had
-    /// stepped there itself. This run keeps its own schedule, which must leave the way
-    /// there alone: no event of it may fall due, or cut a step short, before the snapshot's
+    /// [`Simulator::is_pristine`]): its states are what this run's would be there, so the run
+    /// goes on bit for bit as if it had stepped there itself. This run keeps its own
+    /// schedule, which must leave the way there alone: no event of it may fall due, or cut a step short, before the snapshot's
     /// time (one exactly at it is applied at the start of the next step, as always). No
     /// factorization: neither run has changed the matrix since its reset.
     ///
