@@ -515,6 +515,71 @@ fn a_restored_snapshot_repeats_the_same_steps_bit_for_bit() {
     assert!(a == b, "restore in the middle of the fault");
 }
 
+/// The test fault at bus 320 makes the network factorization pivot afresh (the reset's pivots
+/// turn too small), and the clearing is refactored on those new pivots. A restore across that
+/// must still give the snapshot's bits: back into the fault after its clearing (faer's own
+/// factors of the faulted matrix, not a refactorization of it), and back before the fault
+/// (the reset's pivots, not the fault's).
+#[test]
+fn a_restore_across_fresh_pivots_repeats_the_same_steps_bit_for_bit() {
+    let mut e = rlgc().lock().unwrap_or_else(|e| e.into_inner());
+    let sc = FaultScenario::by_id("test/pf1/bus320").unwrap();
+    let keep = vec![1.0; 46];
+    let trace = |e: &mut FidvrEnv, n: usize| {
+        let mut v = Vec::new();
+        for _ in 0..n {
+            e.step_simulation_only().unwrap();
+            v.extend(
+                e.simulator()
+                    .voltages()
+                    .iter()
+                    .map(|c| (c.re.to_bits(), c.im.to_bits())),
+            );
+        }
+        v
+    };
+    e.set_full_length(false);
+    e.reset(&sc).unwrap();
+    // To the fault's start (0.5 s), where the pivots are still the reset's.
+    for _ in 0..5 {
+        e.step(&keep);
+    }
+    assert!(e.simulator().on_reset_pivots());
+    let before_fault = e.snapshot();
+    // Into the fault, which needs fresh pivots.
+    let into_fault = trace(&mut e, 6);
+    assert!(
+        !e.simulator().on_reset_pivots(),
+        "the fault at bus 320 pivots afresh (otherwise this test tests nothing)"
+    );
+    let in_fault = e.snapshot();
+    // Past the clearing (0.5 s + 5 cycles), refactored on the fault's pivots, and on.
+    let after = trace(&mut e, 90);
+    let factorizations = e.simulator().stats().factorizations;
+    e.restore(&in_fault).unwrap();
+    assert!(!e.simulator().on_reset_pivots());
+    assert!(trace(&mut e, 90) == after, "restored in the fault");
+    assert_eq!(e.simulator().stats().factorizations, factorizations);
+    e.restore(&before_fault).unwrap();
+    assert!(
+        e.simulator().on_reset_pivots(),
+        "back on the reset's pivots"
+    );
+    assert!(trace(&mut e, 6) == into_fault, "restored before the fault");
+    assert!(
+        trace(&mut e, 90) == after,
+        "restored before the fault, past the clearing"
+    );
+    // And a restore that needs no new factors leaves the ones in force.
+    let again = e.snapshot();
+    let end = trace(&mut e, 10);
+    e.restore(&again).unwrap();
+    assert!(
+        trace(&mut e, 10) == end,
+        "restored without an event between"
+    );
+}
+
 /// Before its fault an episode is its operating point's pristine run (nothing is shed before a
 /// fault), and until it sheds it is its scenario's run with nothing shed, so an environment
 /// copies those control steps from the episodes that took them first. Every output is the

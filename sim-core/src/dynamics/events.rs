@@ -148,15 +148,9 @@ impl Simulator {
     /// Chooses the pivots afresh on the event-free matrix, then refactors with them, so the
     /// factors at the start of every episode are the same bits whatever happened before.
     pub(super) fn factor_initial(&mut self) -> Result<(), DynamicError> {
-        let matrix = &mut self.matrix;
-        matrix
-            .lu
-            .factor_with_pivoting(&matrix.base_values)
-            .map_err(|e| DynamicError::Network {
-                t: 0.0,
-                message: e.to_string(),
-            })?;
-        self.refactor(0.0)
+        self.matrix.factor_initial(&self.net, &self.machines)?;
+        self.stats.factorizations += 1;
+        Ok(())
     }
 
     /// Refactors the matrix with the events in force.

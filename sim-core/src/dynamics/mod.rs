@@ -340,9 +340,6 @@ pub struct Simulator {
     /// buses and the schedule (see [`Simulator::resume_pristine`] and
     /// [`Simulator::resume_scheduled`]).
     scheduled_only: bool,
-    /// Pivoting factorizations the solver had done when the reset's finished: the factors are
-    /// on the reset's pivots while the count is still this.
-    reset_pivotings: usize,
 }
 
 fn ids_match(a: &str, b: &str) -> bool {
@@ -644,7 +641,6 @@ impl Simulator {
         for m in &mut self.loads.motors {
             m.freq_phasor = self.v[m.bus];
         }
-        self.reset_pivotings = self.matrix.lu.n_pivoting_factorizations();
         self.scheduled_only = true;
         Ok(())
     }

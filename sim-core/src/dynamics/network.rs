@@ -1,6 +1,8 @@
 //! The network solution `Y V = I`: the matrix with the events in force and its factors, and
 //! the right-hand-side iteration for the voltage-dependent injections.
 
+use std::sync::Arc;
+
 use num_complex::Complex64 as C64;
 
 use super::machines::Machines;
@@ -38,17 +40,122 @@ pub(super) struct NetworkMatrix {
     /// a snapshot restore knows whether it must refactor.
     pub(super) matrix_epoch: u64,
     pub(super) epochs: u64,
+    /// The matrix values whose pivoting factorization chose the pivots (and the L and U
+    /// patterns) in force, and whether the factors in force are that factorization's own
+    /// numbers rather than a refactorization on its pivots. With the events in force they
+    /// determine the factors' bits (faer's pivoting and the refactorization are both functions
+    /// of their inputs), which is how a restore rebuilds them exactly (see
+    /// [`NetworkMatrix::rebuild`]).
+    pub(super) pivot_source: Arc<Vec<C64>>,
+    pub(super) factors_pivoted: bool,
+    /// `base_values` as a pivot source: every reset pivots on it.
+    pub(super) base_source: Arc<Vec<C64>>,
+}
+
+fn network_error(t: f64, e: crate::sparse_lu::LinearSolveError) -> DynamicError {
+    DynamicError::Network {
+        t,
+        message: e.to_string(),
+    }
 }
 
 impl NetworkMatrix {
     /// Refactors the event-free matrix with the faults, trips and out-of-service machines in
-    /// force.
+    /// force: on the pivots in force where they still hold (see [`SparseLu::factor`]), on fresh
+    /// ones otherwise.
     pub(super) fn refactor(
         &mut self,
         net: &Network,
         machines: &Machines,
         t: f64,
     ) -> Result<(), DynamicError> {
+        self.event_values(net, machines);
+        let pivotings = self.lu.n_pivoting_factorizations();
+        self.lu
+            .factor(&self.values)
+            .map_err(|e| network_error(t, e))?;
+        self.factors_pivoted = self.lu.n_pivoting_factorizations() != pivotings;
+        if self.factors_pivoted {
+            // Rare (the fault at bus 320 of the test set): the allocation does not matter.
+            self.pivot_source = Arc::new(self.values.clone());
+        }
+        self.new_epoch();
+        Ok(())
+    }
+
+    /// Chooses the pivots on the event-free matrix, as every reset does, and refactors it on
+    /// them.
+    pub(super) fn factor_initial(
+        &mut self,
+        net: &Network,
+        machines: &Machines,
+    ) -> Result<(), DynamicError> {
+        self.lu
+            .factor_with_pivoting(&self.base_values)
+            .map_err(|e| network_error(0.0, e))?;
+        self.pivot_source = Arc::clone(&self.base_source);
+        self.refactor(net, machines, 0.0)
+    }
+
+    /// Factors the matrix with the events in force to the bits that a run had when its
+    /// factors came from `source` and `pivoted` (see [`NetworkMatrix::pivot_source`]),
+    /// whatever factorizations happened since: faer's pivoting again where those factors were
+    /// its own, or else a refactorization on the pivots `source` gives, which are chosen
+    /// afresh first if they are not the ones in force. Without this a restore across a fresh
+    /// pivoting would refactor on the wrong pivots and continue on other bits.
+    pub(super) fn rebuild(
+        &mut self,
+        net: &Network,
+        machines: &Machines,
+        t: f64,
+        source: &Arc<Vec<C64>>,
+        pivoted: bool,
+    ) -> Result<(), DynamicError> {
+        self.event_values(net, machines);
+        let rebuilt = self.rebuild_values(source, pivoted);
+        // New factors (or, after an error, half-made ones): no cached driving point holds.
+        self.new_epoch();
+        rebuilt.map_err(|message| DynamicError::Network { t, message })
+    }
+
+    fn rebuild_values(&mut self, source: &Arc<Vec<C64>>, pivoted: bool) -> Result<(), String> {
+        if pivoted {
+            debug_assert!(
+                **source == self.values,
+                "pivoted factors name their own values"
+            );
+            self.lu
+                .factor_with_pivoting(&self.values)
+                .map_err(|e| e.to_string())?;
+        } else {
+            let same_source =
+                Arc::ptr_eq(&self.pivot_source, source) || *self.pivot_source == **source;
+            if !same_source {
+                self.lu
+                    .factor_with_pivoting(source)
+                    .map_err(|e| e.to_string())?;
+                // Kept up to date at once: an error below leaves these factors in force.
+                self.pivot_source = Arc::clone(source);
+                self.factors_pivoted = true;
+            }
+            let pivotings = self.lu.n_pivoting_factorizations();
+            self.lu.factor(&self.values).map_err(|e| e.to_string())?;
+            if self.lu.n_pivoting_factorizations() != pivotings {
+                // The same values on the same pivots were refactored when the snapshot's run
+                // took them, so this cannot happen; if it did, the bits would differ.
+                self.pivot_source = Arc::new(self.values.clone());
+                self.factors_pivoted = true;
+                return Err("restoring the factors needed fresh pivots their run did not".into());
+            }
+        }
+        self.pivot_source = Arc::clone(source);
+        self.factors_pivoted = pivoted;
+        Ok(())
+    }
+
+    /// The event-free matrix with the faults, trips and out-of-service machines in force, into
+    /// `values`.
+    fn event_values(&mut self, net: &Network, machines: &Machines) {
         self.values.copy_from_slice(&self.base_values);
         let diag = self.ybus.diag_pos();
         for &(i, y) in &self.faults {
@@ -66,18 +173,20 @@ impl NetworkMatrix {
                 self.values[diag[m.bus]] -= m.y_norton;
             }
         }
-        self.lu
-            .factor(&self.values)
-            .map_err(|e| DynamicError::Network {
-                t,
-                message: e.to_string(),
-            })?;
+    }
+
+    /// Names the new factors and forgets the driving points of the old ones.
+    fn new_epoch(&mut self) {
         self.epochs += 1;
         self.matrix_epoch = self.epochs;
         self.zdiag
             .iter_mut()
             .for_each(|z| *z = C64::new(f64::NAN, 0.0));
-        Ok(())
+    }
+
+    /// Whether the pivots in force are those every reset chooses.
+    pub(super) fn on_base_pivots(&self) -> bool {
+        Arc::ptr_eq(&self.pivot_source, &self.base_source)
     }
 
     /// `Z_ii`, the driving-point impedance of bus `i` with the present factors (cached until

@@ -379,6 +379,7 @@ impl Simulator {
         let n_x = x.len();
         // Every bus can be shed at most once in the slot list.
         let n_slots_max = motors.len() + rhs_loads.len() + n;
+        let base_source = std::sync::Arc::new(base_values.clone());
         let mut sim = Simulator {
             net: net.clone(),
             options,
@@ -396,6 +397,10 @@ impl Simulator {
                 zcol: vec![C64::new(0.0, 0.0); n],
                 matrix_epoch: 0,
                 epochs: 0,
+                // Set by the first factorization.
+                pivot_source: std::sync::Arc::default(),
+                factors_pivoted: false,
+                base_source,
             },
             machines: Machines {
                 sources: vec![(C64::new(0.0, 0.0), C64::new(0.0, 0.0), 0.0); machines.len()],
@@ -445,7 +450,6 @@ impl Simulator {
             // Construction solves from the power-flow voltages much as a reset does, but not
             // necessarily to the same bits: only a reset starts a run that can be resumed.
             scheduled_only: false,
-            reset_pivotings: 0,
         };
         sim.set_partial_pattern();
         sim.machines.collect_limits();

@@ -5,9 +5,13 @@
 //! voltages, the sources of the last network solution, motor and frequency-filter states, load
 //! fractions, the iteration's history and injections, the position in the event list, and the
 //! events in force (faults, trips). The network factors are not copied: every factorization
-//! bumps an epoch, and a restore refactors (numerically, on the pivots chosen at the reset)
-//! only when the factors in force belong to another epoch, i.e. when an event happened in
-//! between. Restoring into buffers of the right size allocates nothing.
+//! bumps an epoch, and a restore refactors only when the factors in force belong to another
+//! epoch, i.e. when an event happened in between. It rebuilds the snapshot's factors to the
+//! bit: numerically on the same pivots, which it chooses again first when a factorization in
+//! between had to pivot afresh (see `NetworkMatrix::rebuild`). Restoring into buffers of the
+//! right size allocates nothing but where it must pivot afresh.
+
+use std::sync::Arc;
 
 use num_complex::Complex64 as C64;
 
@@ -48,6 +52,10 @@ pub struct SimSnapshot {
     scheduled_only: bool,
     on_reset_pivots: bool,
     matrix_epoch: u64,
+    /// What the factors in force came from (see `NetworkMatrix::pivot_source`): shared, not
+    /// copied.
+    pivot_source: Arc<Vec<C64>>,
+    factors_pivoted: bool,
 }
 
 impl SimSnapshot {
@@ -113,6 +121,10 @@ impl Simulator {
         snap.scheduled_only = self.scheduled_only;
         snap.on_reset_pivots = self.on_reset_pivots();
         snap.matrix_epoch = self.matrix.matrix_epoch;
+        if !Arc::ptr_eq(&snap.pivot_source, &self.matrix.pivot_source) {
+            snap.pivot_source = Arc::clone(&self.matrix.pivot_source);
+        }
+        snap.factors_pivoted = self.matrix.factors_pivoted;
     }
 
     /// A new snapshot of the present state.
@@ -138,11 +150,11 @@ impl Simulator {
     }
 
     /// Whether the factors in force are on the pivots the reset chose (no factorization since
-    /// has had to pivot afresh, as the fault at bus 320 of the test set makes it). Fresh pivots
-    /// depend only on the matrix, so every run's reset chooses the same ones, and a
-    /// refactorization on them gives the same bits in every run.
+    /// has had to pivot afresh, as the fault at bus 320 of the test set makes it, or a restore
+    /// has gone back to them). Fresh pivots depend only on the matrix, so every run's reset
+    /// chooses the same ones, and a refactorization on them gives the same bits in every run.
     pub fn on_reset_pivots(&self) -> bool {
-        self.matrix.lu.n_pivoting_factorizations() == self.reset_pivotings
+        self.matrix.on_base_pivots()
     }
 
     /// Continues this run from `snap`, a snapshot of another run of this simulator with the
@@ -236,7 +248,9 @@ impl Simulator {
         copy(&mut self.matrix.tripped_branches, &snap.tripped_branches);
         if self.matrix.matrix_epoch != snap.matrix_epoch {
             let t = snap.time(self.options.dt);
-            self.refactor(t)?;
+            let (net, machines) = (&self.net, &self.machines);
+            self.matrix
+                .rebuild(net, machines, t, &snap.pivot_source, snap.factors_pivoted)?;
             // The factors are now those the snapshot's epoch names (epochs are unique).
             self.matrix.matrix_epoch = snap.matrix_epoch;
         }
