@@ -59,10 +59,8 @@ impl Esst1a {
     }
 
     fn bounds(&self, ec: f64, ifd: f64) -> (f64, f64) {
-        (
-            ec * self.data.vrmin,
-            ec * self.data.vrmax - self.data.kc * ifd,
-        )
+        let d = &self.data;
+        super::static_field_bounds(ec, ifd, d.vrmin, d.vrmax, d.kc)
     }
 
     /// Initializes for terminal voltage, field voltage and field current.
@@ -73,31 +71,14 @@ impl Esst1a {
         ifd: f64,
         relax: bool,
     ) -> ([f64; N_STATES], Option<InitIssue>) {
-        let mut issue = None;
-        let (lo, hi) = self.bounds(ec, ifd);
-        if efd < lo || efd > hi {
-            let name = if efd < lo { "VRMIN" } else { "VRMAX" };
-            let action = if relax {
-                "relaxed to the initial value"
-            } else {
-                "kept as given"
-            };
-            issue = Some(InitIssue {
-                model: "ESST1A",
-                parameter: name,
-                message: format!("initial Efd = {efd:.4} outside [{lo:.4}, {hi:.4}] ({action})"),
-                initial: efd,
-                given: if efd < lo { lo } else { hi },
-                relaxed: relax,
-            });
-            if relax {
-                if efd < lo {
-                    self.data.vrmin = efd / ec;
-                } else {
-                    self.data.vrmax = (efd + self.data.kc * ifd) / ec;
-                }
-            }
-        }
+        let d = &mut self.data;
+        let mut issue = super::check_static_field_limit(
+            "ESST1A",
+            (efd, ec, ifd, d.kc),
+            &mut d.vrmin,
+            &mut d.vrmax,
+            relax,
+        );
         let va = efd + self.current_limit(ifd);
         if va > self.data.vamax || va < self.data.vamin {
             let name = if va > self.data.vamax {

@@ -145,6 +145,50 @@ pub fn check_initial_limit(
     })
 }
 
+/// The field-voltage bounds of a bus-fed static exciter (the ST1 types): `Ec VRMIN` and
+/// `Ec VRMAX - KC Ifd`, for terminal voltage `ec` and field current `ifd`.
+#[inline(always)]
+pub fn static_field_bounds(ec: f64, ifd: f64, vrmin: f64, vrmax: f64, kc: f64) -> (f64, f64) {
+    (ec * vrmin, ec * vrmax - kc * ifd)
+}
+
+/// Checks the initial field voltage `efd` of a bus-fed static exciter against its bounds
+/// ([`static_field_bounds`]). A violation is reported by model and parameter; with `relax`
+/// the violated one of `vrmin` and `vrmax` moves so that the bound is the initial value.
+pub fn check_static_field_limit(
+    model: &'static str,
+    (efd, ec, ifd, kc): (f64, f64, f64, f64),
+    vrmin: &mut f64,
+    vrmax: &mut f64,
+    relax: bool,
+) -> Option<InitIssue> {
+    let (lo, hi) = static_field_bounds(ec, ifd, *vrmin, *vrmax, kc);
+    if !(efd < lo || efd > hi) {
+        return None;
+    }
+    let below = efd < lo;
+    let action = if relax {
+        "relaxed to the initial value"
+    } else {
+        "kept as given"
+    };
+    if relax {
+        if below {
+            *vrmin = efd / ec;
+        } else {
+            *vrmax = (efd + kc * ifd) / ec;
+        }
+    }
+    Some(InitIssue {
+        model,
+        parameter: if below { "VRMIN" } else { "VRMAX" },
+        message: format!("initial Efd = {efd:.4} outside [{lo:.4}, {hi:.4}] ({action})"),
+        initial: efd,
+        given: if below { lo } else { hi },
+        relaxed: relax,
+    })
+}
+
 /// A problem found while initializing a model from the power flow.
 #[derive(Debug, Clone, PartialEq)]
 pub struct InitIssue {
@@ -165,6 +209,36 @@ pub struct InitIssue {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_static_exciter_limit_relaxes_to_the_initial_field_voltage() {
+        // Ec 1, Ifd 2, KC 0.1, VRMIN -5, VRMAX 3: Efd may be -5 to 3 - 0.2 = 2.8.
+        let (mut vrmin, mut vrmax) = (-5.0, 3.0);
+        let inside = (2.5, 1.0, 2.0, 0.1);
+        assert!(check_static_field_limit("T", inside, &mut vrmin, &mut vrmax, true).is_none());
+        let above = (3.0, 1.0, 2.0, 0.1);
+        let kept = check_static_field_limit("T", above, &mut vrmin, &mut vrmax, false).unwrap();
+        assert_eq!(
+            (kept.parameter, kept.given, kept.relaxed),
+            ("VRMAX", 2.8, false)
+        );
+        assert_eq!((vrmin, vrmax), (-5.0, 3.0), "kept as given");
+        let moved = check_static_field_limit("T", above, &mut vrmin, &mut vrmax, true).unwrap();
+        assert!(
+            moved.message.contains("outside [-5.0000, 2.8000]"),
+            "{}",
+            moved.message
+        );
+        // VRMAX = (3 + 0.1 * 2) / 1 puts the upper bound on Efd = 3.
+        assert!((vrmax - 3.2f64).abs() < 1e-15 && vrmin == -5.0);
+        // Ec 2 puts the lower bound at -10, so -6 is inside; at Ec 1.2 it is -6 / 1.2 = -5.
+        let scaled = (-6.0, 2.0, 0.0, 0.1);
+        assert!(check_static_field_limit("T", scaled, &mut vrmin, &mut vrmax, true).is_none());
+        let below = (-7.2, 1.2, 0.0, 0.1);
+        let low = check_static_field_limit("T", below, &mut vrmin, &mut vrmax, true).unwrap();
+        assert!(low.parameter == "VRMIN" && (low.given - -6.0f64).abs() < 1e-12);
+        assert!((vrmin - -6.0f64).abs() < 1e-15, "VRMIN = -7.2 / 1.2");
+    }
 
     #[test]
     fn non_windup_holds_only_outward_motion() {
