@@ -436,13 +436,22 @@ fn fmt_time(s: f64) -> String {
 
 /// The per-scenario CSV's header.
 const RESULT_HEADER: &str =
+    "scenario,reward,failed,failed_sustained,shed_mw,decision_s,decisions,adaptation_rollouts,unconverged_network_solutions";
+
+/// The header before the unconverged count was recorded: such files are still read (a report
+/// of an older experiment, a resumed one), their counts unknown.
+const LEGACY_RESULT_HEADER: &str =
     "scenario,reward,failed,failed_sustained,shed_mw,decision_s,decisions,adaptation_rollouts";
+
+fn known_header(line: &str) -> bool {
+    line == RESULT_HEADER || line == LEGACY_RESULT_HEADER
+}
 
 /// One row of the per-scenario CSV, with its newline (`{}` prints an `f64` so that it parses
 /// back to the same bits).
 fn result_line(r: &ScenarioResult) -> String {
     format!(
-        "{},{},{},{},{},{},{},{}\n",
+        "{},{},{},{},{},{},{},{},{}\n",
         r.scenario,
         r.reward,
         r.failed,
@@ -450,15 +459,22 @@ fn result_line(r: &ScenarioResult) -> String {
         r.shed_mw,
         r.decision_s,
         r.decisions,
-        r.adaptation_rollouts
+        r.adaptation_rollouts,
+        // Empty: not recorded (a row carried over from a legacy file).
+        r.unconverged_network_solutions
+            .map_or(String::new(), |n| n.to_string())
     )
 }
 
+/// A row of either header's layout (a legacy row has no unconverged count).
 fn parse_result(line: &str) -> Option<ScenarioResult> {
     let f: Vec<&str> = line.split(',').collect();
-    if f.len() != 8 {
-        return None;
-    }
+    let unconverged_network_solutions = match f.len() {
+        8 => None,
+        9 if f[8].is_empty() => None,
+        9 => Some(f[8].parse().ok()?),
+        _ => return None,
+    };
     Some(ScenarioResult {
         scenario: f[0].to_string(),
         reward: f[1].parse().ok()?,
@@ -468,6 +484,7 @@ fn parse_result(line: &str) -> Option<ScenarioResult> {
         decision_s: f[5].parse().ok()?,
         decisions: f[6].parse().ok()?,
         adaptation_rollouts: f[7].parse().ok()?,
+        unconverged_network_solutions,
     })
 }
 
@@ -487,7 +504,7 @@ fn write_results(path: &Path, rows: &[ScenarioResult]) -> Result<(), Failure> {
 fn read_results(path: &Path) -> Option<Vec<ScenarioResult>> {
     let text = std::fs::read_to_string(path).ok()?;
     let mut lines = text.lines();
-    if lines.next()? != RESULT_HEADER {
+    if !known_header(lines.next()?) {
         return None;
     }
     lines.map(parse_result).collect()
@@ -502,7 +519,7 @@ fn read_progress(path: &Path, wanted: &[FaultScenario]) -> BTreeMap<String, Scen
         return done;
     };
     let mut lines = text.split_inclusive('\n');
-    if lines.next().map(str::trim_end) != Some(RESULT_HEADER) {
+    if !lines.next().map(str::trim_end).is_some_and(known_header) {
         return done;
     }
     for line in lines {
@@ -670,6 +687,7 @@ fn learned_result(
         decision_s: 0.0,
         decisions: 0,
         adaptation_rollouts: e.adaptation_rollouts as u32,
+        unconverged_network_solutions: Some(e.outcome.unconverged_network_solutions),
     })
 }
 
@@ -693,6 +711,7 @@ fn baseline_result(
         decision_s: mpc.map_or(0.0, |m| m.solve_s),
         decisions: mpc.map_or(0, |m| m.decisions as u32),
         adaptation_rollouts: 0,
+        unconverged_network_solutions: Some(o.unconverged_network_solutions),
     })
 }
 
@@ -977,6 +996,72 @@ impl Report<'_> {
         }
         std::fs::write(self.out.join("ranking.csv"), csv).context("cannot write ranking.csv")?;
         Ok(md)
+    }
+
+    /// Where the results are approximate: scenarios whose episode had network solutions
+    /// short of the tolerance (near voltage collapse; README, step-size study), per
+    /// controller, over its runs.
+    fn approximate_section(&self) -> String {
+        let mut parts = Vec::new();
+        let mut unknown = Vec::new();
+        let mut add = |name: String, runs: &[&Vec<ScenarioResult>]| {
+            let per_run: Option<Vec<(usize, usize)>> = runs
+                .iter()
+                .map(|rows| {
+                    rows.iter().try_fold((0, 0), |(with, total), r| {
+                        let n = r.unconverged_network_solutions?;
+                        Some((with + usize::from(n > 0), total + n))
+                    })
+                })
+                .collect();
+            match per_run {
+                Some(counts) if counts.len() == 1 => {
+                    let (with, total) = counts[0];
+                    parts.push(format!("{name} {with} ({total} solutions)"));
+                }
+                Some(counts) if !counts.is_empty() => {
+                    let with: Vec<f64> = counts.iter().map(|&(w, _)| w as f64).collect();
+                    let total: usize = counts.iter().map(|&(_, t)| t).sum();
+                    let spread = es_core::experiment::Spread::of(&with);
+                    parts.push(format!(
+                        "{name} {} ({total} solutions over {} runs)",
+                        fmt_spread(&spread, 1),
+                        counts.len()
+                    ));
+                }
+                _ => unknown.push(name),
+            }
+        };
+        for &m in &self.cfg.methods {
+            let seeds = self.method_runs(m);
+            if !seeds.is_empty() {
+                add(method_name(m), &seeds.iter().collect::<Vec<_>>());
+            }
+        }
+        for b in &self.cfg.baselines {
+            if let Some(r) = self.results.get(b) {
+                add(b.clone(), &[r]);
+            }
+        }
+        let n = self.results.values().map(Vec::len).max().unwrap_or(0);
+        let mut md = format!(
+            "\n### Where the simulation is approximate\n\nOf the {n} {} scenarios, those per run whose episode had network solutions that stopped short of the tolerance (near voltage collapse a stalling motor can leave the network iteration no fixed point; the last iterate is used, unpenalized; see the README's step-size study):",
+            self.cfg.test_set
+        );
+        if parts.is_empty() {
+            md.push_str(" -");
+        } else {
+            md.push(' ');
+            md.push_str(&parts.join("; "));
+        }
+        md.push_str(".\n");
+        if !unknown.is_empty() {
+            md.push_str(&format!(
+                "Not recorded for {} (results written before the count was kept).\n",
+                unknown.join(", ")
+            ));
+        }
+        md
     }
 
     /// How hard the test scenarios are across every controller.
@@ -1376,6 +1461,7 @@ impl Report<'_> {
         md.push_str(&md2);
         md.push_str(&self.ranking_section(&rows)?);
         md.push_str(&self.difficulty_section());
+        md.push_str(&self.approximate_section());
         md.push_str("\n## Table III: computation time\n\nDecision time per control step on the hard scenario below (100 steps of 0.1 s; the paper's column is its total for 100 steps), training wall time per run (mean over seeds) and the episodes each run simulated.\n\n");
         md.push_str(&md3);
         md.push_str(&format!(

@@ -46,6 +46,7 @@ fn the_smoke_experiment_writes_the_report_and_resumes() {
         "### The paper's ranking, step by step",
         "| guided-meta-es-mask | guided-meta-es-tam |",
         "### How hard the test scenarios are",
+        "### Where the simulation is approximate",
     ] {
         assert!(report.contains(needle), "{needle} missing:\n{report}");
     }
@@ -72,6 +73,10 @@ fn the_smoke_experiment_writes_the_report_and_resumes() {
     // The tables follow from the per-scenario CSVs: the mean reward of one run, recomputed.
     let tam = csv_rows(&dir.join("eval/guided-meta-es-tam-seed-1.csv"));
     assert_eq!(tam.len(), 36);
+    // Each row records how many network solutions stopped short of the tolerance.
+    assert!(tam
+        .iter()
+        .all(|r| r.len() == 9 && r[8].parse::<usize>().is_ok()));
     let mean = tam
         .iter()
         .map(|r| r[1].parse::<f64>().unwrap())
@@ -135,6 +140,27 @@ fn the_smoke_experiment_writes_the_report_and_resumes() {
     assert!(
         !dir.join("eval/uvls.partial").exists(),
         "the progress file has served"
+    );
+    // A per-scenario CSV written before the unconverged count was kept is still read (not
+    // evaluated again), the same tables follow, and the report says the count is unknown.
+    let legacy: String = uvls
+        .lines()
+        .map(|l| format!("{}\n", &l[..l.rfind(',').unwrap()]))
+        .collect();
+    std::fs::write(dir.join("eval/uvls.csv"), &legacy).unwrap();
+    let old_files = fidvr(&resume);
+    assert!(old_files.status.success(), "{}", stderr(&old_files));
+    assert_eq!(
+        stderr(&old_files).matches("evaluated already").count(),
+        7,
+        "{}",
+        stderr(&old_files)
+    );
+    assert_eq!(csv_rows(&dir.join("table2.csv")), table);
+    let report = std::fs::read_to_string(dir.join("report.md")).unwrap();
+    assert!(
+        report.contains("Not recorded for uvls (results written before"),
+        "{report}"
     );
     // A resume with another config is refused.
     let other = dir.join("other.toml");

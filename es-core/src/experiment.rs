@@ -240,6 +240,11 @@ pub struct ScenarioResult {
     pub decisions: u32,
     /// Rollouts spent adapting to the scenario (test-time MSO).
     pub adaptation_rollouts: u32,
+    /// Network solutions of the episode that stopped short of the tolerance (near voltage
+    /// collapse; see `sim_core::env::EpisodeOutcome::unconverged_network_solutions`). `None`
+    /// for a result file written before it was recorded.
+    #[serde(default)]
+    pub unconverged_network_solutions: Option<usize>,
 }
 
 /// Mean and spread of a quantity over seeds.
@@ -617,6 +622,7 @@ step_size = 0.02
             decision_s: 0.01,
             decisions: 10,
             adaptation_rollouts: 2,
+            unconverged_network_solutions: Some(0),
         };
         let row = summarize(
             "m",
@@ -646,6 +652,7 @@ step_size = 0.02
             decision_s: 0.0,
             decisions: 0,
             adaptation_rollouts: 0,
+            unconverged_network_solutions: Some(0),
         }
     }
 
