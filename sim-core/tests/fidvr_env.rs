@@ -518,12 +518,13 @@ fn a_restored_snapshot_repeats_the_same_steps_bit_for_bit() {
 /// The test fault at bus 320 makes the network factorization pivot afresh (the reset's pivots
 /// turn too small), and the clearing is refactored on those new pivots. A restore across that
 /// must still give the snapshot's bits: back into the fault after its clearing (faer's own
-/// factors of the faulted matrix, not a refactorization of it), and back before the fault
-/// (the reset's pivots, not the fault's).
+/// factors of the faulted matrix, not a refactorization of it), back before the fault (the
+/// reset's pivots, not the fault's), and forward past the clearing from the reset's pivots
+/// (the fault's pivots chosen again), from pivots an equal fault chose again, and in a later
+/// episode.
 #[test]
 fn a_restore_across_fresh_pivots_repeats_the_same_steps_bit_for_bit() {
     let mut e = rlgc().lock().unwrap_or_else(|e| e.into_inner());
-    let sc = FaultScenario::by_id("test/pf1/bus320").unwrap();
     let keep = vec![1.0; 46];
     let trace = |e: &mut FidvrEnv, n: usize| {
         let mut v = Vec::new();
@@ -539,45 +540,88 @@ fn a_restore_across_fresh_pivots_repeats_the_same_steps_bit_for_bit() {
         v
     };
     e.set_full_length(false);
-    e.reset(&sc).unwrap();
-    // To the fault's start (0.5 s), where the pivots are still the reset's.
-    for _ in 0..5 {
-        e.step(&keep);
+    for id in ["test/pf1/bus320", "test/pf3/bus320"] {
+        let sc = FaultScenario::by_id(id).unwrap();
+        let to_fault = |e: &mut FidvrEnv| {
+            e.reset(&sc).unwrap();
+            // To the fault's start (0.5 s), where the pivots are still the reset's.
+            for _ in 0..5 {
+                e.step(&keep);
+            }
+            assert!(e.simulator().on_reset_pivots(), "{id}");
+        };
+        to_fault(&mut e);
+        let before_fault = e.snapshot();
+        // Into the fault, which needs fresh pivots.
+        let into_fault = trace(&mut e, 6);
+        assert!(
+            !e.simulator().on_reset_pivots(),
+            "{id}: the fault pivots afresh (otherwise this test tests nothing)"
+        );
+        let in_fault = e.snapshot();
+        // Past the clearing (0.5 s + 5 cycles), refactored on the fault's pivots.
+        let past_clearing = trace(&mut e, 34);
+        let after_clearing = e.snapshot();
+        let after = trace(&mut e, 60);
+        let factorizations = e.simulator().stats().factorizations;
+        let from_fault = [past_clearing.clone(), after.clone()].concat();
+        e.restore(&in_fault).unwrap();
+        assert!(!e.simulator().on_reset_pivots());
+        assert!(
+            trace(&mut e, 94) == from_fault,
+            "{id}: restored in the fault"
+        );
+        assert_eq!(e.simulator().stats().factorizations, factorizations);
+        e.restore(&before_fault).unwrap();
+        assert!(
+            e.simulator().on_reset_pivots(),
+            "{id}: back on the reset's pivots"
+        );
+        assert!(
+            trace(&mut e, 6) == into_fault,
+            "{id}: restored before the fault"
+        );
+        assert!(
+            trace(&mut e, 94) == from_fault,
+            "{id}: on, past the clearing"
+        );
+        // Forward past the clearing from the reset's pivots: the fault's are chosen again.
+        e.restore(&before_fault).unwrap();
+        e.restore(&after_clearing).unwrap();
+        assert!(!e.simulator().on_reset_pivots());
+        assert!(
+            trace(&mut e, 60) == after,
+            "{id}: after the clearing, from the reset's pivots"
+        );
+        // Through the fault again (its pivots chosen by another factorization of the same
+        // matrix), then forward past the clearing.
+        e.restore(&before_fault).unwrap();
+        assert!(
+            trace(&mut e, 40) == [into_fault.clone(), past_clearing].concat(),
+            "{id}"
+        );
+        e.restore(&after_clearing).unwrap();
+        assert!(
+            trace(&mut e, 60) == after,
+            "{id}: after the clearing, from equal pivots"
+        );
+        // A later episode, then back into the first one.
+        to_fault(&mut e);
+        assert!(trace(&mut e, 6) == into_fault, "{id}: a new episode");
+        e.restore(&after_clearing).unwrap();
+        assert!(
+            trace(&mut e, 60) == after,
+            "{id}: after the clearing, in a new episode"
+        );
+        // And a restore that needs no new factors leaves the ones in force.
+        let again = e.snapshot();
+        let end = trace(&mut e, 10);
+        e.restore(&again).unwrap();
+        assert!(
+            trace(&mut e, 10) == end,
+            "{id}: restored without an event between"
+        );
     }
-    assert!(e.simulator().on_reset_pivots());
-    let before_fault = e.snapshot();
-    // Into the fault, which needs fresh pivots.
-    let into_fault = trace(&mut e, 6);
-    assert!(
-        !e.simulator().on_reset_pivots(),
-        "the fault at bus 320 pivots afresh (otherwise this test tests nothing)"
-    );
-    let in_fault = e.snapshot();
-    // Past the clearing (0.5 s + 5 cycles), refactored on the fault's pivots, and on.
-    let after = trace(&mut e, 90);
-    let factorizations = e.simulator().stats().factorizations;
-    e.restore(&in_fault).unwrap();
-    assert!(!e.simulator().on_reset_pivots());
-    assert!(trace(&mut e, 90) == after, "restored in the fault");
-    assert_eq!(e.simulator().stats().factorizations, factorizations);
-    e.restore(&before_fault).unwrap();
-    assert!(
-        e.simulator().on_reset_pivots(),
-        "back on the reset's pivots"
-    );
-    assert!(trace(&mut e, 6) == into_fault, "restored before the fault");
-    assert!(
-        trace(&mut e, 90) == after,
-        "restored before the fault, past the clearing"
-    );
-    // And a restore that needs no new factors leaves the ones in force.
-    let again = e.snapshot();
-    let end = trace(&mut e, 10);
-    e.restore(&again).unwrap();
-    assert!(
-        trace(&mut e, 10) == end,
-        "restored without an event between"
-    );
 }
 
 /// Before its fault an episode is its operating point's pristine run (nothing is shed before a

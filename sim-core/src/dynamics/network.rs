@@ -71,16 +71,26 @@ impl NetworkMatrix {
     ) -> Result<(), DynamicError> {
         self.event_values(net, machines);
         let pivotings = self.lu.n_pivoting_factorizations();
-        self.lu
-            .factor(&self.values)
-            .map_err(|e| network_error(t, e))?;
+        let factored = self.lu.factor(&self.values);
+        // New factors, or after an error none: either way the old ones' epoch is over.
+        self.new_epoch();
+        if let Err(e) = factored {
+            self.forget_pivots();
+            return Err(network_error(t, e));
+        }
         self.factors_pivoted = self.lu.n_pivoting_factorizations() != pivotings;
         if self.factors_pivoted {
             // Rare (the fault at bus 320 of the test set): the allocation does not matter.
             self.pivot_source = Arc::new(self.values.clone());
         }
-        self.new_epoch();
         Ok(())
+    }
+
+    /// After a failed factorization no pivots are in force: no source names them, so a
+    /// rebuild pivots afresh.
+    fn forget_pivots(&mut self) {
+        self.pivot_source = Arc::default();
+        self.factors_pivoted = false;
     }
 
     /// Chooses the pivots on the event-free matrix, as every reset does, and refactors it on
@@ -90,9 +100,11 @@ impl NetworkMatrix {
         net: &Network,
         machines: &Machines,
     ) -> Result<(), DynamicError> {
-        self.lu
-            .factor_with_pivoting(&self.base_values)
-            .map_err(|e| network_error(0.0, e))?;
+        if let Err(e) = self.lu.factor_with_pivoting(&self.base_values) {
+            self.new_epoch();
+            self.forget_pivots();
+            return Err(network_error(0.0, e));
+        }
         self.pivot_source = Arc::clone(&self.base_source);
         self.refactor(net, machines, 0.0)
     }
@@ -113,17 +125,26 @@ impl NetworkMatrix {
     ) -> Result<(), DynamicError> {
         self.event_values(net, machines);
         let rebuilt = self.rebuild_values(source, pivoted);
-        // New factors (or, after an error, half-made ones): no cached driving point holds.
+        // New factors (or, after an error, none): no cached driving point holds.
         self.new_epoch();
         rebuilt.map_err(|message| DynamicError::Network { t, message })
     }
 
     fn rebuild_values(&mut self, source: &Arc<Vec<C64>>, pivoted: bool) -> Result<(), String> {
+        // On any error no pivots are in force any more: forgotten, so that the next rebuild
+        // pivots afresh.
+        let rebuilt = self.rebuild_factors(source, pivoted);
+        if rebuilt.is_err() {
+            self.forget_pivots();
+        }
+        rebuilt
+    }
+
+    fn rebuild_factors(&mut self, source: &Arc<Vec<C64>>, pivoted: bool) -> Result<(), String> {
         if pivoted {
-            debug_assert!(
-                **source == self.values,
-                "pivoted factors name their own values"
-            );
+            if **source != self.values {
+                return Err("a snapshot's pivoted factors are not of its own matrix".into());
+            }
             self.lu
                 .factor_with_pivoting(&self.values)
                 .map_err(|e| e.to_string())?;
@@ -134,17 +155,12 @@ impl NetworkMatrix {
                 self.lu
                     .factor_with_pivoting(source)
                     .map_err(|e| e.to_string())?;
-                // Kept up to date at once: an error below leaves these factors in force.
-                self.pivot_source = Arc::clone(source);
-                self.factors_pivoted = true;
             }
             let pivotings = self.lu.n_pivoting_factorizations();
             self.lu.factor(&self.values).map_err(|e| e.to_string())?;
             if self.lu.n_pivoting_factorizations() != pivotings {
                 // The same values on the same pivots were refactored when the snapshot's run
                 // took them, so this cannot happen; if it did, the bits would differ.
-                self.pivot_source = Arc::new(self.values.clone());
-                self.factors_pivoted = true;
                 return Err("restoring the factors needed fresh pivots their run did not".into());
             }
         }

@@ -183,15 +183,8 @@ impl Simulator {
         {
             return Ok(false);
         }
+        // The factors are rebuilt to the snapshot's bits, or the restore fails.
         self.restore(snap)?;
-        if !self.on_reset_pivots() {
-            // The refactorization had to pivot afresh where the snapshot's run did not: its
-            // factors are not the snapshot's (this does not happen with the test faults).
-            return Err(DynamicError::Network {
-                t: then,
-                message: "resuming a run needed fresh pivots its source did not".into(),
-            });
-        }
         Ok(true)
     }
 
@@ -216,6 +209,8 @@ impl Simulator {
             .is_none_or(|e| e.t >= then - EVENT_TIME_TOLERANCE_S);
         if !(self.is_pristine()
             && snap.is_pristine()
+            && self.on_reset_pivots()
+            && snap.on_reset_pivots
             && then >= now
             && schedule_waits
             && snap.tracked == self.tracked.buses)
