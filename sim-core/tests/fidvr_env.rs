@@ -431,6 +431,21 @@ fn a_full_length_run_contains_the_reference_episode_bit_for_bit() {
     );
 }
 
+/// The bits of every bus voltage after each of the next `n` integration steps.
+fn voltage_trace(e: &mut FidvrEnv, n: usize) -> Vec<(u64, u64)> {
+    let mut v = Vec::new();
+    for _ in 0..n {
+        e.step_simulation_only().unwrap();
+        v.extend(
+            e.simulator()
+                .voltages()
+                .iter()
+                .map(|c| (c.re.to_bits(), c.im.to_bits())),
+        );
+    }
+    v
+}
+
 #[test]
 fn a_restored_snapshot_repeats_the_same_steps_bit_for_bit() {
     let mut e = rlgc().lock().unwrap_or_else(|e| e.into_inner());
@@ -496,22 +511,9 @@ fn a_restored_snapshot_repeats_the_same_steps_bit_for_bit() {
         e.step_simulation_only().unwrap();
     }
     let mid = e.snapshot();
-    let trace = |e: &mut FidvrEnv| {
-        let mut v = Vec::new();
-        for _ in 0..60 {
-            e.step_simulation_only().unwrap();
-            v.extend(
-                e.simulator()
-                    .voltages()
-                    .iter()
-                    .map(|c| (c.re.to_bits(), c.im.to_bits())),
-            );
-        }
-        v
-    };
-    let a = trace(&mut e);
+    let a = voltage_trace(&mut e, 60);
     e.restore(&mid).unwrap();
-    let b = trace(&mut e);
+    let b = voltage_trace(&mut e, 60);
     assert!(a == b, "restore in the middle of the fault");
 }
 
@@ -526,19 +528,6 @@ fn a_restored_snapshot_repeats_the_same_steps_bit_for_bit() {
 fn a_restore_across_fresh_pivots_repeats_the_same_steps_bit_for_bit() {
     let mut e = rlgc().lock().unwrap_or_else(|e| e.into_inner());
     let keep = vec![1.0; 46];
-    let trace = |e: &mut FidvrEnv, n: usize| {
-        let mut v = Vec::new();
-        for _ in 0..n {
-            e.step_simulation_only().unwrap();
-            v.extend(
-                e.simulator()
-                    .voltages()
-                    .iter()
-                    .map(|c| (c.re.to_bits(), c.im.to_bits())),
-            );
-        }
-        v
-    };
     e.set_full_length(false);
     for id in ["test/pf1/bus320", "test/pf3/bus320"] {
         let sc = FaultScenario::by_id(id).unwrap();
@@ -553,22 +542,22 @@ fn a_restore_across_fresh_pivots_repeats_the_same_steps_bit_for_bit() {
         to_fault(&mut e);
         let before_fault = e.snapshot();
         // Into the fault, which needs fresh pivots.
-        let into_fault = trace(&mut e, 6);
+        let into_fault = voltage_trace(&mut e, 6);
         assert!(
             !e.simulator().on_reset_pivots(),
             "{id}: the fault pivots afresh (otherwise this test tests nothing)"
         );
         let in_fault = e.snapshot();
         // Past the clearing (0.5 s + 5 cycles), refactored on the fault's pivots.
-        let past_clearing = trace(&mut e, 34);
+        let past_clearing = voltage_trace(&mut e, 34);
         let after_clearing = e.snapshot();
-        let after = trace(&mut e, 60);
+        let after = voltage_trace(&mut e, 60);
         let factorizations = e.simulator().stats().factorizations;
         let from_fault = [past_clearing.clone(), after.clone()].concat();
         e.restore(&in_fault).unwrap();
         assert!(!e.simulator().on_reset_pivots());
         assert!(
-            trace(&mut e, 94) == from_fault,
+            voltage_trace(&mut e, 94) == from_fault,
             "{id}: restored in the fault"
         );
         assert_eq!(e.simulator().stats().factorizations, factorizations);
@@ -578,11 +567,11 @@ fn a_restore_across_fresh_pivots_repeats_the_same_steps_bit_for_bit() {
             "{id}: back on the reset's pivots"
         );
         assert!(
-            trace(&mut e, 6) == into_fault,
+            voltage_trace(&mut e, 6) == into_fault,
             "{id}: restored before the fault"
         );
         assert!(
-            trace(&mut e, 94) == from_fault,
+            voltage_trace(&mut e, 94) == from_fault,
             "{id}: on, past the clearing"
         );
         // Forward past the clearing from the reset's pivots: the fault's are chosen again.
@@ -590,35 +579,38 @@ fn a_restore_across_fresh_pivots_repeats_the_same_steps_bit_for_bit() {
         e.restore(&after_clearing).unwrap();
         assert!(!e.simulator().on_reset_pivots());
         assert!(
-            trace(&mut e, 60) == after,
+            voltage_trace(&mut e, 60) == after,
             "{id}: after the clearing, from the reset's pivots"
         );
         // Through the fault again (its pivots chosen by another factorization of the same
         // matrix), then forward past the clearing.
         e.restore(&before_fault).unwrap();
         assert!(
-            trace(&mut e, 40) == [into_fault.clone(), past_clearing].concat(),
+            voltage_trace(&mut e, 40) == [into_fault.clone(), past_clearing].concat(),
             "{id}"
         );
         e.restore(&after_clearing).unwrap();
         assert!(
-            trace(&mut e, 60) == after,
+            voltage_trace(&mut e, 60) == after,
             "{id}: after the clearing, from equal pivots"
         );
         // A later episode, then back into the first one.
         to_fault(&mut e);
-        assert!(trace(&mut e, 6) == into_fault, "{id}: a new episode");
+        assert!(
+            voltage_trace(&mut e, 6) == into_fault,
+            "{id}: a new episode"
+        );
         e.restore(&after_clearing).unwrap();
         assert!(
-            trace(&mut e, 60) == after,
+            voltage_trace(&mut e, 60) == after,
             "{id}: after the clearing, in a new episode"
         );
         // And a restore that needs no new factors leaves the ones in force.
         let again = e.snapshot();
-        let end = trace(&mut e, 10);
+        let end = voltage_trace(&mut e, 10);
         e.restore(&again).unwrap();
         assert!(
-            trace(&mut e, 10) == end,
+            voltage_trace(&mut e, 10) == end,
             "{id}: restored without an event between"
         );
     }
