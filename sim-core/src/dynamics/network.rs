@@ -124,20 +124,14 @@ impl NetworkMatrix {
         pivoted: bool,
     ) -> Result<(), DynamicError> {
         self.event_values(net, machines);
-        let rebuilt = self.rebuild_values(source, pivoted);
+        let rebuilt = self.rebuild_factors(source, pivoted);
+        if rebuilt.is_err() {
+            // No pivots are in force any more: forgotten, so the next rebuild pivots afresh.
+            self.forget_pivots();
+        }
         // New factors (or, after an error, none): no cached driving point holds.
         self.new_epoch();
         rebuilt.map_err(|message| DynamicError::Network { t, message })
-    }
-
-    fn rebuild_values(&mut self, source: &Arc<Vec<C64>>, pivoted: bool) -> Result<(), String> {
-        // On any error no pivots are in force any more: forgotten, so that the next rebuild
-        // pivots afresh.
-        let rebuilt = self.rebuild_factors(source, pivoted);
-        if rebuilt.is_err() {
-            self.forget_pivots();
-        }
-        rebuilt
     }
 
     fn rebuild_factors(&mut self, source: &Arc<Vec<C64>>, pivoted: bool) -> Result<(), String> {
