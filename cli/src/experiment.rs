@@ -1005,32 +1005,38 @@ impl Report<'_> {
         let mut parts = Vec::new();
         let mut unknown = Vec::new();
         let mut add = |name: String, runs: &[&Vec<ScenarioResult>]| {
-            let per_run: Option<Vec<(usize, usize)>> = runs
+            // (scenarios with any, solutions) of each run whose every row has the count.
+            let counts: Vec<(usize, usize)> = runs
                 .iter()
-                .map(|rows| {
+                .filter_map(|rows| {
                     rows.iter().try_fold((0, 0), |(with, total), r| {
                         let n = r.unconverged_network_solutions?;
                         Some((with + usize::from(n > 0), total + n))
                     })
                 })
                 .collect();
-            match per_run {
-                Some(counts) if counts.len() == 1 => {
-                    let (with, total) = counts[0];
-                    parts.push(format!("{name} {with} ({total} solutions)"));
-                }
-                Some(counts) if !counts.is_empty() => {
+            let total: usize = counts.iter().map(|&(_, t)| t).sum();
+            let mut part = match counts.len() {
+                0 => return unknown.push(name),
+                1 => format!("{name} {} ({total} solutions", counts[0].0),
+                k => {
                     let with: Vec<f64> = counts.iter().map(|&(w, _)| w as f64).collect();
-                    let total: usize = counts.iter().map(|&(_, t)| t).sum();
                     let spread = es_core::experiment::Spread::of(&with);
-                    parts.push(format!(
-                        "{name} {} ({total} solutions over {} runs)",
-                        fmt_spread(&spread, 1),
-                        counts.len()
-                    ));
+                    format!(
+                        "{name} {} ({total} solutions over {k} runs",
+                        fmt_spread(&spread, 1)
+                    )
                 }
-                _ => unknown.push(name),
+            };
+            if counts.len() < runs.len() {
+                part.push_str(&format!(
+                    "; {} of its {} runs written before the count was kept",
+                    runs.len() - counts.len(),
+                    runs.len()
+                ));
             }
+            part.push(')');
+            parts.push(part);
         };
         for &m in &self.cfg.methods {
             let seeds = self.method_runs(m);
@@ -1546,6 +1552,90 @@ mod tests {
         let fewer_seeds = preset.replace("seeds = [1, 2, 3]", "seeds = [1, 2]");
         assert_ne!(fewer_seeds, preset);
         assert!(!same(preset, &fewer_seeds));
+    }
+
+    #[test]
+    fn result_rows_of_both_layouts_parse_and_others_do_not() {
+        let old = "test/pf1/bus3,-12.5,true,false,40.5,0,0,24";
+        let r = parse_result(old).unwrap();
+        assert_eq!(
+            (r.scenario.as_str(), r.reward, r.adaptation_rollouts),
+            ("test/pf1/bus3", -12.5, 24)
+        );
+        assert_eq!(r.unconverged_network_solutions, None);
+        assert_eq!(
+            parse_result(&format!("{old},")).unwrap(),
+            r,
+            "empty ninth field"
+        );
+        let new = parse_result(&format!("{old},7")).unwrap();
+        assert_eq!(new.unconverged_network_solutions, Some(7));
+        // Written and read back, in either case.
+        for row in [&r, &new] {
+            let line = result_line(row);
+            assert_eq!(&parse_result(line.trim_end()).unwrap(), row);
+        }
+        for bad in [
+            format!("{old},7,8"),
+            format!("{old},x"),
+            "a,b".to_string(),
+            old.replace("true", "yes"),
+        ] {
+            assert!(parse_result(&bad).is_none(), "{bad}");
+        }
+        assert!(known_header(RESULT_HEADER) && known_header(LEGACY_RESULT_HEADER));
+        assert!(!known_header("scenario,reward"));
+    }
+
+    #[test]
+    fn a_progress_file_in_the_old_layout_is_resumed_and_rewritten_in_the_new() {
+        let dir = std::env::temp_dir().join(format!("fidvr-legacy-{}", std::process::id()));
+        std::fs::remove_dir_all(&dir).ok();
+        std::fs::create_dir_all(&dir).unwrap();
+        let scenarios: Vec<FaultScenario> = ScenarioSet::Test.scenarios()[..3].to_vec();
+        let row = |k: usize| format!("{},-{k}00.5,false,false,1{k}.5,0,0,0", scenarios[k].id);
+        // Two whole old-layout rows and a torn third.
+        let path = dir.join("old.partial");
+        let torn = row(2);
+        let text = format!(
+            "{LEGACY_RESULT_HEADER}\n{}\n{}\n{}",
+            row(0),
+            row(1),
+            &torn[..torn.len() - 4]
+        );
+        std::fs::write(&path, text).unwrap();
+        let done = read_progress(&path, &scenarios);
+        assert_eq!(done.len(), 2);
+        assert!(done
+            .values()
+            .all(|r| r.unconverged_network_solutions.is_none()));
+        // Opened to go on, it is rewritten under the new header, the unknown counts empty,
+        // and reads back the same.
+        let progress = Progress::open(&path, &done).unwrap();
+        let mut third = parse_result(&row(2)).unwrap();
+        third.unconverged_network_solutions = Some(3);
+        progress.push(&third).unwrap();
+        drop(progress);
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(text.starts_with(&format!("{RESULT_HEADER}\n")), "{text}");
+        assert_eq!(
+            text.lines().filter(|l| l.ends_with(",0,0,0,")).count(),
+            2,
+            "{text}"
+        );
+        let again = read_progress(&path, &scenarios);
+        assert_eq!(again.len(), 3);
+        assert_eq!(
+            again[&scenarios[2].id].unconverged_network_solutions,
+            Some(3)
+        );
+        assert_eq!(again[&scenarios[0].id], done[&scenarios[0].id]);
+        // A whole CSV mixing both kinds of row is read as it is.
+        let rows: Vec<ScenarioResult> = again.values().cloned().collect();
+        let csv = dir.join("mixed.csv");
+        write_results(&csv, &rows).unwrap();
+        assert_eq!(read_results(&csv).unwrap(), rows);
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
