@@ -50,7 +50,6 @@ pub struct SimSnapshot {
     resolve_pending: bool,
     injections_current: bool,
     scheduled_only: bool,
-    on_reset_pivots: bool,
     matrix_epoch: u64,
     /// What the factors in force came from (see `NetworkMatrix::pivot_source`): shared, not
     /// copied.
@@ -119,7 +118,6 @@ impl Simulator {
         snap.resolve_pending = self.resolve_pending;
         snap.injections_current = it.injections_current;
         snap.scheduled_only = self.scheduled_only;
-        snap.on_reset_pivots = self.on_reset_pivots();
         snap.matrix_epoch = self.matrix.matrix_epoch;
         if !Arc::ptr_eq(&snap.pivot_source, &self.matrix.pivot_source) {
             snap.pivot_source = Arc::clone(&self.matrix.pivot_source);
@@ -157,6 +155,11 @@ impl Simulator {
         self.matrix.on_base_pivots()
     }
 
+    /// Whether `snap`'s factors were on the pivots this simulator's resets choose.
+    fn on_reset_pivots_of(&self, snap: &SimSnapshot) -> bool {
+        Arc::ptr_eq(&snap.pivot_source, &self.matrix.base_source)
+    }
+
     /// Continues this run from `snap`, a snapshot of another run of this simulator with the
     /// same schedule and the same tracked buses, taken at the same or a later time, when
     /// nothing but the schedule has acted on either since its reset: both follow one
@@ -176,7 +179,7 @@ impl Simulator {
         if !(self.scheduled_only
             && snap.scheduled_only
             && self.on_reset_pivots()
-            && snap.on_reset_pivots
+            && self.on_reset_pivots_of(snap)
             && then >= self.time()
             && snap.tracked == self.tracked.buses
             && snap.events == self.queue.events)
@@ -210,7 +213,7 @@ impl Simulator {
         if !(self.is_pristine()
             && snap.is_pristine()
             && self.on_reset_pivots()
-            && snap.on_reset_pivots
+            && self.on_reset_pivots_of(snap)
             && then >= now
             && schedule_waits
             && snap.tracked == self.tracked.buses)
