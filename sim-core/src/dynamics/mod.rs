@@ -11,8 +11,8 @@
 //! one forward/back substitution. A/C motors, load scaling and constant-current/power loads
 //! enter the right-hand side as injections and are iterated, so they never refactorize. Events
 //! fall on step boundaries (an event between grid points ends a partial step there); after an
-//! event the network is re-solved with the states frozen. ARCHITECTURE.md records why this
-//! scheme was chosen over an implicit simultaneous one.
+//! event the network is re-solved with the states frozen. `docs/simulator-design.md` ("Why not
+//! implicit trapezoid") records why this scheme was chosen over an implicit simultaneous one.
 
 //!
 //! # Layout

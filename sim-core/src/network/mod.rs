@@ -1,7 +1,7 @@
 //! The per-unit network model built from a [`Case`]: buses, branch admittances, shunts, loads
 //! and generators on the system MVA base, with out-of-service elements dropped and islands found.
 //!
-//! Conventions (all documented in ARCHITECTURE.md as well):
+//! Conventions (also in `docs/simulator-design.md`, "Network conventions"):
 //! - Every branch is a two-port with admittances `y_ff, y_ft, y_tf, y_tt` so that
 //!   `I_from = y_ff V_from + y_ft V_to` and `I_to = y_tf V_from + y_tt V_to` (pu, system base).
 //! - A two-winding transformer is `bus I -- t1:1 -- Z -- 1:t2 -- bus J`, with the complex ratio
