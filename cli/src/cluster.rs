@@ -356,6 +356,11 @@ pub struct SubmitArgs {
     /// send their paths (relative to it) instead of reading them here and sending their texts.
     #[arg(long)]
     data_dir_files: bool,
+    /// Continue from this checkpoint (a `checkpoint.json` of `fidvr train`, or of a job in a
+    /// coordinator's state directory, e.g. one that failed): the spec must be the one it was
+    /// trained with, except for a larger `iterations`.
+    #[arg(long, value_name = "FILE")]
+    resume_checkpoint: Option<PathBuf>,
 }
 
 /// Carries the text of every case file the spec's environment names inline (read here, from
@@ -409,13 +414,18 @@ pub fn submit(args: SubmitArgs) -> Result<(), Failure> {
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_default()
     });
+    let spec_toml = spec.to_toml();
+    let resume_checkpoint = match &args.resume_checkpoint {
+        None => Vec::new(),
+        Some(path) => read_submitted_checkpoint(path, &spec, spec_toml.len())?,
+    };
     runtime()?.block_on(async {
         let mut c = args.client.connect().await?;
         let reply = c
             .submit(v1::SubmitRequest {
-                spec_toml: spec.to_toml(),
+                spec_toml,
                 name,
-                resume_checkpoint: Vec::new(),
+                resume_checkpoint,
             })
             .await
             .map_err(status_error)?
@@ -423,6 +433,43 @@ pub fn submit(args: SubmitArgs) -> Result<(), Failure> {
         println!("{}", reply.job_id);
         Ok(())
     })
+}
+
+/// The checkpoint a submission continues from, checked here so that a wrong file is named
+/// before anything is sent: a checkpoint of the spec's training config (the coordinator
+/// checks it again, and its environment), with iterations left to run, and small enough to
+/// travel with the spec in one request.
+fn read_submitted_checkpoint(
+    path: &Path,
+    spec: &proto::job::JobSpec,
+    spec_bytes: usize,
+) -> Result<Vec<u8>, Failure> {
+    // The coordinator decodes a submission of up to twice the largest spec.
+    let room = (2 * proto::MAX_SPEC_BYTES).saturating_sub(spec_bytes + 4096);
+    let size = std::fs::metadata(path)
+        .with_context(|| format!("cannot read {}", path.display()))?
+        .len();
+    if size > room as u64 {
+        return Err(Failure::Input(anyhow!(
+            "{}: {size} bytes, more than the {room} a submission has room for beside its spec",
+            path.display()
+        )));
+    }
+    let (bytes, cp) = crate::train::read_resume_checkpoint(
+        path,
+        &spec.train,
+        "submit the spec the job was started with (only `iterations` may change)",
+    )?;
+    let done = cp.optimizer.iteration();
+    if done >= spec.train.iterations {
+        return Err(Failure::Input(anyhow!(
+            "{}: the checkpoint already has {done} iterations and the spec asks for {}: \
+             raise `iterations` to train on",
+            path.display(),
+            spec.train.iterations
+        )));
+    }
+    Ok(bytes)
 }
 
 /// Arguments of `fidvr watch`.

@@ -272,6 +272,41 @@ pub(crate) struct Trained {
     pub(crate) wall_s: f64,
 }
 
+/// Reads the checkpoint at `path` that a run of `train` is to continue from. Refused, naming
+/// the file, when it is not a checkpoint (or its seal does not match) or when it was trained
+/// with another config: only the iteration count may differ, and a different config is not
+/// silently replaced by the checkpoint's (which would train one method and report another).
+/// The differences are listed, the checkpoint's value first, and `remedy` ends the message.
+pub(crate) fn read_resume_checkpoint(
+    path: &Path,
+    train: &TrainConfig,
+    remedy: &str,
+) -> Result<(Vec<u8>, es_core::train::Checkpoint), Failure> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let cp = coordinator::store::open_checkpoint(&bytes)
+        .map_err(|e| anyhow!("{} is not a checkpoint: {e}", path.display()))?;
+    let mut given = train.clone();
+    given.iterations = cp.config.iterations;
+    if given != cp.config {
+        let as_table = |c: &TrainConfig| toml::Table::try_from(c).unwrap_or_default();
+        let differences = sim_core::env::config::settings_differences(
+            &as_table(&cp.config),
+            &as_table(&given),
+            5,
+        );
+        return Err(Failure::Input(anyhow!(
+            "{} was trained with another config than the one given (the checkpoint's value, then the given one): {}; {remedy}",
+            path.display(),
+            if differences.is_empty() {
+                "they differ".to_string()
+            } else {
+                differences.join("; ")
+            }
+        )));
+    }
+    Ok((bytes, cp))
+}
+
 /// Trains `spec` as a job into `out` (metrics.jsonl, checkpoint.json, policy.json,
 /// training.png), continuing from `out/checkpoint.json` when `resume`. Returns `None` when
 /// the checkpoint already has every iteration.
@@ -295,11 +330,11 @@ pub(crate) fn train_into(
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let checkpoint_path = out.join("checkpoint.json");
     let resume_bytes = if resume {
-        let bytes = std::fs::read(&checkpoint_path)
-            .with_context(|| format!("cannot read {}", checkpoint_path.display()))?;
-        let cp = coordinator::store::open_checkpoint(&bytes).map_err(|e| {
-            anyhow::anyhow!("{} is not a checkpoint: {e}", checkpoint_path.display())
-        })?;
+        let (bytes, cp) = read_resume_checkpoint(
+            &checkpoint_path,
+            &spec.train,
+            "resume with the config the run started from, or start afresh with --force",
+        )?;
         if cp.optimizer.iteration() >= spec.train.iterations {
             println!(
                 "nothing to do: the checkpoint already has {} iterations",
@@ -307,29 +342,7 @@ pub(crate) fn train_into(
             );
             return Ok(None);
         }
-        // The checkpoint carries its own config; only the iteration count may differ from
-        // it. Another config is refused rather than silently replaced by the checkpoint's
-        // (which would train one method and report another).
         let iterations = spec.train.iterations;
-        let mut given = spec.train.clone();
-        given.iterations = cp.config.iterations;
-        if given != cp.config {
-            let as_table = |c: &TrainConfig| toml::Table::try_from(c).unwrap_or_default();
-            let differences = sim_core::env::config::settings_differences(
-                &as_table(&cp.config),
-                &as_table(&given),
-                5,
-            );
-            return Err(Failure::Input(anyhow::anyhow!(
-                "{} was trained with another config than the one given (the checkpoint's value, then the given one): {}; resume with the config the run started from, or start afresh with --force",
-                checkpoint_path.display(),
-                if differences.is_empty() {
-                    "they differ".to_string()
-                } else {
-                    differences.join("; ")
-                }
-            )));
-        }
         spec.train = cp.config.clone();
         spec.train.iterations = iterations;
         // Iterations logged after the checkpoint by the interrupted process are run again:

@@ -635,3 +635,83 @@ fn a_cancelled_job_ends_cancelled_and_evaluate_runs_the_policy_on_the_workers() 
         "{listed}"
     );
 }
+
+#[test]
+fn a_cancelled_job_submitted_again_from_its_checkpoint_gives_the_bits_of_an_uninterrupted_run() {
+    let _serial = serial();
+    let one = reference();
+    let dir = temp_dir("resubmit");
+    let state = dir.join("state");
+    let c = start_coordinator(&state, "127.0.0.1:0", &[], "http");
+    let _w = start_worker(&c.url, 2, &[], &dir.join("w.log"));
+    // The smoke job with more iterations: only the count may differ from the spec it is
+    // continued with.
+    let long = smoke_spec(&dir, "long.toml", &["iterations = 50"]);
+    let job = submit(&c.url, &long, &[]);
+    wait_for_iteration(&state, &job, 2, Duration::from_secs(120));
+    let out = fidvr(&["cancel", "--coordinator", &c.url, &job]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let start = Instant::now();
+    while !String::from_utf8_lossy(&fidvr(&["jobs", "--coordinator", &c.url]).stdout)
+        .contains("cancelled")
+    {
+        assert!(start.elapsed().as_secs() < 60, "the job never ended");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let checkpoint = state.join("jobs").join(&job).join("checkpoint.json");
+    let cp = checkpoint.to_str().unwrap();
+    let done = metrics_lines(&state, &job)
+        .iter()
+        .filter_map(|l| l["iteration"].as_u64())
+        .max()
+        .unwrap();
+    assert!((2..4).contains(&done), "cancelled after iteration {done}");
+
+    // Refused here, naming the file, before anything is sent: not a checkpoint, another
+    // config, nothing left to train.
+    let refused = |spec: &str, file: &str, words: &[&str]| {
+        let out = fidvr(&[
+            "submit",
+            "--coordinator",
+            &c.url,
+            spec,
+            "--resume-checkpoint",
+            file,
+        ]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{stderr}");
+        for w in words.iter().chain(&[file]) {
+            assert!(stderr.contains(w), "{w:?} missing: {stderr}");
+        }
+    };
+    let garbage = dir.join("garbage.json");
+    std::fs::write(&garbage, "{\"not\": \"a checkpoint\"}").unwrap();
+    refused(
+        "configs/smoke.toml",
+        garbage.to_str().unwrap(),
+        &["is not a checkpoint"],
+    );
+    let reseeded = smoke_spec(&dir, "reseeded.toml", &["seed = 12345"]);
+    refused(&reseeded, cp, &["another config", "seed"]);
+    let short = smoke_spec(&dir, "short.toml", &[&format!("iterations = {done}")]);
+    refused(&short, cp, &["already has", "raise `iterations`"]);
+
+    // The smoke spec from the checkpoint: the uninterrupted run's policy, byte for byte.
+    let resumed = submit(&c.url, "configs/smoke.toml", &["--resume-checkpoint", cp]);
+    let watched = watch_ok(&c.url, &resumed, &[]);
+    assert!(watched.contains("iteration 4/4"), "{watched}");
+    assert!(one == fetch(&c.url, &resumed, &dir.join("policy.json"), &[]).as_slice());
+    let its: Vec<u64> = metrics_lines(&state, &resumed)
+        .iter()
+        .map(|l| l["iteration"].as_u64().unwrap())
+        .collect();
+    assert_eq!(
+        its,
+        ((done + 1)..=4).collect::<Vec<_>>(),
+        "only the iterations left"
+    );
+}
