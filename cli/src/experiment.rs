@@ -899,6 +899,45 @@ fn episodes(points: &Path) -> Option<u64> {
         .next_back()
 }
 
+/// One controller's part of the report's "approximate" line: over its runs, the scenarios per
+/// run whose episode had network solutions short of the tolerance, and how many such
+/// solutions there were in all. A run whose rows lack the count (written before it was kept)
+/// is left out and said to be; `None` when no run has it.
+fn approximate_summary(name: &str, runs: &[&Vec<ScenarioResult>]) -> Option<String> {
+    // (scenarios with any, solutions) of each run whose every row has the count.
+    let counts: Vec<(usize, usize)> = runs
+        .iter()
+        .filter_map(|rows| {
+            rows.iter().try_fold((0, 0), |(with, total), r| {
+                let n = r.unconverged_network_solutions?;
+                Some((with + usize::from(n > 0), total + n))
+            })
+        })
+        .collect();
+    let total: usize = counts.iter().map(|&(_, t)| t).sum();
+    let mut part = match counts.len() {
+        0 => return None,
+        1 => format!("{name} {} ({total} solutions", counts[0].0),
+        k => {
+            let with: Vec<f64> = counts.iter().map(|&(w, _)| w as f64).collect();
+            let spread = es_core::experiment::Spread::of(&with);
+            format!(
+                "{name} {} ({total} solutions over {k} runs",
+                fmt_spread(&spread, 1)
+            )
+        }
+    };
+    if counts.len() < runs.len() {
+        part.push_str(&format!(
+            "; {} of its {} runs written before the count was kept",
+            runs.len() - counts.len(),
+            runs.len()
+        ));
+    }
+    part.push(')');
+    Some(part)
+}
+
 fn fmt_spread(s: &es_core::experiment::Spread, digits: usize) -> String {
     if s.std == 0.0 {
         format!("{:.*}", digits, s.mean)
@@ -1004,40 +1043,11 @@ impl Report<'_> {
     fn approximate_section(&self) -> String {
         let mut parts = Vec::new();
         let mut unknown = Vec::new();
-        let mut add = |name: String, runs: &[&Vec<ScenarioResult>]| {
-            // (scenarios with any, solutions) of each run whose every row has the count.
-            let counts: Vec<(usize, usize)> = runs
-                .iter()
-                .filter_map(|rows| {
-                    rows.iter().try_fold((0, 0), |(with, total), r| {
-                        let n = r.unconverged_network_solutions?;
-                        Some((with + usize::from(n > 0), total + n))
-                    })
-                })
-                .collect();
-            let total: usize = counts.iter().map(|&(_, t)| t).sum();
-            let mut part = match counts.len() {
-                0 => return unknown.push(name),
-                1 => format!("{name} {} ({total} solutions", counts[0].0),
-                k => {
-                    let with: Vec<f64> = counts.iter().map(|&(w, _)| w as f64).collect();
-                    let spread = es_core::experiment::Spread::of(&with);
-                    format!(
-                        "{name} {} ({total} solutions over {k} runs",
-                        fmt_spread(&spread, 1)
-                    )
-                }
+        let mut add =
+            |name: String, runs: &[&Vec<ScenarioResult>]| match approximate_summary(&name, runs) {
+                Some(part) => parts.push(part),
+                None => unknown.push(name),
             };
-            if counts.len() < runs.len() {
-                part.push_str(&format!(
-                    "; {} of its {} runs written before the count was kept",
-                    runs.len() - counts.len(),
-                    runs.len()
-                ));
-            }
-            part.push(')');
-            parts.push(part);
-        };
         for &m in &self.cfg.methods {
             let seeds = self.method_runs(m);
             if !seeds.is_empty() {
@@ -1482,6 +1492,40 @@ impl Report<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_approximate_line_counts_recorded_runs_and_names_the_others() {
+        let row = |n: Option<usize>| ScenarioResult {
+            scenario: "s".into(),
+            reward: -1.0,
+            failed: false,
+            failed_sustained: false,
+            shed_mw: 0.0,
+            decision_s: 0.0,
+            decisions: 1,
+            adaptation_rollouts: 0,
+            unconverged_network_solutions: n,
+        };
+        // Three seeds: two recorded (2 and 4 scenarios with any, 3 + 10 solutions), one in the
+        // old layout; a run with one row missing its count counts as not recorded.
+        let a = vec![row(Some(1)), row(Some(2)), row(Some(0))];
+        let b = vec![row(Some(4)), row(Some(3)), row(Some(2)), row(Some(1))];
+        let old = vec![row(None), row(None)];
+        let torn = vec![row(Some(5)), row(None)];
+        assert_eq!(
+            approximate_summary("ars", &[&a, &b, &old]).as_deref(),
+            Some("ars 3.0 ± 1.4 (13 solutions over 2 runs; 1 of its 3 runs written before the count was kept)")
+        );
+        assert_eq!(
+            approximate_summary("ars", &[&a, &torn]).as_deref(),
+            Some("ars 2 (3 solutions; 1 of its 2 runs written before the count was kept)")
+        );
+        assert_eq!(
+            approximate_summary("mpc", &[&b]).as_deref(),
+            Some("mpc 4 (10 solutions)")
+        );
+        assert_eq!(approximate_summary("none", &[&old, &torn]), None);
+    }
 
     #[test]
     fn a_resumed_runs_training_time_is_the_sum_of_its_segments() {

@@ -42,7 +42,7 @@ use tonic::{Code, Status};
 pub struct WorkerConfig {
     /// Coordinator URL (`http://host:port`, or `https://` with TLS).
     pub coordinator: String,
-    /// Simulation threads (one episode each).
+    /// Simulation threads (one episode each); 0 is taken as 1.
     pub threads: usize,
     /// CA (PEM) to verify the coordinator's certificate.
     pub ca: Option<Vec<u8>>,
