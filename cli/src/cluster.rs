@@ -414,10 +414,21 @@ pub fn submit(args: SubmitArgs) -> Result<(), Failure> {
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_default()
     });
+    let limit = coordinator::service::MAX_NAME_BYTES;
+    if name.len() > limit {
+        return Err(Failure::Input(anyhow!(
+            "--name: {} bytes, at most {limit}",
+            name.len()
+        )));
+    }
     let spec_toml = spec.to_toml();
     let resume_checkpoint = match &args.resume_checkpoint {
         None => Vec::new(),
-        Some(path) => read_submitted_checkpoint(path, &spec, spec_toml.len())?,
+        Some(path) => read_submitted_checkpoint(
+            path,
+            &spec,
+            crate::train::checkpoint_room(spec_toml.len(), name.len()),
+        )?,
     };
     runtime()?.block_on(async {
         let mut c = args.client.connect().await?;
@@ -428,7 +439,20 @@ pub fn submit(args: SubmitArgs) -> Result<(), Failure> {
                 resume_checkpoint,
             })
             .await
-            .map_err(status_error)?
+            .map_err(|s| match &args.resume_checkpoint {
+                // The coordinator names the wire field: name the file it came from.
+                Some(path)
+                    if s.code() == tonic::Code::InvalidArgument
+                        && s.message().starts_with("resume_checkpoint:") =>
+                {
+                    Failure::Input(anyhow!(
+                        "{}: INVALID_ARGUMENT: {}",
+                        path.display(),
+                        s.message()
+                    ))
+                }
+                _ => status_error(s),
+            })?
             .into_inner();
         println!("{}", reply.job_id);
         Ok(())
@@ -436,27 +460,18 @@ pub fn submit(args: SubmitArgs) -> Result<(), Failure> {
 }
 
 /// The checkpoint a submission continues from, checked here so that a wrong file is named
-/// before anything is sent: a checkpoint of the spec's training config (the coordinator
-/// checks it again, and its environment), with iterations left to run, and small enough to
-/// travel with the spec in one request.
+/// before anything is sent: small enough to travel with the spec in one request, a
+/// checkpoint of the spec's training config (the coordinator checks it again, and its
+/// environment), with iterations left to run.
 fn read_submitted_checkpoint(
     path: &Path,
     spec: &proto::job::JobSpec,
-    spec_bytes: usize,
+    room: usize,
 ) -> Result<Vec<u8>, Failure> {
-    // The coordinator decodes a submission of up to twice the largest spec.
-    let room = (2 * proto::MAX_SPEC_BYTES).saturating_sub(spec_bytes + 4096);
-    let size = std::fs::metadata(path)
-        .with_context(|| format!("cannot read {}", path.display()))?
-        .len();
-    if size > room as u64 {
-        return Err(Failure::Input(anyhow!(
-            "{}: {size} bytes, more than the {room} a submission has room for beside its spec",
-            path.display()
-        )));
-    }
-    let (bytes, cp) = crate::train::read_resume_checkpoint(
+    let (bytes, cp) = crate::train::open_resume_checkpoint(path, room)?;
+    crate::train::check_resume_config(
         path,
+        &cp,
         &spec.train,
         "submit the spec the job was started with (only `iterations` may change)",
     )?;

@@ -272,39 +272,61 @@ pub(crate) struct Trained {
     pub(crate) wall_s: f64,
 }
 
-/// Reads the checkpoint at `path` that a run of `train` is to continue from. Refused, naming
-/// the file, when it is not a checkpoint (or its seal does not match) or when it was trained
-/// with another config: only the iteration count may differ, and a different config is not
-/// silently replaced by the checkpoint's (which would train one method and report another).
-/// The differences are listed, the checkpoint's value first, and `remedy` ends the message.
-pub(crate) fn read_resume_checkpoint(
+/// Room for a checkpoint in one `Submit` request beside a spec and a job name of these sizes
+/// (and the message's framing).
+pub(crate) fn checkpoint_room(spec_bytes: usize, name_bytes: usize) -> usize {
+    proto::MAX_SUBMIT_BYTES.saturating_sub(spec_bytes + name_bytes + 1024)
+}
+
+/// Reads the checkpoint at `path` that a run is to continue from: refused, naming the file,
+/// when it is larger than `room` bytes (it would not fit the request that carries it) or is
+/// not a checkpoint (or its seal does not match).
+pub(crate) fn open_resume_checkpoint(
     path: &Path,
-    train: &TrainConfig,
-    remedy: &str,
+    room: usize,
 ) -> Result<(Vec<u8>, es_core::train::Checkpoint), Failure> {
+    let size = std::fs::metadata(path)
+        .with_context(|| format!("cannot read {}", path.display()))?
+        .len();
+    if size > room as u64 {
+        return Err(Failure::Input(anyhow!(
+            "{}: {size} bytes, more than the {room} a submission has room for beside its spec",
+            path.display()
+        )));
+    }
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
     let cp = coordinator::store::open_checkpoint(&bytes)
         .map_err(|e| anyhow!("{} is not a checkpoint: {e}", path.display()))?;
+    Ok((bytes, cp))
+}
+
+/// Refuses a checkpoint (read from `path`) trained with another config than `train`: only
+/// the iteration count may differ, and a different config is not silently replaced by the
+/// checkpoint's (which would train one method and report another). The differences are
+/// listed, the checkpoint's value first, and `remedy` ends the message.
+pub(crate) fn check_resume_config(
+    path: &Path,
+    cp: &es_core::train::Checkpoint,
+    train: &TrainConfig,
+    remedy: &str,
+) -> Result<(), Failure> {
     let mut given = train.clone();
     given.iterations = cp.config.iterations;
-    if given != cp.config {
-        let as_table = |c: &TrainConfig| toml::Table::try_from(c).unwrap_or_default();
-        let differences = sim_core::env::config::settings_differences(
-            &as_table(&cp.config),
-            &as_table(&given),
-            5,
-        );
-        return Err(Failure::Input(anyhow!(
-            "{} was trained with another config than the one given (the checkpoint's value, then the given one): {}; {remedy}",
-            path.display(),
-            if differences.is_empty() {
-                "they differ".to_string()
-            } else {
-                differences.join("; ")
-            }
-        )));
+    if given == cp.config {
+        return Ok(());
     }
-    Ok((bytes, cp))
+    let as_table = |c: &TrainConfig| toml::Table::try_from(c).unwrap_or_default();
+    let differences =
+        sim_core::env::config::settings_differences(&as_table(&cp.config), &as_table(&given), 5);
+    Err(Failure::Input(anyhow!(
+        "{} was trained with another config than the one given (the checkpoint's value, then the given one): {}; {remedy}",
+        path.display(),
+        if differences.is_empty() {
+            "they differ".to_string()
+        } else {
+            differences.join("; ")
+        }
+    )))
 }
 
 /// Trains `spec` as a job into `out` (metrics.jsonl, checkpoint.json, policy.json,
@@ -330,11 +352,8 @@ pub(crate) fn train_into(
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let checkpoint_path = out.join("checkpoint.json");
     let resume_bytes = if resume {
-        let (bytes, cp) = read_resume_checkpoint(
-            &checkpoint_path,
-            &spec.train,
-            "resume with the config the run started from, or start afresh with --force",
-        )?;
+        let room = checkpoint_room(spec.to_toml().len(), name.len());
+        let (bytes, cp) = open_resume_checkpoint(&checkpoint_path, room)?;
         if cp.optimizer.iteration() >= spec.train.iterations {
             println!(
                 "nothing to do: the checkpoint already has {} iterations",
@@ -342,6 +361,12 @@ pub(crate) fn train_into(
             );
             return Ok(None);
         }
+        check_resume_config(
+            &checkpoint_path,
+            &cp,
+            &spec.train,
+            "resume with the config the run started from, or start afresh with --force",
+        )?;
         let iterations = spec.train.iterations;
         spec.train = cp.config.clone();
         spec.train.iterations = iterations;

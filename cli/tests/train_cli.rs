@@ -364,3 +364,48 @@ fn thread_and_worker_counts_outside_their_bounds_are_refused_naming_the_flag() {
     }
     assert!(!out_dir.exists(), "a refused command wrote its output");
 }
+
+#[test]
+fn a_checkpoint_larger_than_two_specs_resumes() {
+    // A large policy with a 16-vector guided subspace: after one iteration its checkpoint is
+    // about 18 MB of JSON, more than the 16 MiB a submission once had room for (a paper-size
+    // run's reaches 19 MB), and resuming must get it to the coordinator all the same.
+    let dir = std::env::temp_dir().join(format!("fidvr-big-checkpoint-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    std::fs::create_dir_all(&dir).unwrap();
+    let smoke = std::fs::read_to_string(repo_root().join("configs/smoke.toml")).unwrap();
+    let big = smoke
+        .replace("lstm = 8", "lstm = 184")
+        .replace("fc = 8", "fc = 184")
+        .replace("subspace = 2", "subspace = 16")
+        .replace("iterations = 4", "iterations = 1")
+        .replace("eval_every = 4", "eval_every = 100");
+    assert_ne!(big, smoke);
+    let config = dir.join("big.toml");
+    std::fs::write(&config, big).unwrap();
+    let (c, out) = (config.to_str().unwrap(), dir.join("out"));
+    let o = out.to_str().unwrap();
+    let first = fidvr(&["train", "--config", c, "--out", o]);
+    assert!(first.status.success(), "{}", stderr(&first));
+    let size = std::fs::metadata(out.join("checkpoint.json"))
+        .unwrap()
+        .len();
+    assert!(size > 16 << 20, "the checkpoint has only {size} bytes");
+    let resumed = fidvr(&[
+        "train",
+        "--config",
+        c,
+        "--out",
+        o,
+        "--resume",
+        "--iterations",
+        "2",
+    ]);
+    assert!(resumed.status.success(), "{}", stderr(&resumed));
+    assert!(
+        String::from_utf8_lossy(&resumed.stdout).contains("trained GuidedMetaEsTam for 2 iterations"),
+        "{}",
+        String::from_utf8_lossy(&resumed.stdout)
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

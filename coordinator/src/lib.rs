@@ -337,11 +337,11 @@ pub async fn start(config: CoordinatorConfig) -> Result<Running, StartError> {
             message: format!("TLS: {e}"),
         })?;
     }
-    // Requests are a spec (at most MAX_SPEC_BYTES) and perhaps a checkpoint to resume;
-    // replies carry parameter versions.
+    // Requests are a spec (at most MAX_SPEC_BYTES) and perhaps a checkpoint to resume
+    // (MAX_SUBMIT_BYTES in all); replies carry parameter versions.
     let jobs = InterceptedService::new(
         JobsServer::new(service::JobsService(shared.clone()))
-            .max_decoding_message_size(2 * proto::MAX_SPEC_BYTES)
+            .max_decoding_message_size(proto::MAX_SUBMIT_BYTES)
             .max_encoding_message_size(proto::MAX_MESSAGE_BYTES),
         bearer(config.job_token.clone()),
     );

@@ -43,3 +43,8 @@ pub const MAX_MESSAGE_BYTES: usize = 64 << 20;
 /// `sim_core::env::MAX_CASE_TEXT_BYTES` each (2 MiB) with their TOML escaping, and the rest.
 /// The shipped 300-bus case with its largest DYR makes a spec of about 0.4 MB.
 pub const MAX_SPEC_BYTES: usize = 8 << 20;
+
+/// Largest `Submit` request a coordinator decodes: a spec and a checkpoint to resume from
+/// (a paper-size guided run's checkpoint, with its 16-vector basis and gradients in JSON, is
+/// about 19 MB).
+pub const MAX_SUBMIT_BYTES: usize = MAX_SPEC_BYTES + MAX_MESSAGE_BYTES;

@@ -643,12 +643,14 @@ fn a_cancelled_job_submitted_again_from_its_checkpoint_gives_the_bits_of_an_unin
     let dir = temp_dir("resubmit");
     let state = dir.join("state");
     let c = start_coordinator(&state, "127.0.0.1:0", &[], "http");
-    let _w = start_worker(&c.url, 2, &[], &dir.join("w.log"));
+    let mut w = start_worker(&c.url, 2, &[], &dir.join("w.log"));
     // The smoke job with more iterations: only the count may differ from the spec it is
     // continued with.
     let long = smoke_spec(&dir, "long.toml", &["iterations = 50"]);
     let job = submit(&c.url, &long, &[]);
     wait_for_iteration(&state, &job, 2, Duration::from_secs(120));
+    // With its worker gone the job stops where it is, however slow the machine.
+    w.kill();
     let out = fidvr(&["cancel", "--coordinator", &c.url, &job]);
     assert!(
         out.status.success(),
@@ -669,7 +671,7 @@ fn a_cancelled_job_submitted_again_from_its_checkpoint_gives_the_bits_of_an_unin
         .filter_map(|l| l["iteration"].as_u64())
         .max()
         .unwrap();
-    assert!((2..4).contains(&done), "cancelled after iteration {done}");
+    assert_eq!(done, 2, "the job went on without its worker");
 
     // Refused here, naming the file, before anything is sent: not a checkpoint, another
     // config, nothing left to train.
@@ -700,7 +702,32 @@ fn a_cancelled_job_submitted_again_from_its_checkpoint_gives_the_bits_of_an_unin
     let short = smoke_spec(&dir, "short.toml", &[&format!("iterations = {done}")]);
     refused(&short, cp, &["already has", "raise `iterations`"]);
 
+    // The coordinator's own refusals name the file too (here: the environment it was
+    // trained on, another integration step).
+    let coarse = dir.join("coarse.toml");
+    let rlgc = std::fs::read_to_string(repo_root().join("configs/env/rlgc.toml")).unwrap();
+    std::fs::write(
+        &coarse,
+        rlgc.replace("steps_per_second = 240", "steps_per_second = 120"),
+    )
+    .unwrap();
+    let other_env = smoke_spec(
+        &dir,
+        "other-env.toml",
+        &[&format!("environment = {:?}", coarse.to_str().unwrap())],
+    );
+    refused(
+        &other_env,
+        cp,
+        &[
+            "INVALID_ARGUMENT",
+            "resume_checkpoint: ",
+            "steps_per_second",
+        ],
+    );
+
     // The smoke spec from the checkpoint: the uninterrupted run's policy, byte for byte.
+    let _w = start_worker(&c.url, 2, &[], &dir.join("w2.log"));
     let resumed = submit(&c.url, "configs/smoke.toml", &["--resume-checkpoint", cp]);
     let watched = watch_ok(&c.url, &resumed, &[]);
     assert!(watched.contains("iteration 4/4"), "{watched}");
