@@ -416,8 +416,9 @@ pub struct InfoArgs {
     /// A DYR file with the composite loads instead of the config's.
     #[arg(long, value_name = "DYR")]
     dyr: Option<std::path::PathBuf>,
-    /// Also measure each operating point's loadability with the composite loads expanded:
-    /// the largest uniform factor on load and non-swing generation with a power-flow solution.
+    /// Instead, measure each operating point's loadability with the composite loads
+    /// expanded: the largest uniform factor on load and non-swing generation with a power-flow
+    /// solution, with and without reactive limits.
     #[arg(long)]
     loadability: bool,
     /// Print everything as JSON.

@@ -17,8 +17,8 @@ use crate::Failure;
 /// Arguments of `fidvr evaluate`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The policy: none, uvls, threshold, or a trained policy file (`policy.json` of `fidvr
-    /// train`).
+    /// The policy: none, uvls, threshold, mpc (model-predictive control, `[mpc]` of the
+    /// environment config), or a trained policy file (`policy.json` of `fidvr train`).
     #[arg(long, value_name = "POLICY", default_value = "none")]
     policy: String,
     /// For a trained policy with latents: rollouts spent searching the latent of a scenario it

@@ -28,7 +28,7 @@ pub struct Args {
     #[arg(long, value_name = "DYR")]
     pub(crate) dyr: Option<PathBuf>,
     /// Run the FIDVR environment (composite loads, load shedding, reward) under this control
-    /// policy: `none`, `uvls`, `threshold`, or a trained policy file (`policy.json` of
+    /// policy: `none`, `uvls`, `threshold`, `mpc`, or a trained policy file (`policy.json` of
     /// `fidvr train`).
     #[arg(long, value_name = "POLICY")]
     pub(crate) policy: Option<String>,

@@ -403,7 +403,8 @@ fn a_checkpoint_larger_than_two_specs_resumes() {
     ]);
     assert!(resumed.status.success(), "{}", stderr(&resumed));
     assert!(
-        String::from_utf8_lossy(&resumed.stdout).contains("trained GuidedMetaEsTam for 2 iterations"),
+        String::from_utf8_lossy(&resumed.stdout)
+            .contains("trained GuidedMetaEsTam for 2 iterations"),
         "{}",
         String::from_utf8_lossy(&resumed.stdout)
     );

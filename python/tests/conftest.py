@@ -21,11 +21,11 @@ REPO = Path(__file__).resolve().parents[2]
 RECORDED = {
     ("simulate", "none", "train/pf1/bus3"): -13434.722124511038,
     ("simulate", "uvls", "train/pf1/bus3"): -14078.193564925139,
-    ("simulate", "threshold", "train/pf1/bus3"): -4584.136104457051,
-    ("simulate", "policy.json", "train/pf1/bus3"): -3316.8366272602907,
+    ("simulate", "threshold", "train/pf1/bus3"): -4168.499608858876,
+    ("simulate", "policy.json", "train/pf1/bus3"): -3353.749423023106,
     ("simulate", "policy.json", "test/pf1/bus87"): -100.0018553741479,
-    ("evaluate", "policy.json", "train/pf1/bus3"): (-3316.8366272602907, 62),
-    ("evaluate", "policy.json", "train/pf2/bus5"): (-2894.3048632205114, 62),
+    ("evaluate", "policy.json", "train/pf1/bus3"): (-3353.749423023106, 62),
+    ("evaluate", "policy.json", "train/pf2/bus5"): (-2894.8762147121884, 62),
     ("evaluate", "policy.json", "test/pf1/bus87"): (-100.0018553741479, 56),
 }
 

@@ -109,3 +109,19 @@ def test_trained_policy_state_and_clone(env, policy_file):
     p.reset("train/pf1/bus3")
     p.act(obs, time=0.0)
     np.testing.assert_array_equal(p.criteria, first)
+
+
+def test_the_recorded_numbers_are_the_clis(cli, policy_file):
+    """The numbers used without a binary (conftest.RECORDED) are what the binary gives now:
+    a simulator change that moves them fails here, not silently in a CI without the CLI."""
+    from conftest import RECORDED
+
+    if cli.path is None:
+        pytest.skip("no fidvr binary to compare with (set FIDVR_CLI)")
+    for (kind, policy, scenario), recorded in RECORDED.items():
+        arg = str(policy_file) if policy == "policy.json" else policy
+        if kind == "simulate":
+            got = cli.simulate_reward(scenario, arg)
+        else:
+            got = cli.evaluate(arg, scenario)
+        assert got == recorded, f"{kind} {policy} {scenario}: the CLI gives {got!r}"

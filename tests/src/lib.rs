@@ -55,6 +55,73 @@ pub fn readme_commands() -> Vec<String> {
         .collect()
 }
 
+/// The commands of a README section's `console` blocks (from its `## ` heading to the next):
+/// each `$ ` line (continuation lines joined), with the lines printed after it up to the next
+/// `$ ` line or the end of the block.
+pub fn readme_console_blocks(section: &str) -> Vec<(String, Vec<String>)> {
+    let readme = std::fs::read_to_string(repo_root().join("README.md")).expect("README.md");
+    let start = readme
+        .find(&format!("\n## {section}\n"))
+        .unwrap_or_else(|| panic!("README has no section {section:?}"));
+    let body = &readme[start + 1..];
+    let body = &body[..body[3..].find("\n## ").map_or(body.len(), |e| e + 3)];
+    let mut commands: Vec<(String, Vec<String>)> = Vec::new();
+    let mut rest = body;
+    while let Some(open) = rest.find("```console\n") {
+        let block = &rest[open + 11..];
+        let close = block.find("```").expect("closed console block");
+        let mut continued = false;
+        for line in block[..close].lines() {
+            if let Some(command) = line.strip_prefix("$ ") {
+                commands.push((String::new(), Vec::new()));
+                continued = true;
+                commands.last_mut().unwrap().0.push_str(command.trim());
+            } else if continued {
+                commands.last_mut().unwrap().0.push(' ');
+                commands.last_mut().unwrap().0.push_str(line.trim());
+            } else if let Some(last) = commands.last_mut() {
+                last.1.push(line.to_string());
+            }
+            if continued {
+                let command = &mut commands.last_mut().unwrap().0;
+                continued = command.ends_with('\\');
+                if continued {
+                    command.pop();
+                }
+            }
+        }
+        rest = &block[close + 3..];
+    }
+    commands
+}
+
+/// A line of output with what differs between runs and machines blanked: wall-clock times
+/// (`(26.5 ms wall)` and `0.86 s wall on` become `(? ms wall)` and `? s wall on`) and a
+/// converged power flow's residual (`max mismatch 3.695e-11 pu` becomes `max mismatch ? pu`:
+/// rounding noise below the tolerance, and faer picks its SIMD kernels by the CPU at run
+/// time).
+pub fn without_wall_times(line: &str) -> String {
+    let mut out = String::new();
+    let words: Vec<&str> = line.split(' ').collect();
+    for (k, w) in words.iter().enumerate() {
+        let next = words.get(k + 1).copied().unwrap_or("");
+        let then = words.get(k + 2).copied().unwrap_or("");
+        let residual = k >= 2 && words[k - 2] == "max" && words[k - 1] == "mismatch";
+        let timed = residual || (next == "ms" || next == "s") && then.starts_with("wall");
+        let digits = w.trim_start_matches('(');
+        if k > 0 {
+            out.push(' ');
+        }
+        if timed && !digits.is_empty() && digits.parse::<f64>().is_ok() {
+            out.push_str(&w[..w.len() - digits.len()]);
+            out.push('?');
+        } else {
+            out.push_str(w);
+        }
+    }
+    out
+}
+
 /// A child process killed (SIGKILL) when dropped, so a failing test leaves nothing running.
 #[derive(Debug)]
 pub struct Proc {

@@ -60,8 +60,9 @@ fn wait_for_iteration(state: &Path, job: &str, iteration: u64, timeout: Duration
     }
 }
 
-/// Trains the smoke job with `workers` one-thread worker processes; returns the policy bytes.
-fn cluster_run(name: &str, workers: usize) -> Vec<u8> {
+/// Trains the smoke job with `workers` one-thread worker processes; returns the policy bytes,
+/// and what `watch` and `jobs` printed.
+fn cluster_run(name: &str, workers: usize) -> (Vec<u8>, String, String) {
     let dir = temp_dir(name);
     let c = start_coordinator(&dir.join("state"), "127.0.0.1:0", &[], "http");
     let _ws: Vec<Proc> = (0..workers)
@@ -74,7 +75,13 @@ fn cluster_run(name: &str, workers: usize) -> Vec<u8> {
         watched.contains(&format!("job {job} succeeded")),
         "{watched}"
     );
-    fetch(&c.url, &job, &dir.join("policy.json"), &[])
+    let jobs = fidvr(&["jobs", "--coordinator", &c.url]);
+    let jobs = String::from_utf8_lossy(&jobs.stdout).into_owned();
+    (
+        fetch(&c.url, &job, &dir.join("policy.json"), &[]),
+        watched,
+        jobs,
+    )
 }
 
 /// The tests here share two cores: one at a time keeps their timing (kills mid-iteration)
@@ -86,15 +93,39 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
 
 fn reference() -> &'static [u8] {
     static REFERENCE: OnceLock<Vec<u8>> = OnceLock::new();
-    REFERENCE.get_or_init(|| cluster_run("one-worker", 1))
+    REFERENCE.get_or_init(|| cluster_run("one-worker", 1).0)
 }
 
 #[test]
 fn three_workers_give_the_bits_of_one_and_fidvr_train_writes_the_same_file() {
     let _serial = serial();
     let one = reference();
-    let three = cluster_run("three-workers", 3);
+    let (three, watched, jobs) = cluster_run("three-workers", 3);
     assert!(one == three.as_slice(), "3 workers differ from 1");
+    // The README's run of the same job shows these lines, iteration times aside.
+    let times = |text: &str| -> Vec<String> {
+        text.lines()
+            .map(|l| match l.rsplit_once(", ") {
+                Some((head, t)) if t.ends_with(" s") => format!("{head}, ? s"),
+                _ => l.to_string(),
+            })
+            .collect()
+    };
+    let shown = readme_console_blocks("Cluster setup");
+    let shown = |command: &str| {
+        shown
+            .iter()
+            .find(|(c, _)| c.starts_with(command))
+            .unwrap_or_else(|| panic!("the README shows no `{command}`"))
+            .1
+            .join("\n")
+    };
+    assert_eq!(
+        times(&watched),
+        times(&shown("fidvr watch")),
+        "README: watch"
+    );
+    assert_eq!(jobs.trim_end(), shown("fidvr jobs"), "README: jobs");
     let out = temp_dir("train-same-spec");
     let o = out.to_str().unwrap();
     let r = fidvr(&[
