@@ -233,6 +233,7 @@ impl Jobs for JobsService {
             None => None,
             Some(cp) => {
                 Trainer::check_checkpoint(&cp, info.observation_size, info.action_size)
+                    .and_then(|()| Trainer::check_checkpoint_scenarios(&cp, &spec.scenario_list()))
                     .map_err(|e| Status::invalid_argument(format!("resume_checkpoint: {e}")))?;
                 Some(crate::store::seal_checkpoint(&cp))
             }

@@ -812,9 +812,48 @@ impl Trainer {
             threads,
         )?;
         Trainer::check_checkpoint(&checkpoint, observation, actions)?;
+        Trainer::check_checkpoint_scenarios(&checkpoint, &t.scenarios)?;
         t.checkpoint = checkpoint;
         t.phase = Phase::Idle;
         Ok(t)
+    }
+
+    /// Whether a checkpoint was trained on these scenarios: its latent table has one entry
+    /// per training scenario (for every method), and a run continued on another set would
+    /// neither repeat the uninterrupted run nor have latents for its scenarios. A checkpoint
+    /// with no entries records no set and is not checked.
+    ///
+    /// # Errors
+    /// `checkpoint.latents` (`scenarios` in the message), naming a scenario on one side only.
+    pub fn check_checkpoint_scenarios(
+        checkpoint: &Checkpoint,
+        scenarios: &[FaultScenario],
+    ) -> Result<(), TrainConfigError> {
+        let trained = &checkpoint.latents.latents;
+        if trained.is_empty() {
+            return Ok(());
+        }
+        let given: std::collections::BTreeSet<&str> =
+            scenarios.iter().map(|s| s.id.as_str()).collect();
+        let only_given = given.iter().find(|id| !trained.contains_key(**id));
+        let only_trained = trained.keys().find(|id| !given.contains(id.as_str()));
+        if only_given.is_none() && only_trained.is_none() {
+            return Ok(());
+        }
+        let example = match (only_trained, only_given) {
+            (Some(id), _) => format!("'{id}' is in the checkpoint's and not in the given set"),
+            (None, Some(id)) => format!("'{id}' is in the given set and not in the checkpoint's"),
+            (None, None) => unreachable!("checked above"),
+        };
+        Err(TrainConfigError {
+            field: "checkpoint.latents".into(),
+            message: format!(
+                "trained on {} scenarios, not on the {} given ({example}): continue on the \
+                 scenario set the run started with",
+                trained.len(),
+                given.len()
+            ),
+        })
     }
 
     /// Whether a checkpoint is one this trainer could have written for its own config and

@@ -164,6 +164,39 @@ fn a_checkpoint_resumes_on_the_same_bits() {
 }
 
 #[test]
+fn a_checkpoint_continues_only_on_the_scenarios_it_was_trained_on() {
+    let (half, _) = train("ars", 1, 2);
+    let cp = half.checkpoint.clone();
+    let resume = |scenarios: Vec<FaultScenario>| {
+        Trainer::resume(cp.clone(), 4, 3, vec![0, 1, 2], scenarios, 1).map(|_| ())
+    };
+    assert!(resume(scenarios()).is_ok());
+    // The same set in another order is the same set.
+    assert!(resume(scenarios().into_iter().rev().collect()).is_ok());
+    let mut fewer = scenarios();
+    fewer.pop();
+    let e = resume(fewer).unwrap_err();
+    assert_eq!(e.field, "checkpoint.latents");
+    assert!(
+        e.message
+            .contains("trained on 6 scenarios, not on the 5 given")
+            && e.message.contains("'toy/bus6' is in the checkpoint's"),
+        "{e}"
+    );
+    let mut more = scenarios();
+    more.push(FaultScenario {
+        id: "toy/bus7".into(),
+        ..more[0].clone()
+    });
+    let e = resume(more).unwrap_err();
+    assert!(e.message.contains("'toy/bus7' is in the given set"), "{e}");
+    // A checkpoint without entries records no set.
+    let mut unrecorded = cp.clone();
+    unrecorded.latents.latents.clear();
+    assert!(Trainer::check_checkpoint_scenarios(&unrecorded, &scenarios()[..1]).is_ok());
+}
+
+#[test]
 fn a_trained_policy_says_what_it_is_and_refuses_another_environment() {
     let (mut t, _) = train("ars", 1, 2);
     let rlgc = sim_core::env::EnvConfig::builtin("rlgc").unwrap();

@@ -756,6 +756,15 @@ fn a_cancelled_job_submitted_again_from_its_checkpoint_gives_the_bits_of_an_unin
             "steps_per_second",
         ],
     );
+    let other_set = smoke_spec(&dir, "other-set.toml", &["scenarios = \"test\""]);
+    refused(
+        &other_set,
+        cp,
+        &[
+            "checkpoint.latents",
+            "trained on 36 scenarios, not on the 136",
+        ],
+    );
 
     // The smoke spec from the checkpoint: the uninterrupted run's policy, byte for byte.
     let _w = start_worker(&c.url, 2, &[], &dir.join("w2.log"));
