@@ -217,6 +217,10 @@ pub struct CoordinatorArgs {
     /// scenarios and subspace before it is accepted), MiB.
     #[arg(long, value_name = "MIB", default_value_t = coordinator::DEFAULT_MAX_JOB_MEMORY_MIB)]
     max_job_memory_mib: u64,
+    /// Largest submission decoded, MiB: a job spec and the checkpoint it resumes from (a
+    /// guided run's checkpoint is about 20 x 2k bytes per policy parameter, k the subspace).
+    #[arg(long, value_name = "MIB", default_value_t = (proto::MAX_SUBMIT_BYTES >> 20) as u64)]
+    max_submit_mib: u64,
 }
 
 /// Runs `fidvr coordinator` until SIGTERM or Ctrl-C.
@@ -248,6 +252,8 @@ pub fn coordinator(args: CoordinatorArgs) -> Result<(), Failure> {
         lease_timeout: positive(args.lease_timeout_s, "lease-timeout-s")?,
         worker_timeout: positive(args.worker_timeout_s, "worker-timeout-s")?,
         max_job_memory_bytes: args.max_job_memory_mib.saturating_mul(1 << 20),
+        max_submit_bytes: usize::try_from(args.max_submit_mib.saturating_mul(1 << 20))
+            .unwrap_or(usize::MAX),
     };
     let rt = runtime()?;
     rt.block_on(async {
@@ -424,11 +430,7 @@ pub fn submit(args: SubmitArgs) -> Result<(), Failure> {
     let spec_toml = spec.to_toml();
     let resume_checkpoint = match &args.resume_checkpoint {
         None => Vec::new(),
-        Some(path) => read_submitted_checkpoint(
-            path,
-            &spec,
-            crate::train::checkpoint_room(spec_toml.len(), name.len()),
-        )?,
+        Some(path) => read_submitted_checkpoint(path, &spec)?,
     };
     runtime()?.block_on(async {
         let mut c = args.client.connect().await?;
@@ -451,6 +453,13 @@ pub fn submit(args: SubmitArgs) -> Result<(), Failure> {
                         s.message()
                     ))
                 }
+                // tonic refuses a message over the server's decode limit before any handler.
+                Some(path) if s.code() == tonic::Code::OutOfRange => Failure::Input(anyhow!(
+                    "{}: the coordinator refuses a submission this large ({}); its \
+                     --max-submit-mib sets the limit",
+                    path.display(),
+                    s.message()
+                )),
                 _ => status_error(s),
             })?
             .into_inner();
@@ -460,15 +469,10 @@ pub fn submit(args: SubmitArgs) -> Result<(), Failure> {
 }
 
 /// The checkpoint a submission continues from, checked here so that a wrong file is named
-/// before anything is sent: small enough to travel with the spec in one request, a
-/// checkpoint of the spec's training config (the coordinator checks it again, and its
-/// environment), with iterations left to run.
-fn read_submitted_checkpoint(
-    path: &Path,
-    spec: &proto::job::JobSpec,
-    room: usize,
-) -> Result<Vec<u8>, Failure> {
-    let (bytes, cp) = crate::train::open_resume_checkpoint(path, room)?;
+/// before anything is sent: a checkpoint of the spec's training config (the coordinator
+/// checks it again, with its environment, scenario set and size), with iterations left.
+fn read_submitted_checkpoint(path: &Path, spec: &proto::job::JobSpec) -> Result<Vec<u8>, Failure> {
+    let (bytes, cp) = crate::train::open_resume_checkpoint(path)?;
     crate::train::check_resume_config(
         path,
         &cp,

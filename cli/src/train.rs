@@ -272,28 +272,16 @@ pub(crate) struct Trained {
     pub(crate) wall_s: f64,
 }
 
-/// Room for a checkpoint in one `Submit` request beside a spec and a job name of these sizes
-/// (and the message's framing).
-pub(crate) fn checkpoint_room(spec_bytes: usize, name_bytes: usize) -> usize {
-    proto::MAX_SUBMIT_BYTES.saturating_sub(spec_bytes + name_bytes + 1024)
-}
+/// Largest `Submit` the in-process coordinator of a local run decodes: its client is this
+/// process, and the checkpoint it resumes from is the run's own (a guided run's, about 20 x 2k
+/// bytes per policy parameter, can outgrow a cluster coordinator's default).
+const LOCAL_MAX_SUBMIT_BYTES: usize = 1 << 30;
 
 /// Reads the checkpoint at `path` that a run is to continue from: refused, naming the file,
-/// when it is larger than `room` bytes (it would not fit the request that carries it) or is
-/// not a checkpoint (or its seal does not match).
+/// when it is not a checkpoint (or its seal does not match).
 pub(crate) fn open_resume_checkpoint(
     path: &Path,
-    room: usize,
 ) -> Result<(Vec<u8>, es_core::train::Checkpoint), Failure> {
-    let size = std::fs::metadata(path)
-        .with_context(|| format!("cannot read {}", path.display()))?
-        .len();
-    if size > room as u64 {
-        return Err(Failure::Input(anyhow!(
-            "{}: {size} bytes, more than the {room} a submission has room for beside its spec",
-            path.display()
-        )));
-    }
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
     let cp = coordinator::store::open_checkpoint(&bytes)
         .map_err(|e| anyhow!("{} is not a checkpoint: {e}", path.display()))?;
@@ -352,8 +340,7 @@ pub(crate) fn train_into(
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let checkpoint_path = out.join("checkpoint.json");
     let resume_bytes = if resume {
-        let room = checkpoint_room(spec.to_toml().len(), name.len());
-        let (bytes, cp) = open_resume_checkpoint(&checkpoint_path, room)?;
+        let (bytes, cp) = open_resume_checkpoint(&checkpoint_path)?;
         if cp.optimizer.iteration() >= spec.train.iterations {
             println!(
                 "nothing to do: the checkpoint already has {} iterations",
@@ -367,6 +354,16 @@ pub(crate) fn train_into(
             &spec.train,
             "resume with the config the run started from, or start afresh with --force",
         )?;
+        // The request carries the spec and the checkpoint (a remote coordinator applies its
+        // own --max-submit-mib and names it).
+        let room = LOCAL_MAX_SUBMIT_BYTES.saturating_sub(spec.to_toml().len() + name.len() + 1024);
+        if place.remote.is_none() && bytes.len() > room {
+            return Err(Failure::Input(anyhow!(
+                "{}: {} bytes, more than the {room} a local run's submission has room for",
+                checkpoint_path.display(),
+                bytes.len()
+            )));
+        }
         let iterations = spec.train.iterations;
         spec.train = cp.config.clone();
         spec.train.iterations = iterations;
@@ -399,10 +396,11 @@ pub(crate) fn train_into(
         // Local: an in-process coordinator on loopback and workers; remote: the given one.
         let (local, url) = match &place.remote {
             None => {
-                let running =
-                    coordinator::start(coordinator::CoordinatorConfig::local(state.clone()))
-                        .await
-                        .map_err(|e| Failure::Computation(anyhow!(e)))?;
+                let mut config = coordinator::CoordinatorConfig::local(state.clone());
+                config.max_submit_bytes = LOCAL_MAX_SUBMIT_BYTES;
+                let running = coordinator::start(config)
+                    .await
+                    .map_err(|e| Failure::Computation(anyhow!(e)))?;
                 let url = format!("http://{}", running.grpc_addr);
                 (Some(running), url)
             }

@@ -62,6 +62,8 @@ pub struct CoordinatorConfig {
     /// Most coordinator memory one job may need (its estimate, see
     /// `TrainConfig::memory_estimate`), bytes.
     pub max_job_memory_bytes: u64,
+    /// Largest `Submit` request decoded, bytes: a spec and the checkpoint it resumes from.
+    pub max_submit_bytes: usize,
 }
 
 impl CoordinatorConfig {
@@ -81,6 +83,7 @@ impl CoordinatorConfig {
             lease_timeout: Duration::from_secs(600),
             worker_timeout: Duration::from_secs(10),
             max_job_memory_bytes: DEFAULT_MAX_JOB_MEMORY_MIB << 20,
+            max_submit_bytes: proto::MAX_SUBMIT_BYTES,
         }
     }
 }
@@ -341,7 +344,7 @@ pub async fn start(config: CoordinatorConfig) -> Result<Running, StartError> {
     // (MAX_SUBMIT_BYTES in all); replies carry parameter versions.
     let jobs = InterceptedService::new(
         JobsServer::new(service::JobsService(shared.clone()))
-            .max_decoding_message_size(proto::MAX_SUBMIT_BYTES)
+            .max_decoding_message_size(config.max_submit_bytes)
             .max_encoding_message_size(proto::MAX_MESSAGE_BYTES),
         bearer(config.job_token.clone()),
     );

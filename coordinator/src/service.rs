@@ -172,7 +172,7 @@ impl Jobs for JobsService {
         &self,
         request: Request<v1::SubmitRequest>,
     ) -> Result<Response<v1::SubmitReply>, Status> {
-        let req = request.into_inner();
+        let mut req = request.into_inner();
         if req.name.len() > MAX_NAME_BYTES {
             return Err(Status::invalid_argument(format!(
                 "name: {} bytes, at most {MAX_NAME_BYTES}",
@@ -185,7 +185,12 @@ impl Jobs for JobsService {
         let checkpoint = if req.resume_checkpoint.is_empty() {
             None
         } else {
-            let mut cp: Checkpoint = open_checkpoint(&req.resume_checkpoint)
+            // Parsing tens of MB of JSON takes a while: off the executor, which also serves
+            // the workers' leases and heartbeats.
+            let bytes = std::mem::take(&mut req.resume_checkpoint);
+            let mut cp: Checkpoint = tokio::task::spawn_blocking(move || open_checkpoint(&bytes))
+                .await
+                .map_err(internal)?
                 .map_err(|e| Status::invalid_argument(format!("resume_checkpoint: {e}")))?;
             let mut want = spec.train.clone();
             want.iterations = cp.config.iterations;
@@ -235,7 +240,11 @@ impl Jobs for JobsService {
                 Trainer::check_checkpoint(&cp, info.observation_size, info.action_size)
                     .and_then(|()| Trainer::check_checkpoint_scenarios(&cp, &spec.scenario_list()))
                     .map_err(|e| Status::invalid_argument(format!("resume_checkpoint: {e}")))?;
-                Some(crate::store::seal_checkpoint(&cp))
+                let sealed =
+                    tokio::task::spawn_blocking(move || crate::store::seal_checkpoint(&cp))
+                        .await
+                        .map_err(internal)?;
+                Some(sealed)
             }
         };
         // Before anything is allocated for it: a job the coordinator cannot hold is refused,

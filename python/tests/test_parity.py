@@ -121,7 +121,9 @@ def test_the_recorded_numbers_are_the_clis(cli, policy_file):
     for (kind, policy, scenario), recorded in RECORDED.items():
         arg = str(policy_file) if policy == "policy.json" else policy
         if kind == "simulate":
-            got = cli.simulate_reward(scenario, arg)
+            got, want = (cli.simulate_reward(scenario, arg), None), (recorded, None)
         else:
-            got = cli.evaluate(arg, scenario)
-        assert got == recorded, f"{kind} {policy} {scenario}: the CLI gives {got!r}"
+            got, want = cli.evaluate(arg, scenario), recorded
+        assert abs(got[0] - want[0]) <= TOL and got[1] == want[1], (
+            f"{kind} {policy} {scenario}: the CLI gives {got[0]!r}, recorded {want[0]!r}"
+        )

@@ -56,8 +56,8 @@ pub fn readme_commands() -> Vec<String> {
 }
 
 /// The commands of a README section's `console` blocks (from its `## ` heading to the next):
-/// each `$ ` line (continuation lines joined), with the lines printed after it up to the next
-/// `$ ` line or the end of the block.
+/// each `$ ` line (continuation lines joined; a trailing `# comment` and `&` dropped), with
+/// the lines printed after it up to the next `$ ` line or the end of the block.
 pub fn readme_console_blocks(section: &str) -> Vec<(String, Vec<String>)> {
     let readme = std::fs::read_to_string(repo_root().join("README.md")).expect("README.md");
     let start = readme
@@ -71,6 +71,7 @@ pub fn readme_console_blocks(section: &str) -> Vec<(String, Vec<String>)> {
         let block = &rest[open + 11..];
         let close = block.find("```").expect("closed console block");
         let mut continued = false;
+        let first = commands.len();
         for line in block[..close].lines() {
             if let Some(command) = line.strip_prefix("$ ") {
                 commands.push((String::new(), Vec::new()));
@@ -79,8 +80,8 @@ pub fn readme_console_blocks(section: &str) -> Vec<(String, Vec<String>)> {
             } else if continued {
                 commands.last_mut().unwrap().0.push(' ');
                 commands.last_mut().unwrap().0.push_str(line.trim());
-            } else if let Some(last) = commands.last_mut() {
-                last.1.push(line.to_string());
+            } else if commands.len() > first {
+                commands.last_mut().unwrap().1.push(line.to_string());
             }
             if continued {
                 let command = &mut commands.last_mut().unwrap().0;
@@ -92,14 +93,22 @@ pub fn readme_console_blocks(section: &str) -> Vec<(String, Vec<String>)> {
         }
         rest = &block[close + 3..];
     }
+    for (command, _) in &mut commands {
+        if let Some(k) = command.find(" #") {
+            command.truncate(k);
+        }
+        let bare = command.trim_end().trim_end_matches('&').trim_end().len();
+        command.truncate(bare);
+    }
     commands
 }
 
 /// A line of output with what differs between runs and machines blanked: wall-clock times
-/// (`(26.5 ms wall)` and `0.86 s wall on` become `(? ms wall)` and `? s wall on`) and a
-/// converged power flow's residual (`max mismatch 3.695e-11 pu` becomes `max mismatch ? pu`:
-/// rounding noise below the tolerance, and faer picks its SIMD kernels by the CPU at run
-/// time).
+/// and thread counts (`(26.5 ms wall)` and `0.86 s wall on 2 threads` become `(? ms wall)`
+/// and `? s wall on ? threads`; commands use every core unless told), and a converged power
+/// flow's residual (`max mismatch 3.695e-11 pu` becomes `max mismatch ? pu`: rounding noise
+/// below the tolerance, which any change to the solver's arithmetic moves without changing the
+/// solution).
 pub fn without_wall_times(line: &str) -> String {
     let mut out = String::new();
     let words: Vec<&str> = line.split(' ').collect();
@@ -107,7 +116,12 @@ pub fn without_wall_times(line: &str) -> String {
         let next = words.get(k + 1).copied().unwrap_or("");
         let then = words.get(k + 2).copied().unwrap_or("");
         let residual = k >= 2 && words[k - 2] == "max" && words[k - 1] == "mismatch";
-        let timed = residual || (next == "ms" || next == "s") && then.starts_with("wall");
+        let threads = k >= 2
+            && words[k - 2].starts_with("wall")
+            && words[k - 1] == "on"
+            && next.starts_with("thread");
+        let timed =
+            residual || threads || (next == "ms" || next == "s") && then.starts_with("wall");
         let digits = w.trim_start_matches('(');
         if k > 0 {
             out.push(' ');
@@ -337,4 +351,44 @@ pub fn metric(text: &str, name: &str) -> f64 {
         .and_then(|l| l.split_whitespace().nth(1))
         .and_then(|v| v.parse().ok())
         .unwrap_or_else(|| panic!("no metric {name} in\n{text}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wall_times_thread_counts_and_residuals_are_blanked_and_nothing_else() {
+        assert_eq!(
+            without_wall_times("mean shed 715.4 MW; 0.86 s wall on 2 threads"),
+            "mean shed 715.4 MW; ? s wall on ? threads"
+        );
+        assert_eq!(
+            without_wall_times("shed 0.0 MW (23.7 ms wall); outputs in out/x"),
+            "shed 0.0 MW (? ms wall); outputs in out/x"
+        );
+        assert_eq!(
+            without_wall_times(
+                "converged   yes after 9 Newton iterations, max mismatch 3.695e-11 pu, 17"
+            ),
+            "converged   yes after 9 Newton iterations, max mismatch ? pu, 17"
+        );
+        let kept = "reward -13434.7 over 62 control steps, failed at 6.2 s, 10 s run";
+        assert_eq!(without_wall_times(kept), kept);
+    }
+
+    #[test]
+    fn the_cluster_examples_commands_are_read_with_their_output() {
+        let commands = readme_console_blocks("Cluster setup");
+        let find = |c: &str| commands.iter().find(|(k, _)| k.starts_with(c)).unwrap();
+        // `&   # twice` is dropped; a command with no output has none.
+        let worker = find("fidvr worker");
+        assert_eq!(
+            worker.0,
+            "fidvr worker --coordinator http://127.0.0.1:7070 --threads 1"
+        );
+        assert!(worker.1.is_empty());
+        assert_eq!(find("fidvr submit").1, ["job-0001"]);
+        assert!(find("fidvr watch").1.last().unwrap().contains("succeeded"));
+    }
 }
