@@ -782,3 +782,61 @@ fn a_cancelled_job_submitted_again_from_its_checkpoint_gives_the_bits_of_an_unin
         "only the iterations left"
     );
 }
+
+#[test]
+fn a_submission_over_the_coordinators_size_limit_is_refused_naming_the_file_and_the_flag() {
+    let _serial = serial();
+    let dir = temp_dir("submit-size");
+    // A guided run's checkpoint after one iteration: a few MB of JSON.
+    let big = smoke_spec(
+        &dir,
+        "big.toml",
+        &[
+            "lstm = 64",
+            "fc = 64",
+            "subspace = 16",
+            "iterations = 1",
+            "eval_every = 100",
+        ],
+    );
+    let out = dir.join("out");
+    let r = fidvr(&["train", "--config", &big, "--out", out.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let checkpoint = out.join("checkpoint.json");
+    let size = std::fs::metadata(&checkpoint).unwrap().len();
+    assert!(size > 2 << 20, "only {size} bytes");
+    let c = start_coordinator(
+        &dir.join("state"),
+        "127.0.0.1:0",
+        &["--max-submit-mib", "1"],
+        "http",
+    );
+    let more = smoke_spec(
+        &dir,
+        "more.toml",
+        &[
+            "lstm = 64",
+            "fc = 64",
+            "subspace = 16",
+            "iterations = 2",
+            "eval_every = 100",
+        ],
+    );
+    let cp = checkpoint.to_str().unwrap();
+    let r = fidvr(&[
+        "submit",
+        "--coordinator",
+        &c.url,
+        &more,
+        "--resume-checkpoint",
+        cp,
+    ]);
+    let stderr = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains(cp) && stderr.contains("--max-submit-mib"),
+        "{stderr}"
+    );
+    // The same submission without the checkpoint fits, and the coordinator goes on serving.
+    submit(&c.url, &more, &[]);
+}
