@@ -44,7 +44,7 @@ pub const MAX_MESSAGE_BYTES: usize = 64 << 20;
 /// The shipped 300-bus case with its largest DYR makes a spec of about 0.4 MB.
 pub const MAX_SPEC_BYTES: usize = 8 << 20;
 
-/// Largest `Submit` request a coordinator decodes: a spec and a checkpoint to resume from
-/// (a paper-size guided run's checkpoint, with its 16-vector basis and gradients in JSON, is
-/// about 19 MB).
+/// Default of the largest `Submit` request a coordinator decodes (`--max-submit-mib`): a spec
+/// and a checkpoint to resume from (a paper-size guided run's checkpoint, with its 16-vector
+/// basis and gradients in JSON, is about 19 MB).
 pub const MAX_SUBMIT_BYTES: usize = MAX_SPEC_BYTES + MAX_MESSAGE_BYTES;
